@@ -1,0 +1,57 @@
+# The paper's experiment (Backstepping controller with force estimator applied for mobile
+# robot): Pioneer 3-DX (with laser) model, point h at a = 0.2 m, robot base starting at rest
+# at (2.0, 3.0) with heading 0, reference circle centred at (0, 0), radius 2 m, period 40 s,
+# counter-clockwise from (2, 0) at t = 0, the paper's dynamic gains, and at t = 50 s a
+# constant force of -0.5 N along the heading and a torque of +0.02 N m; 100 s in all.
+# Noise-free. One file configures every node (ros2 launch / the no-launch starter) and the
+# pure simulator (`simulate paper_circle.yaml`).
+/**:
+  ros__parameters:
+    control_period: 0.005        # [s] 200 Hz: the paper's gains need <= 5 ms (docs/derivation.md)
+    use_sim_time: true           # sim_plant owns time and publishes /clock
+
+trajectory_generator:
+  ros__parameters:
+    trajectory: circle
+    center: [0.0, 0.0]
+    radius: 2.0
+    period: 40.0
+    counter_clockwise: true
+    start_angle: 0.0
+    start_time: 0.0
+
+kinematic_controller:
+  ros__parameters:
+    a: 0.2
+    kx: 1.0
+    ky: 1.0
+    lx: 0.4
+    ly: 0.4
+
+dynamic_controller:
+  ros__parameters:
+    mode: backstepping
+    robot: pioneer3dx_laser
+    mass: 1.5
+    inertia: 0.03
+    k1: [120.0, 14.0]            # the paper's K1u, K1w
+    k2: [75.0, 2.0]              # the paper's K2u, K2w
+    gamma: [5.0, 5.0]            # estimator gain (the paper's beta, not given there)
+    filter_frequency: 20.0
+
+sim_plant:
+  ros__parameters:
+    robot: pioneer3dx_laser
+    mass: 1.5
+    inertia: 0.03
+    initial_x: 2.0
+    initial_y: 3.0
+    initial_yaw: 0.0
+    disturbance: step
+    disturbance_start: 50.0
+    disturbance_force: -0.5
+    disturbance_torque: 0.02
+    integration_step: 0.001
+    duration: 100.0
+    lock_step: true
+    publish_clock: true

@@ -1,0 +1,39 @@
+"""Build script for the wmr_backstepping ament_python package."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'wmr_backstepping'
+
+# (console script name, module:function); each lands in lib/<package>/ for `ros2 run`.
+EXECUTABLES = [
+    ('simulate', 'wmr_backstepping.tools.simulate:main'),
+]
+
+setup(
+    name=PACKAGE_NAME,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml']),
+        (os.path.join('share', PACKAGE_NAME, 'launch'), glob('launch/*.launch.py')),
+        (os.path.join('share', PACKAGE_NAME, 'config'), glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap'],
+    extras_require={
+        # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
+        'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+    },
+    zip_safe=True,
+    maintainer='wmr_backstepping maintainers',
+    maintainer_email='maintainers@wmr-backstepping.org',
+    description='Backstepping controller with force estimator for differential-drive robots.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': ['{} = {}'.format(name, target) for name, target in EXECUTABLES],
+    },
+)

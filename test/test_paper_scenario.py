@@ -1,0 +1,111 @@
+"""The paper's experiment in the pure simulator, and the scenario files."""
+
+import numpy as np
+import pytest
+
+from wmr_backstepping.core.metrics import convergence_time, rms, window
+from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.parameters import ConfigError
+from wmr_backstepping.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.tools import simulate as simulate_tool
+
+
+@pytest.fixture(scope='module')
+def paper_runs():
+    runs = {}
+    for mode in ('backstepping', 'kinematic', 'inverse_dynamics', 'adaptive_inverse_dynamics'):
+        scenario = load_scenario('paper_circle.yaml')
+        scenario.mode = mode
+        runs[mode] = simulate(scenario)
+    return runs
+
+
+def test_paper_scenario_file_matches_the_paper():
+    scenario = load_scenario('paper_circle.yaml')
+    assert scenario.robot.dynamics.theta1 == 0.2604
+    assert (scenario.robot.mass, scenario.robot.inertia) == (1.5, 0.03)
+    assert scenario.kinematic.a == 0.2
+    assert (scenario.initial_state.x, scenario.initial_state.y) == (2.0, 3.0)
+    assert scenario.initial_state.yaw == 0.0
+    assert scenario.dynamic.k1 == (120.0, 14.0) and scenario.dynamic.k2 == (75.0, 2.0)
+    assert scenario.trajectory.sample(0.0).position == pytest.approx((2.0, 0.0))
+    assert scenario.trajectory.sample(10.0).position == pytest.approx((0.0, 2.0))
+    assert scenario.disturbance(49.99, scenario.initial_state) == (0.0, 0.0)
+    assert scenario.disturbance(50.0, scenario.initial_state) == (-0.5, 0.02)
+    assert scenario.duration == 100.0
+
+
+def test_estimate_converges_to_the_applied_force(paper_runs):
+    run = paper_runs['backstepping']
+    t = run['t']
+    for estimate, truth in (('force_hat', -0.5), ('torque_hat', 0.02)):
+        settle = convergence_time(t, run[estimate], np.full_like(t, truth), 50.0, 0.05)
+        assert settle is not None and 50.0 + settle <= 55.0, estimate
+        later = t >= 55.0
+        assert np.all(np.abs(run[estimate][later] - truth) <= 0.05 * abs(truth)), estimate
+    quiet = window(t, 20.0, 49.9)  # after the start-up transient, before the step
+    assert np.abs(run['force_hat'][quiet]).max() < 1e-3
+
+
+def test_distance_error_small_after_the_step(paper_runs):
+    run = paper_runs['backstepping']
+    t, error = run['t'], run.distance_error
+    assert error[0] > 2.5  # it really starts 3 m away
+    assert rms(error[window(t, 60.0, 100.0)]) < 0.002
+    assert error[t >= 50.0].max() < 0.02
+
+
+def test_kinematic_only_baseline_keeps_an_error(paper_runs):
+    run = paper_runs['kinematic']
+    t, error = run['t'], run.distance_error
+    assert error[window(t, 55.0, 100.0)].min() > 0.05
+
+
+def test_proposed_controller_beats_every_baseline(paper_runs):
+    after = {mode: rms(run.distance_error[window(run['t'], 60.0, 100.0)])
+             for mode, run in paper_runs.items()}
+    assert after['inverse_dynamics'] > 0.01  # no estimator: a steady offset remains
+    for mode in ('kinematic', 'inverse_dynamics', 'adaptive_inverse_dynamics'):
+        assert after['backstepping'] < after[mode], mode
+
+
+def test_figure8_scenario_tracks():
+    scenario = load_scenario('figure8.yaml')
+    assert scenario.duration == 200.0
+    scenario.duration = 60.0
+    run = simulate(scenario)
+    assert run.distance_error[run['t'] > 30.0].max() < 0.01
+
+
+def test_bad_scenario_files_refused(tmp_path):
+    bad_value = tmp_path / 'bad_value.yaml'
+    bad_value.write_text('kinematic_controller:\n  ros__parameters:\n    a: -1.0\n')
+    with pytest.raises(ConfigError, match=r"kinematic_controller: parameter 'a' must be >= "):
+        load_scenario(bad_value)
+    unknown = tmp_path / 'unknown.yaml'
+    unknown.write_text('sim_plant:\n  ros__parameters:\n    duration: 10.0\n    colour: 1\n')
+    with pytest.raises(ConfigError, match=r'sim_plant: unknown parameter\(s\): colour'):
+        load_scenario(unknown)
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('sim_plant: [\n')
+    with pytest.raises(ConfigError, match=r'is not valid YAML'):
+        read_parameter_file(broken)
+    with pytest.raises(ConfigError, match=r"config file 'missing.yaml' not found"):
+        read_parameter_file('missing.yaml')
+    unstable = tmp_path / 'unstable.yaml'
+    unstable.write_text(
+        '/**:\n  ros__parameters:\n    control_period: 0.01\n'
+        'sim_plant:\n  ros__parameters:\n    duration: 10.0\n')
+    with pytest.raises(ValueError, match=r'diverge at control_period 0.01 s.*use control_period'):
+        simulate(load_scenario(unstable))
+
+
+def test_simulate_command_prints_metrics(capsys, tmp_path):
+    out = tmp_path / 'metrics.json'
+    assert simulate_tool.main(['paper_circle.yaml', '--duration', '60', '--json',
+                               str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert 'rms_after' in printed and 'force_convergence_time' in printed
+    assert '"torque_convergence_time"' in out.read_text()
+    assert simulate_tool.main(['nowhere.yaml']) == 2
+    assert 'not found' in capsys.readouterr().err

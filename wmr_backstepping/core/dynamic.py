@@ -1,0 +1,339 @@
+"""
+Velocity-loop controllers: backstepping with force estimator and the baselines.
+
+All controllers take the velocity reference ``v_c`` of the kinematic loop and the measured
+velocity ``v`` once per sample and return the command ``tau = (u_ref, w_ref)`` to send.
+
+Backstepping with force estimator (DESIGN section 3), per channel-vector::
+
+    e1     = v_c - v
+    a_hat  = phi(v) + Th^-1 tau + d_hat
+    e2     = v_c' + K1 e1 - a_hat
+    d_hat' = -G [e1 + (K1 + J(v))^T e2]
+    tau'   = Th [v_c'' + K1 (e2 - K1 e1) - J(v) a_hat - d_hat' + e1 + K2 e2]
+
+``tau`` is a controller state (the system is dynamically extended because the paper's law
+contains ``u_ref''``). Discretization: ``v_c'`` and ``v_c''`` come from a critically damped
+second-order command filter on ``v_c`` discretized exactly (command-filtered backstepping),
+and ``tau`` and ``d_hat`` are advanced by forward Euler once per sample; the command sent
+for the coming period is the updated ``tau``. The sampled loop is stable only for a
+bounded gain x period product: :mod:`wmr_backstepping.core.stability` checks it.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Dict, Optional, Tuple
+
+from wmr_backstepping.core.model import (
+    DynamicParameters, phi, phi_jacobian, require_finite, require_positive, RobotParameters)
+
+Vector2 = Tuple[float, float]
+
+#: Controller modes: the proposed one first, then the baselines.
+MODES = ('backstepping', 'inverse_dynamics', 'adaptive_inverse_dynamics', 'kinematic')
+
+
+def _pair(name: str, value, positive: bool = True) -> Vector2:
+    values = tuple(value)
+    if len(values) != 2:
+        raise ValueError('{} must have 2 elements [linear, angular] (got {})'.format(
+            name, len(values)))
+    check = require_positive if positive else require_finite
+    return tuple(check('{}[{}]'.format(name, i), v) for i, v in enumerate(values))
+
+
+def _nonnegative_pair(name: str, value) -> Vector2:
+    result = _pair(name, value, positive=False)
+    for i, v in enumerate(result):
+        if v < 0.0:
+            raise ValueError('{}[{}] must be >= 0 (got {!r})'.format(name, i, v))
+    return result
+
+
+@dataclass(frozen=True)
+class DynamicGains:
+    """
+    Gains of the velocity loop, each a pair [linear, angular].
+
+    :param k1: first backstepping gain K1 [1/s] (the paper's K1u, K1w), > 0
+    :param k2: second backstepping gain K2 [1/s] (the paper's K2u, K2w), > 0
+    :param gamma: estimator gain G (the paper's beta), >= 0; 0 freezes the estimate
+    :param k_id: error gain of the inverse-dynamics baselines [1/s], > 0
+    :param gamma_id: estimator gain of the adaptive inverse-dynamics baseline, >= 0
+    :param filter_frequency: natural frequency of the command filter [rad/s], > 0
+    """
+
+    k1: Vector2 = (120.0, 14.0)
+    k2: Vector2 = (75.0, 2.0)
+    gamma: Vector2 = (5.0, 5.0)
+    k_id: Vector2 = (10.0, 10.0)
+    gamma_id: Vector2 = (5.0, 5.0)
+    filter_frequency: float = 20.0
+
+    def __post_init__(self) -> None:
+        """Validate the fields."""
+        object.__setattr__(self, 'k1', _pair('k1', self.k1))
+        object.__setattr__(self, 'k2', _pair('k2', self.k2))
+        object.__setattr__(self, 'gamma', _nonnegative_pair('gamma', self.gamma))
+        object.__setattr__(self, 'k_id', _pair('k_id', self.k_id))
+        object.__setattr__(self, 'gamma_id', _nonnegative_pair('gamma_id', self.gamma_id))
+        require_positive('filter_frequency', self.filter_frequency, 'rad/s')
+
+
+class CommandFilter:
+    """
+    Critically damped second-order filter giving v_c, v_c' and v_c'' (exact discretization).
+
+    ``p'' = wn^2 (r - p) - 2 wn p'`` for each channel, with the input ``r`` held over a
+    sample. It starts at rest on the first input.
+
+    :param frequency: natural frequency wn [rad/s]
+    """
+
+    def __init__(self, frequency: float) -> None:
+        self.frequency = require_positive('filter_frequency', frequency, 'rad/s')
+        self._state: Optional[list] = None
+        self._dt = -1.0
+        self._phi = (1.0, 0.0, 0.0, 1.0)
+
+    def reset(self, value: Optional[Vector2] = None) -> None:
+        """
+        Restart the filter, at rest on ``value`` or on the next input.
+
+        :param value: (u, w) to rest on, or None
+        """
+        self._state = None if value is None else [value[0], 0.0, value[1], 0.0]
+
+    @property
+    def started(self) -> bool:
+        """Whether the filter holds a state."""
+        return self._state is not None
+
+    def _transition(self, dt: float) -> Tuple[float, float, float, float]:
+        if dt != self._dt:
+            wn = self.frequency
+            decay = math.exp(-wn * dt)
+            self._phi = (decay * (1.0 + wn * dt), decay * dt,
+                         -decay * wn * wn * dt, decay * (1.0 - wn * dt))
+            self._dt = dt
+        return self._phi
+
+    def update(self, command: Vector2, dt: float) -> Tuple[Vector2, Vector2, Vector2]:
+        """
+        Advance one sample and return the filtered command and its two derivatives.
+
+        :param command: raw v_c = (u_c, w_c)
+        :param dt: sample period [s]
+        :returns: (v_f, v_f', v_f'') after the step
+        """
+        if self._state is None:
+            self._state = [command[0], 0.0, command[1], 0.0]
+        f11, f12, f21, f22 = self._transition(dt)
+        wn = self.frequency
+        s = self._state
+        out = []
+        for i, r in enumerate(command):
+            p, q = s[2 * i] - r, s[2 * i + 1]
+            p, q = f11 * p + f12 * q, f21 * p + f22 * q
+            s[2 * i], s[2 * i + 1] = p + r, q
+            out.append((p + r, q, -wn * wn * p - 2.0 * wn * q))
+        return ((out[0][0], out[1][0]), (out[0][1], out[1][1]), (out[0][2], out[1][2]))
+
+
+class VelocityController:
+    """
+    Base of the velocity-loop controllers: ``step(v_c, v, dt) -> tau``.
+
+    :param dynamics: model parameters the controller believes
+    :param gains: the gains
+    """
+
+    mode = 'base'
+
+    def __init__(self, dynamics: DynamicParameters, gains: DynamicGains = DynamicGains()) -> None:
+        self.dynamics = dynamics
+        self.gains = gains
+        self.filter = CommandFilter(gains.filter_frequency)
+        self.tau = (0.0, 0.0)
+        self.d_hat = (0.0, 0.0)
+
+    def reset(self, tau: Vector2 = (0.0, 0.0), d_hat: Vector2 = (0.0, 0.0)) -> None:
+        """
+        Restart the controller states.
+
+        :param tau: command to start from (u_ref, w_ref)
+        :param d_hat: disturbance estimate to start from [m/s^2, rad/s^2]
+        """
+        self.tau = (float(tau[0]), float(tau[1]))
+        self.d_hat = (float(d_hat[0]), float(d_hat[1]))
+        self.filter.reset()
+
+    def step(self, v_c: Vector2, v: Vector2, dt: float) -> Vector2:
+        """
+        Compute the command for the coming sample period.
+
+        :param v_c: velocity reference (u_c [m/s], w_c [rad/s])
+        :param v: measured velocity (u [m/s], w [rad/s])
+        :param dt: sample period [s], > 0
+        :returns: tau = (u_ref [m/s], w_ref [rad/s])
+        """
+        raise NotImplementedError('subclasses implement step()')
+
+    def _start_filter(self, v: Vector2) -> None:
+        # Start the command filter at rest on the measured velocity, so that the first
+        # reference is approached smoothly instead of as a step through K1 K2.
+        if not self.filter.started:
+            self.filter.reset(v)
+
+    def force_estimate(self, robot: RobotParameters) -> Vector2:
+        """
+        Return the estimated physical disturbance.
+
+        :param robot: gives mass and inertia
+        :returns: (force [N], torque [N m])
+        """
+        return robot.acceleration_to_force(*self.d_hat)
+
+
+class KinematicOnly(VelocityController):
+    """Baseline: send the velocity reference unchanged (``cmd_vel = v_c``)."""
+
+    mode = 'kinematic'
+
+    def step(self, v_c: Vector2, v: Vector2, dt: float) -> Vector2:
+        """Return ``v_c`` as the command."""
+        self.tau = (v_c[0], v_c[1])
+        return self.tau
+
+
+class InverseDynamics(VelocityController):
+    """
+    Baseline (Martins 2008): ``tau = Th (v_c' + K e1) - Th phi(v)``, optionally adaptive.
+
+    With ``adaptive`` the estimate of the one-step design is subtracted,
+    ``tau = Th (v_c' + K e1 - phi(v) - d_hat)`` with ``d_hat' = -G e1``, which makes
+    ``V = |e1|^2/2 + d_tilde^T G^-1 d_tilde/2`` non-increasing.
+
+    :param dynamics: model parameters the controller believes
+    :param gains: uses ``k_id`` and ``gamma_id``
+    :param adaptive: add the one-step force estimator
+    """
+
+    def __init__(self, dynamics: DynamicParameters, gains: DynamicGains = DynamicGains(),
+                 adaptive: bool = False) -> None:
+        super().__init__(dynamics, gains)
+        self.adaptive = adaptive
+        self.mode = 'adaptive_inverse_dynamics' if adaptive else 'inverse_dynamics'
+
+    def step(self, v_c: Vector2, v: Vector2, dt: float) -> Vector2:
+        """Return the inverse-dynamics command for this sample."""
+        p = self.dynamics
+        g = self.gains
+        self._start_filter(v)
+        vf, vf_dot, _ = self.filter.update(v_c, dt)
+        drift = phi(p, v[0], v[1])
+        e1 = (vf[0] - v[0], vf[1] - v[1])
+        d_hat = self.d_hat if self.adaptive else (0.0, 0.0)
+        th = (p.theta1, p.theta2)
+        self.tau = tuple(th[i] * (vf_dot[i] + g.k_id[i] * e1[i] - drift[i] - d_hat[i])
+                         for i in range(2))
+        if self.adaptive:
+            self.d_hat = tuple(self.d_hat[i] - dt * g.gamma_id[i] * e1[i] for i in range(2))
+        return self.tau
+
+
+class Backstepping(VelocityController):
+    """
+    Backstepping velocity controller with force estimator (the paper's proposal).
+
+    :param dynamics: model parameters the controller believes
+    :param gains: uses ``k1``, ``k2``, ``gamma`` and ``filter_frequency``
+    """
+
+    mode = 'backstepping'
+
+    def __init__(self, dynamics: DynamicParameters, gains: DynamicGains = DynamicGains()) -> None:
+        super().__init__(dynamics, gains)
+        self.e1 = (0.0, 0.0)
+        self.e2 = (0.0, 0.0)
+
+    def derivatives(self, vf: Vector2, vf_dot: Vector2, vf_ddot: Vector2, v: Vector2,
+                    tau: Vector2, d_hat: Vector2) -> Tuple[Vector2, Vector2, Vector2, Vector2]:
+        """
+        Evaluate the continuous-time law.
+
+        :param vf: v_c [m/s, rad/s]
+        :param vf_dot: v_c'
+        :param vf_ddot: v_c''
+        :param v: measured velocity
+        :param tau: current command state
+        :param d_hat: current estimate [m/s^2, rad/s^2]
+        :returns: (tau', d_hat', e1, e2)
+        """
+        p = self.dynamics
+        k1, k2, gamma = self.gains.k1, self.gains.k2, self.gains.gamma
+        u, w = v
+        drift_u, drift_w = phi(p, u, w)
+        (j11, j12), (j21, j22) = phi_jacobian(p, u, w)
+        e1u, e1w = vf[0] - u, vf[1] - w
+        a_u = drift_u + tau[0] / p.theta1 + d_hat[0]
+        a_w = drift_w + tau[1] / p.theta2 + d_hat[1]
+        e2u = vf_dot[0] + k1[0] * e1u - a_u
+        e2w = vf_dot[1] + k1[1] * e1w - a_w
+        # (K1 + J)^T e2
+        m_u = (k1[0] + j11) * e2u + j21 * e2w
+        m_w = j12 * e2u + (k1[1] + j22) * e2w
+        dd_u = -gamma[0] * (e1u + m_u)
+        dd_w = -gamma[1] * (e1w + m_w)
+        ja_u = j11 * a_u + j12 * a_w
+        ja_w = j21 * a_u + j22 * a_w
+        tau_u = p.theta1 * (vf_ddot[0] + k1[0] * (e2u - k1[0] * e1u) - ja_u - dd_u
+                            + e1u + k2[0] * e2u)
+        tau_w = p.theta2 * (vf_ddot[1] + k1[1] * (e2w - k1[1] * e1w) - ja_w - dd_w
+                            + e1w + k2[1] * e2w)
+        return (tau_u, tau_w), (dd_u, dd_w), (e1u, e1w), (e2u, e2w)
+
+    def step(self, v_c: Vector2, v: Vector2, dt: float) -> Vector2:
+        """Advance tau and d_hat by one forward-Euler sample and return the new tau."""
+        self._start_filter(v)
+        vf, vf_dot, vf_ddot = self.filter.update(v_c, dt)
+        tau_dot, d_dot, self.e1, self.e2 = self.derivatives(
+            vf, vf_dot, vf_ddot, v, self.tau, self.d_hat)
+        self.tau = (self.tau[0] + dt * tau_dot[0], self.tau[1] + dt * tau_dot[1])
+        self.d_hat = (self.d_hat[0] + dt * d_dot[0], self.d_hat[1] + dt * d_dot[1])
+        return self.tau
+
+    def lyapunov(self, d_true: Vector2) -> float:
+        """
+        Return V = |e1|^2/2 + |e2|^2/2 + d_tilde^T G^-1 d_tilde / 2 at the last step.
+
+        :param d_true: the true disturbance acceleration
+        :returns: V (the estimator term is left out on a channel with G = 0)
+        """
+        value = 0.5 * sum(x * x for x in self.e1) + 0.5 * sum(x * x for x in self.e2)
+        for i in range(2):
+            if self.gains.gamma[i] > 0.0:
+                value += 0.5 * (d_true[i] - self.d_hat[i]) ** 2 / self.gains.gamma[i]
+        return value
+
+
+def make_controller(mode: str, dynamics: DynamicParameters,
+                    gains: DynamicGains = DynamicGains()) -> VelocityController:
+    """
+    Build the velocity-loop controller of a mode.
+
+    :param mode: one of :data:`MODES`
+    :param dynamics: model parameters the controller believes
+    :param gains: the gains
+    :returns: the controller
+    :raises ValueError: unknown mode
+    """
+    builders: Dict[str, type] = {
+        'backstepping': lambda: Backstepping(dynamics, gains),
+        'inverse_dynamics': lambda: InverseDynamics(dynamics, gains, adaptive=False),
+        'adaptive_inverse_dynamics': lambda: InverseDynamics(dynamics, gains, adaptive=True),
+        'kinematic': lambda: KinematicOnly(dynamics, gains),
+    }
+    if mode not in builders:
+        raise ValueError('mode must be one of {} (got {!r})'.format(', '.join(MODES), mode))
+    return builders[mode]()

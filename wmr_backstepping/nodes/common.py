@@ -1,0 +1,228 @@
+"""
+Shared plumbing of the package's nodes: declared parameters and the Jazzy ``main()``.
+
+Every node lists its parameters as :class:`ParamSpec` values; :func:`declare_parameters`
+declares them with a full ``ParameterDescriptor`` (description, range, read-only), checks
+the start-up values and installs the on-set callback that refuses a bad change with a
+reason. :func:`run_node` is the one ``main()`` of every executable: it turns a bad value
+or a bad parameter file into one clear error line and a non-zero exit, never a traceback.
+"""
+
+import sys
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from wmr_backstepping.parameters import ConfigError, ParamSpec, ros_kind
+
+#: Exit status of a node refused at start-up (bad parameter or parameter file).
+EXIT_CONFIG_ERROR = 2
+
+__all__ = ['ConfigError', 'ParamSpec', 'Params', 'declare_parameters', 'run_node']
+
+_ROS_TYPES = {
+    'bool': ParameterType.PARAMETER_BOOL,
+    'integer': ParameterType.PARAMETER_INTEGER,
+    'double': ParameterType.PARAMETER_DOUBLE,
+    'string': ParameterType.PARAMETER_STRING,
+    'string_array': ParameterType.PARAMETER_STRING_ARRAY,
+    'integer_array': ParameterType.PARAMETER_INTEGER_ARRAY,
+    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """
+    Build the ``ParameterDescriptor`` advertised for a parameter.
+
+    :param spec: the parameter
+    :returns: its descriptor, with range and read-only flag
+    """
+    ros_type = _ROS_TYPES[ros_kind(spec.default)]
+    constraints = 'one of: ' + ', '.join(spec.choices) if spec.choices else ''
+    result = ParameterDescriptor(
+        name=spec.name, type=ros_type, description=spec.description,
+        additional_constraints=constraints, read_only=spec.read_only)
+    # Ranges are advertised for tools; values are checked by spec.validate() so that the
+    # refusal message is ours and names the unit.
+    low = -sys.float_info.max if spec.min_value is None else spec.min_value
+    high = sys.float_info.max if spec.max_value is None else spec.max_value
+    if spec.min_value is None and spec.max_value is None:
+        return result
+    if ros_type == ParameterType.PARAMETER_DOUBLE:
+        result.floating_point_range = [
+            FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    elif ros_type == ParameterType.PARAMETER_INTEGER:
+        result.integer_range = [IntegerRange(
+            from_value=int(max(low, -2 ** 62)), to_value=int(min(high, 2 ** 62)), step=0)]
+    return result
+
+
+def _to_python(value: Any) -> Any:
+    """Turn array parameter values (array.array, numpy) into plain lists."""
+    if isinstance(value, (str, bytes, bool, int, float)) or value is None:
+        return value
+    return list(value)
+
+
+class Params:
+    """
+    The current values of a node's declared parameters, kept up to date.
+
+    :param values: parameter name -> value
+    """
+
+    def __init__(self, values: Dict[str, Any]) -> None:
+        self._values = dict(values)
+
+    def __getitem__(self, name: str) -> Any:
+        """Return the current value of a parameter."""
+        return self._values[name]
+
+    def as_dict(self) -> Dict[str, Any]:
+        """Return a copy of all current values."""
+        return dict(self._values)
+
+    def update(self, values: Dict[str, Any]) -> None:
+        """
+        Record accepted changes.
+
+        :param values: parameter name -> new value
+        """
+        self._values.update(values)
+
+
+def declare_parameters(
+        node: Node, specs: Iterable[ParamSpec],
+        cross_check: Optional[Callable[[Dict[str, Any]], Optional[str]]] = None,
+        on_change: Optional[Callable[[Dict[str, Any]], None]] = None) -> Params:
+    """
+    Declare, validate and watch a node's parameters.
+
+    :param node: the node
+    :param specs: the parameters
+    :param cross_check: check of a whole set of values (e.g. a gain/rate pair), returning a
+        reason when the combination is refused
+    :param on_change: called with the changed values once a change is accepted
+    :returns: the live parameter values
+    :raises ConfigError: a start-up value is refused (message names the parameter)
+    """
+    specs = {spec.name: spec for spec in specs}
+    values = {}
+    for spec in specs.values():
+        try:
+            declared = node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except Exception as exc:  # wrong type or value in a parameter file
+            raise ConfigError('parameter {!r}: {}'.format(spec.name, _one_line(exc))) from None
+        value = _to_python(declared.value)
+        reason = spec.validate(value)
+        if reason is not None:
+            raise ConfigError('parameter {!r} {}'.format(spec.name, reason))
+        values[spec.name] = value
+    if cross_check is not None:
+        reason = cross_check(dict(values))
+        if reason is not None:
+            raise ConfigError(reason)
+    params = Params(values)
+
+    def on_set(parameters: List[Parameter]) -> SetParametersResult:
+        proposed = params.as_dict()
+        for parameter in parameters:
+            spec = specs.get(parameter.name)
+            if spec is None:
+                continue
+            value = _to_python(parameter.value)
+            reason = spec.validate(value)
+            if reason is not None:
+                return SetParametersResult(
+                    successful=False, reason='{} {}'.format(parameter.name, reason))
+            proposed[parameter.name] = value
+        if cross_check is not None:
+            reason = cross_check(proposed)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def post_set(parameters: List[Parameter]) -> None:
+        changed = {p.name: _to_python(p.value) for p in parameters if p.name in specs}
+        params.update(changed)
+        if on_change is not None and changed:
+            on_change(changed)
+
+    node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(post_set)
+    return params
+
+
+def _one_line(exc: BaseException) -> str:
+    """Return the first non-empty line of an exception's message."""
+    for line in str(exc).splitlines():
+        if line.strip():
+            return line.strip()
+    return type(exc).__name__
+
+
+def print_help(name: str, summary: str, specs: Iterable[ParamSpec]) -> None:
+    """
+    Print an executable's usage and its parameters.
+
+    :param name: executable name
+    :param summary: one paragraph on what it does
+    :param specs: its parameters
+    """
+    print('usage: {} [--ros-args -p name:=value ... --params-file FILE]'.format(name))
+    print()
+    print(summary)
+    print()
+    print('parameters:')
+    for spec in specs:
+        flags = ' (read-only)' if spec.read_only else ''
+        print('  {} [default {!r}]{}: {}'.format(spec.name, spec.default, flags, spec.description))
+
+
+def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
+             name: str = 'node', summary: str = '',
+             specs: Sequence[ParamSpec] = ()) -> int:
+    """
+    Run one node the Jazzy way and return the exit status.
+
+    ``--help`` prints the parameters; a refused parameter or parameter file prints one
+    error line and returns :data:`EXIT_CONFIG_ERROR`.
+
+    :param node_factory: builds the node (after ``rclpy.init``)
+    :param args: command line, ``sys.argv`` when None
+    :param name: executable name for messages
+    :param summary: what the executable does, for ``--help``
+    :param specs: its parameters, for ``--help``
+    :returns: process exit status
+    """
+    argv = list(sys.argv if args is None else args)
+    user_args = rclpy.utilities.remove_ros_args(argv)[1:]
+    if '-h' in user_args or '--help' in user_args:
+        print_help(name, summary, specs)
+        return 0
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # bad --ros-args or an unreadable parameter file
+        print('[{}] error: cannot start: {}'.format(name, _one_line(exc)), file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    node = None
+    status = 0
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except ConfigError as exc:
+        print('[{}] error: {}'.format(name, exc), file=sys.stderr)
+        status = EXIT_CONFIG_ERROR
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status

@@ -1,0 +1,164 @@
+"""
+Parameter specifications, free of ROS.
+
+A :class:`ParamSpec` names one parameter, its default (whose type is the ROS type), its
+description with unit, its bounds and extra checks. The nodes declare them with
+descriptors (``nodes/common.py``); the pure simulator reads the same YAML parameter files
+through :func:`node_parameters`, so a scenario file means the same thing in both.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Sequence
+
+Checker = Callable[[Any], Optional[str]]
+
+
+class ConfigError(Exception):
+    """A parameter value that cannot be used; the message names it and says why."""
+
+
+def ros_kind(value: Any) -> str:
+    """
+    Name the ROS parameter type that a default value implies.
+
+    :param value: a default value
+    :returns: 'bool', 'integer', 'double', 'string' or '<scalar>_array'
+    """
+    if isinstance(value, bool):
+        return 'bool'
+    if isinstance(value, int):
+        return 'integer'
+    if isinstance(value, float):
+        return 'double'
+    if isinstance(value, str):
+        return 'string'
+    if isinstance(value, (list, tuple)):
+        if value and all(isinstance(item, str) for item in value):
+            return 'string_array'
+        if value and all(isinstance(item, int) and not isinstance(item, bool) for item in value):
+            return 'integer_array'
+        return 'double_array'
+    raise TypeError('unsupported parameter default {!r}'.format(value))
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """
+    One declared parameter.
+
+    :param name: parameter name
+    :param default: default value; its Python type fixes the ROS parameter type
+    :param description: what it is, with its unit
+    :param min_value: inclusive lower bound of a numeric value (each element of an array)
+    :param max_value: inclusive upper bound of a numeric value (each element of an array)
+    :param read_only: structural value that cannot change after start-up
+    :param choices: allowed values of a string parameter
+    :param check: extra check returning a reason when the value is bad, else None
+    :param length: required length of an array parameter
+    """
+
+    name: str
+    default: Any
+    description: str
+    min_value: Optional[float] = None
+    max_value: Optional[float] = None
+    read_only: bool = False
+    choices: Optional[Sequence[str]] = None
+    check: Optional[Checker] = None
+    length: Optional[int] = None
+
+    def validate(self, value: Any) -> Optional[str]:
+        """
+        Check one value.
+
+        :param value: the proposed value
+        :returns: None when acceptable, else the reason
+        """
+        value = _coerce(self, value)
+        if ros_kind(self.default).endswith('array'):
+            if not isinstance(value, (list, tuple)):
+                return 'must be a list (got {!r})'.format(value)
+            if self.length is not None and len(value) != self.length:
+                return 'must have {} elements (got {})'.format(self.length, len(value))
+            items = list(value)
+        else:
+            items = [value]
+        for item in items:
+            if isinstance(item, float) and not math.isfinite(item):
+                return 'must be finite (got {})'.format(item)
+            if isinstance(item, (int, float)) and not isinstance(item, bool):
+                if self.min_value is not None and item < self.min_value:
+                    return 'must be >= {} (got {})'.format(self.min_value, item)
+                if self.max_value is not None and item > self.max_value:
+                    return 'must be <= {} (got {})'.format(self.max_value, item)
+        if self.choices is not None and value not in self.choices:
+            return 'must be one of {} (got {!r})'.format(', '.join(self.choices), value)
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+def _coerce(spec: ParamSpec, value: Any) -> Any:
+    """Widen integers written in a file where a double (array) is declared."""
+    kind = ros_kind(spec.default)
+    if kind == 'double' and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == 'double_array' and isinstance(value, (list, tuple)):
+        return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+                for v in value]
+    return value
+
+
+def resolve(specs: Iterable[ParamSpec], overrides: Mapping[str, Any],
+            strict: bool = True) -> Dict[str, Any]:
+    """
+    Merge overrides into the defaults and validate every value.
+
+    :param specs: the parameters
+    :param overrides: name -> value, e.g. from a parameter file
+    :param strict: refuse names that are not declared
+    :returns: name -> value for every spec
+    :raises ConfigError: a refused value or unknown name
+    """
+    specs = list(specs)
+    known = {spec.name for spec in specs}
+    if strict:
+        unknown = sorted(set(overrides) - known - {'use_sim_time'})
+        if unknown:
+            raise ConfigError('unknown parameter(s): {}'.format(', '.join(unknown)))
+    values = {}
+    for spec in specs:
+        value = _coerce(spec, overrides.get(spec.name, spec.default))
+        reason = spec.validate(value)
+        if reason is not None:
+            raise ConfigError('parameter {!r} {}'.format(spec.name, reason))
+        values[spec.name] = value
+    return values
+
+
+def node_parameters(document: Mapping[str, Any], node_name: str) -> Dict[str, Any]:
+    """
+    Extract one node's parameters from a ROS 2 parameter file document.
+
+    Wildcard sections (``/**``) apply first, then the node's own section, as in rcl.
+
+    :param document: the parsed YAML
+    :param node_name: node name, without namespace
+    :returns: parameter name -> value
+    :raises ConfigError: the document is not a ROS 2 parameter file
+    """
+    if not isinstance(document, Mapping):
+        raise ConfigError('a parameter file must map node names to ros__parameters')
+    merged: Dict[str, Any] = {}
+    for key in ('/**', '**', node_name, '/' + node_name, '/**/' + node_name):
+        section = document.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
+            raise ConfigError('section {!r} has no ros__parameters'.format(key))
+        params = section['ros__parameters'] or {}
+        if not isinstance(params, Mapping):
+            raise ConfigError('ros__parameters of {!r} must be a mapping'.format(key))
+        merged.update(params)
+    return merged

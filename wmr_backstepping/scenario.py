@@ -1,0 +1,194 @@
+"""
+From parameter values to core objects, and scenario files to :class:`Scenario`.
+
+The nodes build their core objects with these functions from their declared parameters,
+and :func:`load_scenario` builds the pure simulator's scenario from the same ROS 2
+parameter file, so both run the same experiment.
+"""
+
+from pathlib import Path
+from typing import Any, Dict, Mapping, Union
+
+from wmr_backstepping.core.disturbance import Disturbance, make_disturbance
+from wmr_backstepping.core.dynamic import DynamicGains
+from wmr_backstepping.core.kinematic import KinematicGains
+from wmr_backstepping.core.model import (
+    DynamicParameters, preset, RobotParameters, RobotState)
+from wmr_backstepping.core.simulator import Scenario
+from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
+from wmr_backstepping.parameters import ConfigError, node_parameters, resolve
+from wmr_backstepping.resources import find_config
+from wmr_backstepping.specs import (
+    DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, SIM_PLANT, TRAJECTORY_GENERATOR)
+import yaml
+
+Values = Mapping[str, Any]
+
+
+def robot_parameters(values: Values) -> RobotParameters:
+    """
+    Build the robot model from ``robot``, ``theta``, ``mass`` and ``inertia``.
+
+    :param values: parameter values
+    :returns: the robot parameters
+    """
+    if values['robot'] == 'custom':
+        dynamics = DynamicParameters.from_sequence(values['theta'])
+    else:
+        dynamics = preset(values['robot'])
+    return RobotParameters(dynamics, values['mass'], values['inertia'])
+
+
+def trajectory(values: Values) -> Trajectory:
+    """
+    Build the reference trajectory of the trajectory generator's parameters.
+
+    :param values: parameter values
+    :returns: the trajectory (time measured from ``start_time``)
+    """
+    kind = values['trajectory']
+    if kind == 'circle':
+        return make_trajectory(
+            'circle', center=tuple(values['center']), radius=values['radius'],
+            period=values['period'], counter_clockwise=values['counter_clockwise'],
+            start_angle=values['start_angle'])
+    if kind == 'figure8':
+        return make_trajectory('figure8', radius=values['radius'], omega=values['omega'],
+                               center=tuple(values['center']))
+    if kind == 'line':
+        return make_trajectory('line', start=tuple(values['start']), heading=values['heading'],
+                               speed=values['speed'],
+                               acceleration_time=values['acceleration_time'])
+    return make_trajectory('waypoints', points=list(values['waypoints']), speed=values['speed'])
+
+
+def kinematic_gains(values: Values) -> KinematicGains:
+    """
+    Build the position-loop gains.
+
+    :param values: parameter values
+    :returns: the gains
+    """
+    return KinematicGains(values['a'], values['kx'], values['ky'], values['lx'], values['ly'])
+
+
+def dynamic_gains(values: Values) -> DynamicGains:
+    """
+    Build the velocity-loop gains.
+
+    :param values: parameter values
+    :returns: the gains
+    """
+    return DynamicGains(k1=tuple(values['k1']), k2=tuple(values['k2']),
+                        gamma=tuple(values['gamma']), k_id=tuple(values['k_id']),
+                        gamma_id=tuple(values['gamma_id']),
+                        filter_frequency=values['filter_frequency'])
+
+
+def disturbance(values: Values) -> Disturbance:
+    """
+    Build the plant's disturbance schedule.
+
+    :param values: parameter values
+    :returns: the disturbance model
+    """
+    kind = values['disturbance']
+    start = values['disturbance_start']
+    force, torque = values['disturbance_force'], values['disturbance_torque']
+    if kind == 'step':
+        return make_disturbance(kind, start_time=start, force=force, torque=torque)
+    if kind == 'ramp':
+        return make_disturbance(kind, start_time=start, force=force, torque=torque,
+                                rise_time=values['disturbance_rise_time'])
+    if kind == 'sinusoid':
+        return make_disturbance(kind, start_time=start, force=force, torque=torque,
+                                frequency=values['disturbance_frequency'])
+    if kind == 'wind':
+        return make_disturbance(
+            kind, start_time=start, wind_speed=values['wind_speed'],
+            wind_direction=values['wind_direction'], air_density=values['air_density'],
+            drag_coefficient=values['drag_coefficient'], area=values['frontal_area'],
+            lever_arm=values['lever_arm'])
+    return make_disturbance('none')
+
+
+def initial_state(values: Values) -> RobotState:
+    """
+    Build the plant's initial state (at rest).
+
+    :param values: parameter values
+    :returns: the state
+    """
+    return RobotState(values['initial_x'], values['initial_y'], values['initial_yaw'])
+
+
+def read_parameter_file(path: Union[str, Path]) -> Dict[str, Any]:
+    """
+    Read a ROS 2 parameter file.
+
+    :param path: file path, or the name of a file in the package's ``config/``
+    :returns: the parsed document
+    :raises ConfigError: missing or unreadable file, or bad YAML
+    """
+    path = Path(path)
+    if not path.exists() and not path.is_absolute() and len(path.parts) == 1:
+        try:
+            path = find_config(path.name)
+        except FileNotFoundError as exc:
+            raise ConfigError(str(exc)) from None
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except OSError as exc:
+        raise ConfigError('cannot read parameter file {}: {}'.format(path, exc.strerror))
+    except yaml.YAMLError as exc:
+        raise ConfigError('parameter file {} is not valid YAML: {}'.format(
+            path, str(exc).splitlines()[0]))
+    if not isinstance(document, dict):
+        raise ConfigError('parameter file {} must map node names to ros__parameters'.format(
+            path))
+    return document
+
+
+def node_values(document: Mapping[str, Any], node_name: str, specs) -> Dict[str, Any]:
+    """
+    Resolve one node's parameters from a parameter file document.
+
+    :param document: parsed parameter file
+    :param node_name: node name
+    :param specs: that node's parameter specs
+    :returns: validated values for every spec
+    :raises ConfigError: a bad value or unknown parameter, naming the node
+    """
+    try:
+        return resolve(specs, node_parameters(document, node_name))
+    except ConfigError as exc:
+        raise ConfigError('{}: {}'.format(node_name, exc)) from None
+
+
+def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
+    """
+    Build the pure simulator's scenario from a ROS 2 parameter file.
+
+    :param source: file path (or name in ``config/``) or an already parsed document
+    :returns: the scenario
+    :raises ConfigError: a refused value
+    """
+    document = source if isinstance(source, Mapping) else read_parameter_file(source)
+    generator = node_values(document, 'trajectory_generator', TRAJECTORY_GENERATOR)
+    kinematic = node_values(document, 'kinematic_controller', KINEMATIC_CONTROLLER)
+    dynamic = node_values(document, 'dynamic_controller', DYNAMIC_CONTROLLER)
+    plant = node_values(document, 'sim_plant', SIM_PLANT)
+    if plant['duration'] <= 0.0:
+        raise ConfigError('sim_plant: duration must be > 0 s for a simulation')
+    try:
+        return Scenario(
+            robot=robot_parameters(plant), trajectory=trajectory(generator),
+            kinematic=kinematic_gains(kinematic), dynamic=dynamic_gains(dynamic),
+            mode=dynamic['mode'], initial_state=initial_state(plant),
+            disturbance=disturbance(plant), duration=plant['duration'],
+            control_period=plant['control_period'], plant_step=plant['integration_step'],
+            controller_robot=robot_parameters(dynamic),
+            trajectory_start=generator['start_time'])
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None

@@ -1,0 +1,163 @@
+"""
+The parameters of every node, free of ROS, with their defaults, units and bounds.
+
+The nodes declare exactly these; the pure simulator reads scenario files through them, so
+a parameter file configures the ROS graph and the simulator identically.
+"""
+
+import math
+from typing import Any, List, Optional
+
+from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
+from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.model import PRESETS
+from wmr_backstepping.parameters import ParamSpec
+
+ROBOTS = tuple(sorted(PRESETS)) + ('custom',)
+TRAJECTORIES = ('circle', 'figure8', 'line', 'waypoints')
+
+
+def _even_length(value: Any) -> Optional[str]:
+    if len(value) < 4 or len(value) % 2:
+        return 'must hold at least two (x, y) pairs as a flat list [x0, y0, x1, y1, ...]'
+    return None
+
+
+def _nonempty(value: Any) -> Optional[str]:
+    return None if value else 'must not be empty'
+
+
+CONTROL_PERIOD = ParamSpec(
+    'control_period', 0.005, 'control sample period [s] (reference, odom and control rate)',
+    min_value=1e-4, max_value=1.0, read_only=True)
+
+ROBOT = [
+    ParamSpec('robot', 'pioneer3dx_laser', 'identified parameter set of the robot model',
+              choices=ROBOTS, read_only=True),
+    ParamSpec('theta', list(PRESETS['pioneer3dx_laser'].as_tuple()),
+              'model parameters th1..th6 used when robot is custom', length=6, read_only=True),
+    ParamSpec('mass', 1.5, 'robot mass [kg] (force <-> acceleration)', min_value=1e-3,
+              max_value=1e4, read_only=True),
+    ParamSpec('inertia', 0.03, 'yaw moment of inertia Iz [kg m^2] (torque <-> acceleration)',
+              min_value=1e-6, max_value=1e4, read_only=True),
+]
+
+TRAJECTORY_GENERATOR: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    ParamSpec('trajectory', 'circle', 'reference shape', choices=TRAJECTORIES, read_only=True),
+    ParamSpec('center', [0.0, 0.0], 'circle / figure-8 centre [m]', length=2, read_only=True),
+    ParamSpec('radius', 2.0, 'circle / figure-8 radius [m]', min_value=1e-3, read_only=True),
+    ParamSpec('period', 40.0, 'circle period [s]', min_value=1e-2, read_only=True),
+    ParamSpec('counter_clockwise', True, 'circle direction', read_only=True),
+    ParamSpec('start_angle', 0.0, 'circle angle at t = 0 [rad]', read_only=True),
+    ParamSpec('omega', 0.25, 'figure-8 angular frequency [rad/s]', min_value=1e-4,
+              read_only=True),
+    ParamSpec('start', [0.0, 0.0], 'line start point [m]', length=2, read_only=True),
+    ParamSpec('heading', 0.0, 'line heading [rad]', read_only=True),
+    ParamSpec('speed', 0.2, 'line / waypoint nominal speed [m/s]', min_value=1e-4,
+              read_only=True),
+    ParamSpec('acceleration_time', 0.0, 'line speed ramp duration [s]', min_value=0.0,
+              read_only=True),
+    ParamSpec('waypoints', [0.0, 0.0, 1.0, 0.0], 'waypoints as a flat list [x0, y0, x1, ...] [m]',
+              check=_even_length, read_only=True),
+    ParamSpec('start_time', 0.0, 'time at which the reference starts [s]', read_only=True),
+    ParamSpec('path_samples', 400, 'points of the published reference_path', min_value=2,
+              max_value=100000),
+    ParamSpec('path_duration', 0.0, 'time span of reference_path [s]; 0 = one period or the '
+              'whole trajectory', min_value=0.0),
+    ParamSpec('frame_id', 'odom', 'frame of the reference', check=_nonempty),
+]
+
+KINEMATIC_CONTROLLER: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    ParamSpec('a', 0.2, 'distance of the controlled point h ahead of the axle [m]',
+              min_value=1e-3, max_value=10.0),
+    ParamSpec('kx', 1.0, 'position gain along x [1/s]', min_value=1e-6, max_value=1e3),
+    ParamSpec('ky', 1.0, 'position gain along y [1/s]', min_value=1e-6, max_value=1e3),
+    ParamSpec('lx', 0.4, 'saturation of the x correction [m/s]; 0 = linear law',
+              min_value=0.0, max_value=100.0),
+    ParamSpec('ly', 0.4, 'saturation of the y correction [m/s]; 0 = linear law',
+              min_value=0.0, max_value=100.0),
+    ParamSpec('input_timeout', 0.5, 'odom or reference older than this stops the robot [s]',
+              min_value=1e-3, max_value=60.0),
+]
+
+DYNAMIC_CONTROLLER: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    ParamSpec('mode', 'backstepping', 'velocity-loop law: the proposed one or a baseline',
+              choices=MODES),
+    *ROBOT,
+    ParamSpec('k1', [120.0, 14.0], 'backstepping gain K1 [linear, angular] [1/s]', length=2,
+              min_value=1e-6),
+    ParamSpec('k2', [75.0, 2.0], 'backstepping gain K2 [linear, angular] [1/s]', length=2,
+              min_value=1e-6),
+    ParamSpec('gamma', [5.0, 5.0], 'force-estimator gain G [linear, angular]', length=2,
+              min_value=0.0),
+    ParamSpec('k_id', [10.0, 10.0], 'inverse-dynamics baselines error gain [1/s]', length=2,
+              min_value=1e-6),
+    ParamSpec('gamma_id', [5.0, 5.0], 'one-step estimator gain of the adaptive baseline',
+              length=2, min_value=0.0),
+    ParamSpec('filter_frequency', 20.0, 'command filter natural frequency [rad/s]',
+              min_value=1e-3, max_value=1e4),
+    ParamSpec('max_linear', 0.75, 'linear speed range checked for stability [m/s]',
+              min_value=1e-3),
+    ParamSpec('max_angular', 1.745, 'angular speed range checked for stability [rad/s]',
+              min_value=1e-3),
+    ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this sends zero '
+              '[s]', min_value=1e-3, max_value=60.0),
+    ParamSpec('cmd_vel_stamped', False, 'publish geometry_msgs/TwistStamped on cmd_vel',
+              read_only=True),
+]
+
+SIM_PLANT: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    *ROBOT,
+    ParamSpec('initial_x', 0.0, 'initial axle-centre x [m]', read_only=True),
+    ParamSpec('initial_y', 0.0, 'initial axle-centre y [m]', read_only=True),
+    ParamSpec('initial_yaw', 0.0, 'initial heading [rad]', read_only=True),
+    ParamSpec('disturbance', 'none', 'external load model', choices=tuple(DISTURBANCE_KINDS),
+              read_only=True),
+    ParamSpec('disturbance_start', 50.0, 'disturbance onset [s]', read_only=True),
+    ParamSpec('disturbance_force', -0.5, 'force along the heading (amplitude) [N]',
+              read_only=True),
+    ParamSpec('disturbance_torque', 0.02, 'yaw torque (amplitude) [N m]', read_only=True),
+    ParamSpec('disturbance_rise_time', 5.0, 'ramp duration [s]', min_value=1e-6,
+              read_only=True),
+    ParamSpec('disturbance_frequency', 0.1, 'sinusoid frequency [Hz]', min_value=1e-6,
+              read_only=True),
+    ParamSpec('wind_speed', 5.0, 'wind speed [m/s]', min_value=0.0, read_only=True),
+    ParamSpec('wind_direction', math.pi, 'direction the wind blows towards [rad]',
+              read_only=True),
+    ParamSpec('air_density', 1.225, 'air density rho [kg/m^3]', min_value=1e-6,
+              read_only=True),
+    ParamSpec('drag_coefficient', 1.05, 'drag coefficient Cd', min_value=1e-6, read_only=True),
+    ParamSpec('frontal_area', 0.04, 'frontal area [m^2]', min_value=1e-6, read_only=True),
+    ParamSpec('lever_arm', 0.0, 'centre of pressure ahead of the axle [m]', read_only=True),
+    ParamSpec('integration_step', 0.001, 'largest RK4 step of the plant [s] (1 kHz or more)',
+              min_value=1e-6, max_value=0.001, read_only=True),
+    ParamSpec('duration', 0.0, 'scenario length [s]; the plant stops the run after it; 0 = '
+              'run forever', min_value=0.0, read_only=True),
+    ParamSpec('lock_step', True, 'advance one period only once the answering cmd_vel arrived',
+              read_only=True),
+    ParamSpec('publish_clock', True, 'own time: publish /clock (others use_sim_time)',
+              read_only=True),
+    ParamSpec('lock_step_timeout', 2.0, 'wait at most this for cmd_vel in lock-step '
+              '[s, wall clock]', min_value=1e-3, max_value=600.0),
+    ParamSpec('cmd_timeout', 0.5, 'hold the last cmd_vel at most this long, then brake [s]',
+              min_value=1e-3, max_value=60.0),
+    ParamSpec('encoder_ticks', 0, 'encoder pulses per wheel turn for quantized odometry; 0 = '
+              'ideal', min_value=0, max_value=10 ** 7, read_only=True),
+    ParamSpec('wheel_radius', 0.0975, 'wheel radius [m]', min_value=1e-4, read_only=True),
+    ParamSpec('track', 0.33, 'distance between the wheels [m]', min_value=1e-4, read_only=True),
+    ParamSpec('velocity_noise', [0.0, 0.0], 'std. dev. of measured (u [m/s], w [rad/s]) noise',
+              length=2, min_value=0.0, read_only=True),
+    ParamSpec('command_latency', 0.0, 'delay before a command acts [s]', min_value=0.0,
+              max_value=1.0, read_only=True),
+    ParamSpec('max_linear', 0.0, 'actuator limit on u_ref [m/s]; 0 = none', min_value=0.0,
+              read_only=True),
+    ParamSpec('max_angular', 0.0, 'actuator limit on w_ref [rad/s]; 0 = none', min_value=0.0,
+              read_only=True),
+    ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
+    ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
+    ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
+]
