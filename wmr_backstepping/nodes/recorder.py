@@ -1,0 +1,272 @@
+"""
+The ``recorder`` node: record topics as raw CDR into a rosbag2 MCAP bag.
+
+It stands in for ``ros2 bag record -s mcap`` (not installable from the registries) and
+writes what rosbag2 would (see :mod:`wmr_backstepping.bag.writer`). Types are taken
+from the ROS graph; each topic is subscribed once a publisher exists, with QoS adapted
+to the publishers the way rosbag2 does (reliable / transient-local only when every
+publisher offers it, so latched topics such as ``reference_path`` are recorded from
+their history). A periodic graph check picks up topics that appear late; topics that
+never appear are simply absent from the bag.
+
+Times: ``log_time`` is the receive time and ``publish_time`` the source time, both from
+the message info that rclpy passes to a two-argument subscription callback
+(``received_timestamp`` / ``source_timestamp`` [ns]); with ``use_sim_time`` the receive
+time is the node clock (simulated time), as ``ros2 bag record --use-sim-time`` does.
+SIGINT, SIGTERM or an rclpy shutdown close the bag and write ``metadata.yaml``.
+"""
+
+import functools
+import importlib
+import sys
+import time
+from typing import Any, Dict, List, Optional, Sequence
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_backstepping.bag.schema import BagError, split_type_name
+from wmr_backstepping.bag.writer import BagWriter, COMPRESSIONS, DEFAULT_FLUSH_PERIOD
+from wmr_backstepping.nodes.common import ConfigError, declare_parameters, ParamSpec, run_node
+
+NODE_NAME = 'recorder'
+
+#: The topic contract (DESIGN section 4); relative names resolve in the node namespace.
+DEFAULT_TOPICS = (
+    'reference', 'reference_path', 'velocity_reference', 'cmd_vel', 'odom',
+    'force_estimate', 'disturbance', 'joint_states', 'diagnostics', '/clock')
+
+#: Period of the check for topics that have appeared [s] (steady clock).
+GRAPH_CHECK_PERIOD = 0.25
+
+#: Subscription queue depth; deep enough to ride out a slow executor turn.
+QUEUE_DEPTH = 100
+
+
+def _check_topics(value: Any) -> Optional[str]:
+    names = list(value)
+    if not names or any(not isinstance(name, str) or not name.strip() for name in names):
+        return 'must be a non-empty list of topic names (got {!r})'.format(value)
+    return None
+
+
+SPECS = (
+    ParamSpec('topics', DEFAULT_TOPICS,
+              'topics to record; relative names resolve in the node namespace',
+              read_only=True, check=_check_topics),
+    ParamSpec('output', '',
+              'bag folder to create (must not exist; its parent must); empty: '
+              'rosbag2_YYYY_MM_DD-HH_MM_SS in the working folder', read_only=True),
+    ParamSpec('storage_compression', 'none', 'MCAP chunk compression',
+              read_only=True, choices=COMPRESSIONS),
+    ParamSpec('flush_period', DEFAULT_FLUSH_PERIOD,
+              'age of the oldest unsaved message at which the open chunk is written '
+              'and the file flushed [s]; bounds what a crash loses',
+              min_value=0.05, max_value=10.0, read_only=True),
+)
+
+SUMMARY = ('Record topics (default: the whole topic contract) as raw CDR into a rosbag2 '
+           'MCAP bag, <output>/<output>_0.mcap plus metadata.yaml, readable by ros2 bag, '
+           'Foxglove and rosbags.')
+
+
+def default_output_name(now: Optional[float] = None) -> str:
+    """
+    Name a bag folder after the local time, as ``ros2 bag record`` does.
+
+    :param now: POSIX time [s]; the current time when None
+    :returns: ``rosbag2_YYYY_MM_DD-HH_MM_SS``
+    """
+    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S',
+                         time.localtime(time.time() if now is None else now))
+
+
+def _split_duration(nanoseconds: int) -> Dict[str, int]:
+    sec, nsec = divmod(int(nanoseconds), 10 ** 9)
+    return {'sec': sec, 'nsec': nsec}
+
+
+def qos_profile_to_dict(qos: QoSProfile) -> Dict[str, Any]:
+    """
+    Express an rclpy QoS profile in rosbag2's offered-QoS form.
+
+    :param qos: the profile (e.g. of a publisher, from the graph)
+    :returns: dict with rmw enum values and ``{sec, nsec}`` durations
+    """
+    return {
+        'history': int(qos.history),
+        'depth': int(qos.depth),
+        'reliability': int(qos.reliability),
+        'durability': int(qos.durability),
+        'deadline': _split_duration(qos.deadline.nanoseconds),
+        'lifespan': _split_duration(qos.lifespan.nanoseconds),
+        'liveliness': int(qos.liveliness),
+        'liveliness_lease_duration': _split_duration(qos.liveliness_lease_duration.nanoseconds),
+        'avoid_ros_namespace_conventions': bool(qos.avoid_ros_namespace_conventions),
+    }
+
+
+def request_qos(offered: Sequence[QoSProfile], depth: int = QUEUE_DEPTH) -> QoSProfile:
+    """
+    Choose the subscription QoS that connects to every publisher (rosbag2's rule).
+
+    :param offered: the publishers' profiles
+    :param depth: queue depth [messages]
+    :returns: reliable only if all publishers are, transient-local only if all are
+    """
+    reliable = bool(offered) and all(
+        q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(
+        q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def import_message_class(type_name: str) -> Any:
+    """
+    Import the Python class of a message type.
+
+    :param type_name: ``pkg/msg/Type``
+    :returns: the class
+    :raises ImportError: the package or type is not installed
+    """
+    package, kind, name = split_type_name(type_name)
+    module = importlib.import_module('{}.{}'.format(package, kind))
+    try:
+        return getattr(module, name)
+    except AttributeError:
+        raise ImportError('{}.{} has no type {}'.format(package, kind, name)) from None
+
+
+class Recorder(Node):
+    """
+    Record the configured topics into one bag until shut down.
+
+    :param kwargs: passed to ``Node`` (e.g. ``namespace``, ``parameter_overrides``)
+    :raises ConfigError: a bad parameter, or an output folder that cannot be written
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        params = declare_parameters(self, SPECS)
+        self._wanted: List[str] = []
+        for name in params['topics']:
+            try:
+                resolved = self.resolve_topic_name(name.strip())
+            except Exception as exc:  # rclpy raises its own invalid-name errors
+                raise ConfigError("parameter 'topics': invalid topic name {!r}: {}".format(
+                    name, str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
+            if resolved not in self._wanted:
+                self._wanted.append(resolved)
+        self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._subscribed: Dict[str, Any] = {}
+        self._refused: Dict[str, str] = {}
+        output = params['output'] or default_output_name()
+        # The bag is opened last: a refusal above must not leave an empty bag behind.
+        try:
+            self._bag = BagWriter(output, compression=params['storage_compression'],
+                                  flush_period=params['flush_period'])
+        except (BagError, ValueError) as exc:
+            raise ConfigError('cannot record: {}'.format(exc)) from None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._graph_timer = self.create_timer(GRAPH_CHECK_PERIOD, self._check_graph,
+                                              clock=steady)
+        self._flush_timer = self.create_timer(params['flush_period'] / 2.0,
+                                              self._bag.flush_if_due, clock=steady)
+        self.get_logger().info('recording {} to {}'.format(
+            ', '.join(self._wanted), self._bag.mcap_path))
+        self._check_graph()
+
+    @property
+    def bag(self) -> BagWriter:
+        """Return the bag being written."""
+        return self._bag
+
+    @property
+    def recorded_topics(self) -> List[str]:
+        """Return the topics subscribed so far."""
+        return list(self._subscribed)
+
+    def _check_graph(self) -> None:
+        """Subscribe to every wanted topic that now has a publisher."""
+        if self._bag.closed:
+            return
+        pending = [t for t in self._wanted if t not in self._subscribed and t not in self._refused]
+        if not pending:
+            return
+        types = dict(self.get_topic_names_and_types())
+        for topic in pending:
+            if topic not in types:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            self._subscribe(topic, publishers)
+
+    def _subscribe(self, topic: str, publishers: Sequence[Any]) -> None:
+        type_name = publishers[0].topic_type
+        others = sorted({p.topic_type for p in publishers} - {type_name})
+        if others:
+            self.get_logger().warning('{} is published with several types; recording {} '
+                                      '(not {})'.format(topic, type_name, ', '.join(others)))
+        offered = [p.qos_profile for p in publishers if p.topic_type == type_name]
+        try:
+            message_class = import_message_class(type_name)
+            self._bag.add_topic(topic, type_name, [qos_profile_to_dict(q) for q in offered])
+        except (ImportError, ValueError, BagError) as exc:
+            self._refused[topic] = str(exc)
+            self.get_logger().error('not recording {} ({}): {}'.format(topic, type_name, exc))
+            return
+        self._subscribed[topic] = self.create_subscription(
+            message_class, topic, functools.partial(self._on_message, topic),
+            request_qos(offered), raw=True)
+        self.get_logger().info('recording {} ({})'.format(topic, type_name))
+
+    def _on_message(self, topic: str, data: bytes, info: Dict[str, Any]) -> None:
+        """Write one received message with its receive and source times."""
+        if self._bag.closed:
+            return
+        if self._use_sim_time:
+            log_time = self.get_clock().now().nanoseconds
+        else:
+            log_time = info.get('received_timestamp') or time.time_ns()
+        publish_time = info.get('source_timestamp') or log_time
+        sequence = info.get('publication_sequence_number') or 0
+        self._bag.write(topic, data, log_time, publish_time, sequence)
+
+    def close(self) -> None:
+        """Close the bag (idempotent): summary, indexes and ``metadata.yaml``."""
+        bag = getattr(self, '_bag', None)
+        if bag is None or bag.closed:
+            return
+        bag.close()
+        missing = [t for t in self._wanted if t not in self._subscribed]
+        message = 'closed {}: {} messages on {} topics'.format(
+            bag.path, bag.message_count, len(self._subscribed))
+        if missing:
+            message += '; never seen: ' + ', '.join(missing)
+        if self.context.ok():
+            self.get_logger().info(message)
+        else:  # after a signal the rosout publisher is gone; say it on the console only
+            print('[{}] {}'.format(NODE_NAME, message), file=sys.stderr)
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args: Optional[List[str]] = None) -> None:
+    """
+    Run the recorder until SIGINT/SIGTERM; exit non-zero on a refused start.
+
+    :param args: command line, ``sys.argv`` when None
+    """
+    sys.exit(run_node(Recorder, args, name=NODE_NAME, summary=SUMMARY, specs=SPECS))
+
+
+if __name__ == '__main__':
+    main()
