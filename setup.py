@@ -10,6 +10,13 @@ PACKAGE_NAME = 'wmr_backstepping'
 # (console script name, module:function); each lands in lib/<package>/ for `ros2 run`.
 EXECUTABLES = [
     ('simulate', 'wmr_backstepping.tools.simulate:main'),
+    ('wmr_launch', 'wmr_backstepping.tools.launcher:main'),
+    ('trajectory_generator', 'wmr_backstepping.nodes.trajectory_generator:main'),
+    ('kinematic_controller', 'wmr_backstepping.nodes.kinematic_controller:main'),
+    ('dynamic_controller', 'wmr_backstepping.nodes.dynamic_controller:main'),
+    ('sim_plant', 'wmr_backstepping.nodes.sim_plant:main'),
+    ('recorder', 'wmr_backstepping.nodes.recorder:main'),
+    ('emulated_arduino', 'wmr_backstepping.hardware.emulator:main'),
 ]
 
 setup(
@@ -22,7 +29,8 @@ setup(
         (os.path.join('share', PACKAGE_NAME, 'launch'), glob('launch/*.launch.py')),
         (os.path.join('share', PACKAGE_NAME, 'config'), glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap',
+                      'rosbags'],
     extras_require={
         # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

@@ -158,6 +158,10 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('max_angular', 0.0, 'actuator limit on w_ref [rad/s]; 0 = none', min_value=0.0,
               read_only=True),
     ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
+    ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
+              read_only=True),
+    ParamSpec('stats_file', '', 'write lock-step timing statistics (JSON) here at the end',
+              read_only=True),
     ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
     ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
 ]

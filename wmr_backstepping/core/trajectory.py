@@ -244,6 +244,11 @@ class Circle(Trajectory):
         return math.inf
 
     @property
+    def period(self) -> float:
+        """Time for one lap [s]."""
+        return self._period
+
+    @property
     def speed(self) -> float:
         """Speed along the circle [m/s]: 2 pi R / period."""
         return abs(self._rate) * self._radius
@@ -670,3 +675,21 @@ def make_trajectory(kind: str, **params: object) -> Trajectory:
             f'unknown parameter(s) for {kind!r}: {", ".join(unknown)}; '
             f'allowed: {", ".join(accepted)}')
     return cls(**params)
+
+
+def extrapolate(sample: TrajectorySample, dt: float) -> TrajectorySample:
+    """
+    Carry a reference sample forward in time with its derivatives (second-order Taylor).
+
+    Controllers receive the reference and the odometry on separate topics; this aligns the
+    last reference with the odometry stamp (over one 5 ms period on the paper's circle the
+    error is ~1e-10 m).
+
+    :param sample: the last reference sample
+    :param dt: time from the sample to the wanted instant [s]
+    :returns: the sample at ``sample.t + dt``
+    """
+    (x, y), (vx, vy), (ax, ay) = sample.position, sample.velocity, sample.acceleration
+    half = 0.5 * dt * dt
+    return TrajectorySample(sample.t + dt, (x + vx * dt + ax * half, y + vy * dt + ay * half),
+                            (vx + ax * dt, vy + ay * dt), (ax, ay))

@@ -202,11 +202,11 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     :returns: process exit status
     """
     argv = list(sys.argv if args is None else args)
-    user_args = rclpy.utilities.remove_ros_args(argv)[1:]
-    if '-h' in user_args or '--help' in user_args:
-        print_help(name, summary, specs)
-        return 0
     try:
+        user_args = rclpy.utilities.remove_ros_args(argv)[1:]
+        if '-h' in user_args or '--help' in user_args:
+            print_help(name, summary, specs)
+            return 0
         rclpy.init(args=argv)
     except Exception as exc:  # bad --ros-args or an unreadable parameter file
         print('[{}] error: cannot start: {}'.format(name, _one_line(exc)), file=sys.stderr)

@@ -1,0 +1,96 @@
+"""Helpers for tests that run nodes in separate processes over real DDS."""
+
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+
+def domain_id(offset: int = 0) -> int:
+    """Return a ROS_DOMAIN_ID private to this test run (and this offset)."""
+    return 1 + (os.getpid() * 7 + offset) % 100
+
+
+def environment(domain: int) -> dict:
+    """Return the environment for processes of one test."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def started_pids(output: str) -> list:
+    """Return the pids the launcher reports it started."""
+    return [int(pid) for pid in re.findall(r'started \S+ \(pid (\d+)\)', output)]
+
+
+def assert_gone(pids) -> None:
+    """Fail if any of these processes is still alive (zombies count as gone)."""
+    for pid in pids:
+        status = Path('/proc/{}/status'.format(pid))
+        if status.exists() and 'zombie' not in status.read_text():
+            raise AssertionError('process {} is still running'.format(pid))
+
+
+def kill_tree(process: subprocess.Popen) -> None:
+    """Stop a process started with start_new_session=True, with all its children."""
+    if process.poll() is None:
+        for sig in (signal.SIGINT, signal.SIGKILL):
+            try:
+                os.killpg(process.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                process.wait(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+
+
+def python_module(module: str, *args: str) -> list:
+    """Return the argv that runs a module of the package."""
+    return [sys.executable, '-m', module, *args]
+
+
+class Observer:
+    """An rclpy node of the test process, on its own context and spin thread."""
+
+    def __init__(self, domain: int, name: str = 'test_observer') -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # shutdown while spinning
+            pass
+
+    def wait_for(self, condition, timeout: float) -> bool:
+        """Poll a condition until true or timeout [s]."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            time.sleep(0.01)
+        return condition()
+
+    def close(self) -> None:
+        """Destroy the node and shut the context down."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)

@@ -1,0 +1,174 @@
+"""The four nodes in separate processes over real DDS, in lock-step, on a private domain."""
+
+import math
+import subprocess
+import threading
+
+from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.trajectory import extrapolate
+from wmr_backstepping.nodes.conversions import (
+    from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
+
+A = 0.2  # the kinematic controller's offset in paper_circle.yaml
+DEEP = QoSProfile(depth=10000)
+
+
+class Recording:
+    """What an observer received during a lock-step run."""
+
+    def __init__(self, observer: Observer) -> None:
+        self.lock = threading.Lock()
+        self.odom, self.reference, self.force = [], [], []
+        node = observer.node
+        node.create_subscription(Odometry, 'odom', self._on_odom, DEEP)
+        node.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_ref, DEEP)
+        node.create_subscription(WrenchStamped, 'force_estimate', self._on_force, DEEP)
+
+    def _on_odom(self, msg) -> None:
+        with self.lock:
+            self.odom.append((to_seconds(msg.header.stamp), odometry_state(msg)))
+
+    def _on_ref(self, msg) -> None:
+        with self.lock:
+            self.reference.append(reference_sample(msg))
+
+    def _on_force(self, msg) -> None:
+        with self.lock:
+            self.force.append((to_seconds(msg.header.stamp), msg.wrench.force.x,
+                               msg.wrench.torque.z))
+
+    def distance_error(self):
+        """Return (t, |h_d - h|) at each odom, with the reference carried to its stamp."""
+        refs = sorted(self.reference, key=lambda item: item[0])
+        stamps = np.array([stamp for stamp, _ in refs])
+        times, errors = [], []
+        for t, state in sorted(self.odom, key=lambda item: item[0]):
+            index = int(np.searchsorted(stamps, t + 1e-9)) - 1
+            if index < 0:
+                continue
+            desired = extrapolate(refs[index][1], t - refs[index][0]).position
+            hx, hy = state.point_ahead(A)
+            times.append(t)
+            errors.append(math.hypot(desired[0] - hx, desired[1] - hy))
+        return np.array(times), np.array(errors)
+
+
+def run_scenario(tmp_path, duration: float, mode: str, offset: int):
+    domain = domain_id(offset)
+    observer = Observer(domain)
+    recording = Recording(observer)
+    argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
+                         '--mode', mode)
+    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                               cwd=str(tmp_path))
+    try:
+        output, _ = process.communicate(timeout=duration * 3 + 60)
+    finally:
+        kill_tree(process)
+        observer.close()
+    assert process.returncode == 0, output[-3000:]
+    assert 'scenario complete' in output, output[-3000:]
+    pids = started_pids(output)
+    assert len(pids) == 4
+    assert_gone(pids)
+    return recording, output
+
+
+def test_kinematic_baseline_keeps_an_error(tmp_path):
+    recording, _ = run_scenario(tmp_path, 58.0, 'kinematic', 2)
+    times, errors = recording.distance_error()
+    assert times.max() >= 57.0
+    assert errors[(times >= 54.0)].min() > 0.05
+
+
+def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
+    domain = domain_id(3)
+    observer = Observer(domain)
+    node = observer.node
+    commands = []
+    node.create_subscription(Twist, 'cmd_vel', lambda m: commands.append(
+        (node.get_clock().now().nanoseconds * 1e-9, m.linear.x, m.angular.z)), DEEP)
+    odom_pub = node.create_publisher(Odometry, 'odom', 10)
+    ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
+    process = subprocess.Popen(
+        python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args', '-p',
+                      'input_timeout:=0.2', '-p', 'mode:=inverse_dynamics'),
+        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    state = {'odom': True}
+
+    def tick() -> None:
+        stamp = node.get_clock().now().to_msg()
+        if state['odom']:
+            odom_pub.publish(odometry_message(stamp, RobotState(0.0, 0.0, 0.0, 0.1, 0.0),
+                                              'odom', 'base_link'))
+        ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
+
+    timer = node.create_timer(0.01, tick)
+    try:
+        assert observer.wait_for(lambda: len(commands) > 50, 20.0)
+        assert abs(commands[-1][1]) > 0.05  # driving
+        stopped_at = node.get_clock().now().nanoseconds * 1e-9
+        state['odom'] = False
+        assert observer.wait_for(
+            lambda: commands[-1][0] > stopped_at and commands[-1][1:] == (0.0, 0.0), 2.0)
+        zero_since = next(t for t, u, w in commands if t > stopped_at and (u, w) == (0.0, 0.0))
+        assert zero_since - stopped_at <= 0.2 + 0.1  # the timeout, plus delivery
+        count = len(commands)
+        assert observer.wait_for(lambda: len(commands) > count + 20, 2.0)
+        assert all((u, w) == (0.0, 0.0) for _, u, w in commands[count:])
+        state['odom'] = True
+        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)  # resumed
+    finally:
+        timer.cancel()
+        kill_tree(process)
+        observer.close()
+    output = process.stdout.read()
+    assert 'sending zero' in output and 'inputs present' in output
+    assert_gone([process.pid])
+
+
+@pytest.mark.parametrize('content,expected', [
+    ('dynamic_controller:\n  ros__parameters:\n    k1: [-1.0, 14.0]\n', "'k1' must be >="),
+    ('/**:\n  ros__parameters:\n    control_period: 0.01\n', 'diverge at control_period 0.01'),
+    ('dynamic_controller:\n  ros__parameters:\n    mode: pid\n', "'mode' must be one of"),
+    ('dynamic_controller: [\n', 'cannot start'),
+])
+def test_bad_parameter_file_gives_one_error_line(tmp_path, content, expected):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(content)
+    result = subprocess.run(
+        python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args',
+                      '--params-file', str(path)),
+        env=environment(domain_id(4)), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert expected in lines[0]
+    assert 'Traceback' not in result.stderr + result.stdout
+
+
+def test_launcher_refuses_a_bad_file_before_starting(tmp_path):
+    path = tmp_path / 'bad.yaml'
+    path.write_text('sim_plant: [\n')
+    result = subprocess.run(python_module('wmr_backstepping.tools.launcher', 'sim', '--params',
+                                          str(path)),
+                            env=environment(domain_id(5)), capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2
+    assert 'not valid YAML' in result.stderr
+    assert 'started' not in result.stdout
+
+
+def test_stamp_round_trip():
+    assert to_seconds(from_seconds(12.345678901)) == pytest.approx(12.345678901, abs=1e-9)

@@ -1,0 +1,240 @@
+"""
+Conversions between core values and standard messages, in one place.
+
+Nodes never do maths on message fields: they convert messages to plain values here, call
+the core, and build new messages here.
+"""
+
+import math
+from typing import Sequence, Tuple
+
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import (
+    Pose, PoseStamped, Quaternion, Transform, Twist, TwistStamped, WrenchStamped)
+from nav_msgs.msg import Odometry, Path
+from std_msgs.msg import Header
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.trajectory import TrajectorySample
+
+#: Joint name of the controlled point in ``reference``.
+REFERENCE_JOINT = 'h'
+
+
+def to_seconds(stamp: Time) -> float:
+    """
+    Convert a message time to seconds.
+
+    :param stamp: ``builtin_interfaces/Time``
+    :returns: seconds
+    """
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def from_seconds(seconds: float) -> Time:
+    """
+    Convert seconds to a message time (rounded to the nanosecond).
+
+    :param seconds: time [s], >= 0
+    :returns: ``builtin_interfaces/Time``
+    """
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def duration(seconds: float) -> Duration:
+    """
+    Convert seconds to a message duration.
+
+    :param seconds: [s], may be negative
+    :returns: ``builtin_interfaces/Duration``
+    """
+    nanoseconds = int(round(seconds * 1e9))
+    return Duration(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def yaw_to_quaternion(yaw: float) -> Quaternion:
+    """
+    Return the quaternion of a rotation about z.
+
+    :param yaw: [rad]
+    :returns: the quaternion
+    """
+    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+
+
+def quaternion_to_yaw(q: Quaternion) -> float:
+    """
+    Return the yaw of a quaternion.
+
+    :param q: the quaternion
+    :returns: yaw [rad] in (-pi, pi]
+    """
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def odometry_message(stamp: Time, state: RobotState, odom_frame: str, base_frame: str,
+                     pose_variance: Sequence[float] = (1e-6, 1e-6, 1e-6),
+                     twist_variance: Sequence[float] = (1e-6, 1e-6)) -> Odometry:
+    """
+    Build ``odom``: pose of the axle centre in ``odom``, twist in ``base_link``.
+
+    :param stamp: measurement time
+    :param state: the measured state
+    :param odom_frame: parent frame
+    :param base_frame: child frame
+    :param pose_variance: diagonal variances of x [m^2], y [m^2], yaw [rad^2]
+    :param twist_variance: diagonal variances of u [m^2/s^2], w [rad^2/s^2]
+    :returns: the message
+    """
+    msg = Odometry()
+    msg.header = Header(stamp=stamp, frame_id=odom_frame)
+    msg.child_frame_id = base_frame
+    msg.pose.pose.position.x = state.x
+    msg.pose.pose.position.y = state.y
+    msg.pose.pose.orientation = yaw_to_quaternion(state.yaw)
+    msg.twist.twist.linear.x = state.u
+    msg.twist.twist.angular.z = state.w
+    # Unobserved planar components get a large variance, as diff_drive_controller does.
+    large = 1e6
+    pose_cov = [0.0] * 36
+    for index, value in zip((0, 7, 14, 21, 28, 35),
+                            (pose_variance[0], pose_variance[1], large, large, large,
+                             pose_variance[2])):
+        pose_cov[index] = value
+    twist_cov = [0.0] * 36
+    for index, value in zip((0, 7, 14, 21, 28, 35),
+                            (twist_variance[0], large, large, large, large, twist_variance[1])):
+        twist_cov[index] = value
+    msg.pose.covariance = pose_cov
+    msg.twist.covariance = twist_cov
+    return msg
+
+
+def odometry_state(msg: Odometry) -> RobotState:
+    """
+    Read the state out of ``odom``.
+
+    :param msg: the message
+    :returns: axle-centre pose and body velocities
+    """
+    pose = msg.pose.pose
+    return RobotState(pose.position.x, pose.position.y, quaternion_to_yaw(pose.orientation),
+                      msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+
+
+def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample
+                      ) -> MultiDOFJointTrajectory:
+    """
+    Build ``reference``: one point holding h_d, h_d' and h_d''.
+
+    :param stamp: time of the sample
+    :param frame_id: frame of the reference
+    :param sample: the trajectory sample
+    :returns: the message
+    """
+    point = MultiDOFJointTrajectoryPoint()
+    transform = Transform()
+    transform.translation.x, transform.translation.y = sample.position
+    transform.rotation.w = 1.0
+    velocity = Twist()
+    velocity.linear.x, velocity.linear.y = sample.velocity
+    acceleration = Twist()
+    acceleration.linear.x, acceleration.linear.y = sample.acceleration
+    point.transforms = [transform]
+    point.velocities = [velocity]
+    point.accelerations = [acceleration]
+    point.time_from_start = duration(sample.t)
+    msg = MultiDOFJointTrajectory()
+    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg.joint_names = [REFERENCE_JOINT]
+    msg.points = [point]
+    return msg
+
+
+def reference_sample(msg: MultiDOFJointTrajectory) -> Tuple[float, TrajectorySample]:
+    """
+    Read ``reference``.
+
+    :param msg: the message
+    :returns: (stamp [s], sample) where ``sample.t`` is the trajectory time
+    :raises ValueError: the message has no point, transform, velocity or acceleration
+    """
+    if not msg.points or not msg.points[0].transforms:
+        raise ValueError('reference holds no point')
+    point = msg.points[0]
+    position = (point.transforms[0].translation.x, point.transforms[0].translation.y)
+    velocity = (point.velocities[0].linear.x, point.velocities[0].linear.y) \
+        if point.velocities else (0.0, 0.0)
+    acceleration = (point.accelerations[0].linear.x, point.accelerations[0].linear.y) \
+        if point.accelerations else (0.0, 0.0)
+    t = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+    return to_seconds(msg.header.stamp), TrajectorySample(t, position, velocity, acceleration)
+
+
+def path_message(stamp: Time, frame_id: str, samples: Sequence[TrajectorySample]) -> Path:
+    """
+    Build ``reference_path``.
+
+    :param stamp: time
+    :param frame_id: frame of the path
+    :param samples: trajectory samples
+    :returns: the message
+    """
+    msg = Path()
+    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    for sample in samples:
+        pose = PoseStamped()
+        pose.header = Header(stamp=stamp, frame_id=frame_id)
+        pose.pose = Pose()
+        pose.pose.position.x, pose.pose.position.y = sample.position
+        heading = math.atan2(sample.velocity[1], sample.velocity[0])
+        pose.pose.orientation = yaw_to_quaternion(heading)
+        msg.poses.append(pose)
+    return msg
+
+
+def twist(linear: float, angular: float) -> Twist:
+    """
+    Build a planar twist.
+
+    :param linear: [m/s]
+    :param angular: [rad/s]
+    :returns: the message
+    """
+    msg = Twist()
+    msg.linear.x = float(linear)
+    msg.angular.z = float(angular)
+    return msg
+
+
+def twist_stamped(stamp: Time, frame_id: str, linear: float, angular: float) -> TwistStamped:
+    """
+    Build a stamped planar twist.
+
+    :param stamp: time
+    :param frame_id: frame
+    :param linear: [m/s]
+    :param angular: [rad/s]
+    :returns: the message
+    """
+    return TwistStamped(header=Header(stamp=stamp, frame_id=frame_id),
+                        twist=twist(linear, angular))
+
+
+def wrench_stamped(stamp: Time, frame_id: str, force: float, torque: float) -> WrenchStamped:
+    """
+    Build a wrench with a force along x and a torque about z.
+
+    :param stamp: time
+    :param frame_id: frame
+    :param force: [N]
+    :param torque: [N m]
+    :returns: the message
+    """
+    msg = WrenchStamped()
+    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg.wrench.force.x = float(force)
+    msg.wrench.torque.z = float(torque)
+    return msg

@@ -1,0 +1,84 @@
+"""
+``trajectory_generator``: publishes the reference h_d, h_d', h_d'' and the whole path.
+
+Publishes ``reference`` (trajectory_msgs/MultiDOFJointTrajectory, one point) every
+``control_period`` of the node clock (sim time works) and ``reference_path``
+(nav_msgs/Path, transient local) once. The reference time is clock time minus
+``start_time``.
+"""
+
+import math
+import sys
+from typing import List, Optional
+
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from wmr_backstepping import scenario
+from wmr_backstepping.nodes.common import declare_parameters, run_node
+from wmr_backstepping.nodes.conversions import (
+    from_seconds, path_message, reference_message)
+from wmr_backstepping.specs import TRAJECTORY_GENERATOR
+
+#: QoS of reference_path: latched for late viewers (RViz, the recorder).
+PATH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
+class TrajectoryGenerator(Node):
+    """Publish the reference trajectory."""
+
+    def __init__(self) -> None:
+        super().__init__('trajectory_generator')
+        self.params = declare_parameters(self, TRAJECTORY_GENERATOR, self._check)
+        self.trajectory = scenario.trajectory(self.params.as_dict())
+        self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
+        self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
+        self._path_sent = False
+        self.timer = self.create_timer(self.params['control_period'], self._tick)
+
+    @staticmethod
+    def _check(values) -> Optional[str]:
+        try:
+            scenario.trajectory(values)
+        except ValueError as exc:
+            return str(exc)
+        return None
+
+    def _path_span(self) -> float:
+        span = self.params['path_duration']
+        if span > 0.0:
+            return span
+        period = getattr(self.trajectory, 'period', None)
+        if period is not None and math.isfinite(period):
+            return period
+        total = self.trajectory.duration
+        return total if math.isfinite(total) else 60.0
+
+    def _tick(self) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if not self._path_sent:
+            samples = self.trajectory.path(0.0, self._path_span(),
+                                           self.params['path_samples'])
+            self.path_pub.publish(path_message(from_seconds(now), self.params['frame_id'],
+                                               samples))
+            self._path_sent = True
+        sample = self.trajectory.sample(now - self.params['start_time'])
+        self.reference_pub.publish(
+            reference_message(from_seconds(now), self.params['frame_id'], sample))
+
+
+#: The node class, for running several nodes in one process.
+NODE_CLASS = TrajectoryGenerator
+
+
+def main(args: Optional[List[str]] = None) -> None:
+    """Run the node."""
+    sys.exit(run_node(TrajectoryGenerator, args, 'trajectory_generator', __doc__,
+                      TRAJECTORY_GENERATOR))
+
+
+if __name__ == '__main__':
+    main()
