@@ -3,7 +3,6 @@
 import os
 from pathlib import Path
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -13,6 +12,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+
+from wmr_backstepping.tools.launcher import stop_all
 
 
 def domain_id(offset: int = 0) -> int:
@@ -43,17 +44,7 @@ def assert_gone(pids) -> None:
 
 def kill_tree(process: subprocess.Popen) -> None:
     """Stop a process started with start_new_session=True, with all its children."""
-    if process.poll() is None:
-        for sig in (signal.SIGINT, signal.SIGKILL):
-            try:
-                os.killpg(process.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                process.wait(timeout=10)
-                break
-            except subprocess.TimeoutExpired:
-                continue
+    stop_all({'process': process})
 
 
 def python_module(module: str, *args: str) -> list:

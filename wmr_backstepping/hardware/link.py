@@ -398,10 +398,13 @@ class SerialLink:
             self._state = state
             self._state_changed.notify_all()
         if self._on_state is not None:
-            try:
-                self._on_state(state)
-            except Exception as error:  # noqa: B902 - a user callback must not kill I/O
-                self._error(f'on_state callback failed: {error!r}')
+            self._call_user('on_state', self._on_state, state)
+
+    def _call_user(self, name: str, callback, argument) -> None:
+        try:
+            callback(argument)
+        except Exception as error:  # noqa: B902 - a user callback must not kill I/O
+            self._error(f'{name} callback failed: {error!r}')
 
     def _error(self, message: str) -> None:
         with self._lock:
@@ -425,10 +428,7 @@ class SerialLink:
             while self._sample_times and self._sample_times[0] < sample.host_time - RATE_WINDOW:
                 self._sample_times.popleft()
         if self._on_sample is not None:
-            try:
-                self._on_sample(sample)
-            except Exception as error:  # noqa: B902 - a user callback must not kill I/O
-                self._error(f'on_sample callback failed: {error!r}')
+            self._call_user('on_sample', self._on_sample, sample)
             return
         while True:
             try:

@@ -226,3 +226,89 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def builds(*builders: Callable[[Dict[str, Any]], Any]
+           ) -> Callable[[Dict[str, Any]], Optional[str]]:
+    """
+    Make a ``cross_check`` that tries to build the core objects from a parameter set.
+
+    :param builders: functions of the values that raise ValueError on a bad combination
+    :returns: a check returning the first builder's message, or None when all succeed
+    """
+    def check(values: Dict[str, Any]) -> Optional[str]:
+        try:
+            for build in builders:
+                build(values)
+        except ValueError as exc:
+            return str(exc)
+        return None
+
+    return check
+
+
+class InputWatchdog:
+    """
+    Safety-stop bookkeeping of a controller: input ages and the stop/resume log.
+
+    Ages are measured on the node clock (wall time on a robot, sim time in lock-step, where
+    a paused plant is not a fault). The running <-> stopped transitions are logged once
+    each; repeated stops while stopped are throttled.
+
+    :param node: the controller node
+    :param inputs: names of the watched inputs
+    :param stop_text: log prefix of a stop, e.g. 'sending zero'
+    :param resume_text: log line of a resume
+    :param stopped: initial state
+    """
+
+    def __init__(self, node: Node, inputs: Sequence[str], stop_text: str, resume_text: str,
+                 stopped: bool) -> None:
+        self._node = node
+        self._last: Dict[str, Optional[float]] = dict.fromkeys(inputs)
+        self._stop_text = stop_text
+        self._resume_text = resume_text
+        self.stopped = stopped
+
+    def _now(self) -> float:
+        return self._node.get_clock().now().nanoseconds * 1e-9
+
+    def seen(self, name: str) -> None:
+        """
+        Record the arrival of an input.
+
+        :param name: the input
+        """
+        self._last[name] = self._now()
+
+    def stale(self, timeout: float) -> Optional[str]:
+        """
+        Name the first input that arrived once and is now older than ``timeout``.
+
+        :param timeout: largest age [s]
+        :returns: the reason to stop, or None
+        """
+        now = self._now()
+        for name, last in self._last.items():
+            if last is not None and now - last > timeout:
+                return '{} stale for more than {:.2f} s'.format(name, timeout)
+        return None
+
+    def stop(self, reason: str) -> None:
+        """
+        Log a stop.
+
+        :param reason: why
+        """
+        logger = self._node.get_logger()
+        if not self.stopped:
+            logger.warning('{}: {}'.format(self._stop_text, reason))
+            self.stopped = True
+        else:
+            logger.warning('stopped: {}'.format(reason), throttle_duration_sec=5.0)
+
+    def resume(self) -> None:
+        """Log the return of the inputs, once."""
+        if self.stopped:
+            self._node.get_logger().info(self._resume_text)
+            self.stopped = False

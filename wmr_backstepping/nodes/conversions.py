@@ -32,6 +32,11 @@ def to_seconds(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def _split(seconds: float) -> Tuple[int, int]:
+    """Return (sec, nanosec) of a time rounded to the nanosecond, nanosec in [0, 1e9)."""
+    return divmod(int(round(seconds * 1e9)), 1_000_000_000)
+
+
 def from_seconds(seconds: float) -> Time:
     """
     Convert seconds to a message time (rounded to the nanosecond).
@@ -39,8 +44,8 @@ def from_seconds(seconds: float) -> Time:
     :param seconds: time [s], >= 0
     :returns: ``builtin_interfaces/Time``
     """
-    nanoseconds = int(round(seconds * 1e9))
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+    sec, nanosec = _split(seconds)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def duration(seconds: float) -> Duration:
@@ -50,8 +55,8 @@ def duration(seconds: float) -> Duration:
     :param seconds: [s], may be negative
     :returns: ``builtin_interfaces/Duration``
     """
-    nanoseconds = int(round(seconds * 1e9))
-    return Duration(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+    sec, nanosec = _split(seconds)
+    return Duration(sec=sec, nanosec=nanosec)
 
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:

@@ -19,25 +19,23 @@ from rclpy.node import Node
 from wmr_backstepping import scenario
 from wmr_backstepping.core.dynamic import make_controller
 from wmr_backstepping.core.stability import check_gain_rate
-from wmr_backstepping.nodes.common import declare_parameters, run_node
+from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
 from wmr_backstepping.nodes.conversions import to_seconds, twist, twist_stamped, wrench_stamped
 from wmr_backstepping.specs import DYNAMIC_CONTROLLER
 
 
-def check_configuration(values) -> Optional[str]:
+def check_stability(values) -> float:
     """
     Check a whole parameter set: model, gains and the sampled loop's stability.
 
     :param values: parameter values
-    :returns: None, or the reason for refusing
+    :returns: the worst spectral radius of the sampled loop
+    :raises ValueError: a bad model or gains, or a gain/rate pair that diverges
     """
-    try:
-        robot = scenario.robot_parameters(values)
-        check_gain_rate(values['mode'], robot.dynamics, scenario.dynamic_gains(values),
-                        values['control_period'], values['max_linear'], values['max_angular'])
-    except ValueError as exc:
-        return str(exc)
-    return None
+    robot = scenario.robot_parameters(values)
+    return check_gain_rate(values['mode'], robot.dynamics, scenario.dynamic_gains(values),
+                           values['control_period'], values['max_linear'],
+                           values['max_angular'])
 
 
 class DynamicControllerNode(Node):
@@ -45,7 +43,7 @@ class DynamicControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__('dynamic_controller')
-        self.params = declare_parameters(self, DYNAMIC_CONTROLLER, check_configuration,
+        self.params = declare_parameters(self, DYNAMIC_CONTROLLER, builds(check_stability),
                                          self._on_change)
         self.robot = scenario.robot_parameters(self.params.as_dict())
         self.controller = self._build()
@@ -57,11 +55,8 @@ class DynamicControllerNode(Node):
         self._odom: Optional[Odometry] = None
         self._last_stamp: Optional[float] = None
         self._frame = 'base_link'
-        # Staleness is judged on the node clock: wall time on a robot, sim time in lock-step
-        # (where a paused plant is not a fault: it brakes on its own cmd_timeout).
-        self._last_input_time: Optional[float] = None
-        self._last_odom_time: Optional[float] = None
-        self._stopped = False
+        self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
+                                      'inputs present: controlling', stopped=False)
         self.create_timer(self.params['input_timeout'] / 4.0, self._watchdog)
         self.get_logger().info('mode {}, control period {:g} s'.format(
             self.params['mode'], self.params['control_period']))
@@ -78,11 +73,8 @@ class DynamicControllerNode(Node):
             self.controller.reset(previous.tau, previous.d_hat)
         self.get_logger().info('parameters changed: {}'.format(', '.join(sorted(changed))))
 
-    def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
-
     def _on_odom(self, msg: Odometry) -> None:
-        self._last_odom_time = self._now()
+        self.watchdog.seen('odom')
         self._odom = msg
         self._frame = msg.child_frame_id or 'base_link'
 
@@ -94,7 +86,7 @@ class DynamicControllerNode(Node):
         self.force_pub.publish(wrench_stamped(stamp, self._frame, *force))
 
     def _on_reference(self, msg: TwistStamped) -> None:
-        self._last_input_time = self._now()
+        self.watchdog.seen('velocity_reference')
         odom = self._odom
         stamp = to_seconds(msg.header.stamp)
         timeout = self.params['input_timeout']
@@ -109,31 +101,21 @@ class DynamicControllerNode(Node):
             if dt <= 0.0:
                 return  # duplicate or reordered sample
         self._last_stamp = stamp
-        if self._stopped:
-            self.get_logger().info('inputs present: controlling')
-            self._stopped = False
+        self.watchdog.resume()
         v_c = (msg.twist.linear.x, msg.twist.angular.z)
         v = (odom.twist.twist.linear.x, odom.twist.twist.angular.z)
         command = self.controller.step(v_c, v, dt)
         self._publish(msg.header.stamp, command, self.controller.force_estimate(self.robot))
 
     def _stop(self, stamp, reason: str) -> None:
-        if not self._stopped:
-            self.get_logger().warning('sending zero: {}'.format(reason))
-            self._stopped = True
-        else:
-            self.get_logger().warning('stopped: {}'.format(reason), throttle_duration_sec=5.0)
+        self.watchdog.stop(reason)
         self._last_stamp = None
         self._publish(stamp, (0.0, 0.0), self.controller.force_estimate(self.robot))
 
     def _watchdog(self) -> None:
-        now, timeout = self._now(), self.params['input_timeout']
-        for name, last in (('velocity_reference', self._last_input_time),
-                           ('odom', self._last_odom_time)):
-            if last is not None and now - last > timeout:
-                self._stop(self.get_clock().now().to_msg(),
-                           '{} stale for more than {:.2f} s'.format(name, timeout))
-                return
+        reason = self.watchdog.stale(self.params['input_timeout'])
+        if reason is not None:
+            self._stop(self.get_clock().now().to_msg(), reason)
 
 
 #: The node class, for running several nodes in one process.

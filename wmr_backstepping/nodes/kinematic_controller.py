@@ -18,18 +18,10 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping import scenario
 from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.core.trajectory import extrapolate
-from wmr_backstepping.nodes.common import declare_parameters, run_node
+from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
 from wmr_backstepping.nodes.conversions import (
     odometry_state, reference_sample, to_seconds, twist_stamped)
 from wmr_backstepping.specs import KINEMATIC_CONTROLLER
-
-
-def _check(values) -> Optional[str]:
-    try:
-        scenario.kinematic_gains(values)
-    except ValueError as exc:
-        return str(exc)
-    return None
 
 
 class KinematicControllerNode(Node):
@@ -37,24 +29,20 @@ class KinematicControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__('kinematic_controller')
-        self.params = declare_parameters(self, KINEMATIC_CONTROLLER, _check, self._on_change)
+        self.params = declare_parameters(
+            self, KINEMATIC_CONTROLLER, builds(scenario.kinematic_gains), self._on_change)
         self.controller = KinematicController(scenario.kinematic_gains(self.params.as_dict()))
         self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
         self.create_subscription(Odometry, 'odom', self._on_odom, 10)
         self._reference = None
         self._odom_frame = 'base_link'
-        # Staleness is judged on the node clock: wall time on a robot, sim time in lock-step
-        # (where a paused plant is not a fault: it brakes on its own cmd_timeout).
-        self._last_odom_time: Optional[float] = None
-        self._stopped = True
+        self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
+                                      stopped=True)
         self.create_timer(self.params['input_timeout'] / 4.0, self._watchdog)
 
     def _on_change(self, changed) -> None:
         self.controller = KinematicController(scenario.kinematic_gains(self.params.as_dict()))
-
-    def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -64,7 +52,7 @@ class KinematicControllerNode(Node):
                                       throttle_duration_sec=2.0)
 
     def _on_odom(self, msg: Odometry) -> None:
-        self._last_odom_time = self._now()
+        self.watchdog.seen('odom')
         self._odom_frame = msg.child_frame_id or 'base_link'
         stamp = to_seconds(msg.header.stamp)
         timeout = self.params['input_timeout']
@@ -77,25 +65,17 @@ class KinematicControllerNode(Node):
         state = odometry_state(msg)
         u_c, w_c = self.controller.compute(state.x, state.y, state.yaw, desired.position,
                                            desired.velocity)
-        if self._stopped:
-            self.get_logger().info('inputs present: tracking')
-            self._stopped = False
+        self.watchdog.resume()
         self.publisher.publish(twist_stamped(msg.header.stamp, self._odom_frame, u_c, w_c))
 
     def _stop(self, stamp, reason: str) -> None:
-        if not self._stopped:
-            self.get_logger().warning('stopping: {}'.format(reason))
-            self._stopped = True
-        else:
-            self.get_logger().warning('stopped: {}'.format(reason), throttle_duration_sec=5.0)
+        self.watchdog.stop(reason)
         self.publisher.publish(twist_stamped(stamp, self._odom_frame, 0.0, 0.0))
 
     def _watchdog(self) -> None:
-        if self._last_odom_time is None:
-            return
-        if self._now() - self._last_odom_time > self.params['input_timeout']:
-            self._stop(self.get_clock().now().to_msg(),
-                       'odom stale for more than {:.2f} s'.format(self.params['input_timeout']))
+        reason = self.watchdog.stale(self.params['input_timeout'])
+        if reason is not None:
+            self._stop(self.get_clock().now().to_msg(), reason)
 
 
 #: The node class, for running several nodes in one process.

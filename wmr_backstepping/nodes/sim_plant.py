@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from wmr_backstepping import scenario
 from wmr_backstepping.core.model import rk4_step, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
-from wmr_backstepping.nodes.common import declare_parameters, run_node
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.nodes.conversions import (
     from_seconds, odometry_message, wrench_stamped)
 from wmr_backstepping.specs import SIM_PLANT
@@ -58,7 +58,8 @@ class SimPlant(Node):
 
     def __init__(self) -> None:
         super().__init__('sim_plant')
-        self.params = declare_parameters(self, SIM_PLANT, self._check)
+        self.params = declare_parameters(
+            self, SIM_PLANT, builds(scenario.robot_parameters, scenario.disturbance))
         values = self.params.as_dict()
         self.robot = scenario.robot_parameters(values)
         self.disturbance = scenario.disturbance(values)
@@ -104,15 +105,6 @@ class SimPlant(Node):
         self.get_logger().info('{} plant at ({:g}, {:g}), period {:g} s, {} RK4 steps/period'
                                .format('lock-step' if values['lock_step'] else 'real-time',
                                        self.state.x, self.state.y, self.period, self.substeps))
-
-    @staticmethod
-    def _check(values) -> Optional[str]:
-        try:
-            scenario.robot_parameters(values)
-            scenario.disturbance(values)
-        except ValueError as exc:
-            return str(exc)
-        return None
 
     # -- time -------------------------------------------------------------------------
 

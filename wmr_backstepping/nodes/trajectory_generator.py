@@ -17,7 +17,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping import scenario
-from wmr_backstepping.nodes.common import declare_parameters, run_node
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.nodes.conversions import (
     from_seconds, path_message, reference_message)
 from wmr_backstepping.specs import TRAJECTORY_GENERATOR
@@ -32,20 +32,13 @@ class TrajectoryGenerator(Node):
 
     def __init__(self) -> None:
         super().__init__('trajectory_generator')
-        self.params = declare_parameters(self, TRAJECTORY_GENERATOR, self._check)
+        self.params = declare_parameters(self, TRAJECTORY_GENERATOR,
+                                         builds(scenario.trajectory))
         self.trajectory = scenario.trajectory(self.params.as_dict())
         self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
         self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
         self._path_sent = False
         self.timer = self.create_timer(self.params['control_period'], self._tick)
-
-    @staticmethod
-    def _check(values) -> Optional[str]:
-        try:
-            scenario.trajectory(values)
-        except ValueError as exc:
-            return str(exc)
-        return None
 
     def _path_span(self) -> float:
         span = self.params['path_duration']
