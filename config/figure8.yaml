@@ -15,6 +15,7 @@ trajectory_generator:
 
 kinematic_controller:
   ros__parameters:
+    reference_wait: 0.5  # [s] lock-step: answer each odom with its own reference
     a: 0.2
     kx: 1.0
     ky: 1.0

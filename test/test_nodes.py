@@ -14,9 +14,11 @@ from rclpy.qos import QoSProfile
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.simulator import simulate
 from wmr_backstepping.core.trajectory import extrapolate
 from wmr_backstepping.nodes.conversions import (
     from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
+from wmr_backstepping.scenario import load_scenario
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
@@ -82,6 +84,46 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
     assert len(pids) == 4
     assert_gone(pids)
     return recording, output
+
+
+@pytest.fixture(scope='module')
+def backstepping_run(tmp_path_factory):
+    return run_scenario(tmp_path_factory.mktemp('bs'), 70.0, 'backstepping', 1)
+
+
+def test_estimate_and_error_from_the_topics(backstepping_run):
+    recording, output = backstepping_run
+    force = np.array(recording.force)
+    assert len(force) > 10000  # 200 Hz over 70 s, nearly all received
+    t = force[:, 0]
+    late = t >= 55.0
+    assert late.any()
+    warnings = [line for line in output.splitlines() if 'WARN' in line]
+    assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), warnings
+    assert np.all(np.abs(force[late, 2] - 0.02) <= 0.05 * 0.02), warnings
+    times, errors = recording.distance_error()
+    assert errors[0] > 0.1  # still converging from (2, 3) when the observer joined
+    assert times.max() >= 69.0
+    assert errors[times >= 60.0].max() < 0.005
+    assert errors[(times >= 50.0)].max() < 0.02
+
+
+def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
+    # Lock-step makes the graph deterministic: after the start-up (where the very first
+    # reference may be one period late) it follows the pure simulator's trajectory.
+    recording, _ = backstepping_run
+    scenario = load_scenario('paper_circle.yaml')
+    scenario.duration = 70.0
+    reference = simulate(scenario)
+    force = np.array(sorted(recording.force))
+    settled = force[:, 0] >= 20.0
+    expected = np.interp(force[settled, 0], reference['t'], reference['force_hat'])
+    assert np.abs(force[settled, 1] - expected).max() < 1e-6
+    states = sorted(recording.odom, key=lambda item: item[0])
+    t = np.array([stamp for stamp, _ in states])
+    x = np.array([state.x for _, state in states])
+    difference = np.abs(x - np.interp(t, reference['t'], reference['x']))
+    assert difference[t >= 20.0].max() < 1e-6
 
 
 def test_kinematic_baseline_keeps_an_error(tmp_path):

@@ -80,6 +80,9 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
               min_value=0.0, max_value=100.0),
     ParamSpec('input_timeout', 0.5, 'odom or reference older than this stops the robot [s]',
               min_value=1e-3, max_value=60.0),
+    ParamSpec('reference_wait', 0.0, 'hold an odom newer than the last reference for at most '
+              'this wall time, waiting for its reference (lock-step); 0 = never wait [s]',
+              min_value=0.0, max_value=10.0, read_only=True),
 ]
 
 DYNAMIC_CONTROLLER: List[ParamSpec] = [

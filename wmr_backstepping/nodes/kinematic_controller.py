@@ -3,8 +3,11 @@
 
 Runs on the arrival of each ``odom``: the last reference is carried to the odometry stamp
 with its derivatives, and ``velocity_reference`` is stamped with the odometry stamp so the
-velocity loop can pair them. When ``odom`` or ``reference`` goes stale (older than
-``input_timeout``) it publishes zero and warns (throttled), and resumes when they return.
+velocity loop can pair them. With ``reference_wait`` > 0 (lock-step scenarios) an odom
+newer than the last reference waits, up to that much wall time, for the reference of its
+own instant, so the result does not depend on process scheduling. When ``odom`` or
+``reference`` goes stale (older than ``input_timeout``) it publishes zero and warns
+(throttled), and resumes when they return.
 """
 
 import sys
@@ -12,6 +15,7 @@ from typing import List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -40,6 +44,13 @@ class KinematicControllerNode(Node):
         self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
                                       stopped=True)
         self.create_timer(self.params['input_timeout'] / 4.0, self._watchdog)
+        # An odom newer than the last reference, held until the reference of its instant
+        # arrives (lock-step determinism), with the wall time it was held at.
+        self._pending: Optional[Odometry] = None
+        self._pending_since = 0.0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.params['reference_wait'] > 0.0:
+            self.create_timer(0.01, self._release_pending, clock=self._steady)
 
     def _on_change(self, changed) -> None:
         self.controller = KinematicController(scenario.kinematic_gains(self.params.as_dict()))
@@ -50,10 +61,37 @@ class KinematicControllerNode(Node):
         except ValueError as exc:
             self.get_logger().warning('ignoring reference: {}'.format(exc),
                                       throttle_duration_sec=2.0)
+            return
+        pending = self._pending
+        if pending is not None and self._reference[0] >= to_seconds(pending.header.stamp) - 1e-9:
+            self._pending = None
+            self._answer(pending)
+
+    def _release_pending(self) -> None:
+        if self._pending is not None and \
+                self._wall() - self._pending_since > self.params['reference_wait']:
+            pending, self._pending = self._pending, None
+            self.get_logger().warning('reference late: carrying the last one forward',
+                                      throttle_duration_sec=5.0)
+            self._answer(pending)
+
+    def _wall(self) -> float:
+        return self._steady.now().nanoseconds * 1e-9
 
     def _on_odom(self, msg: Odometry) -> None:
         self.watchdog.seen('odom')
         self._odom_frame = msg.child_frame_id or 'base_link'
+        reference = self._reference
+        stamp = to_seconds(msg.header.stamp)
+        if self.params['reference_wait'] > 0.0 and (
+                reference is None or
+                stamp - self.params['input_timeout'] <= reference[0] < stamp - 1e-9):
+            self._pending, self._pending_since = msg, self._wall()
+            return
+        self._answer(msg)
+
+    def _answer(self, msg: Odometry) -> None:
+        """Publish the velocity reference answering one odom."""
         stamp = to_seconds(msg.header.stamp)
         timeout = self.params['input_timeout']
         if self._reference is None or stamp - self._reference[0] > timeout:
