@@ -56,8 +56,8 @@ def percentiles(samples: List[float]) -> dict:
 class SimPlant(Node):
     """The simulated robot."""
 
-    def __init__(self) -> None:
-        super().__init__('sim_plant')
+    def __init__(self, **node_options) -> None:
+        super().__init__('sim_plant', **node_options)
         self.params = declare_parameters(
             self, SIM_PLANT, builds(scenario.robot_parameters, scenario.disturbance))
         values = self.params.as_dict()

@@ -1,0 +1,85 @@
+"""The simulated plant's sensor realism, actuator limits and command hold, in-process."""
+
+import math
+
+from geometry_msgs.msg import Twist
+from graph_helpers import domain_id
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+
+from wmr_backstepping.nodes.sim_plant import SimPlant
+
+
+@pytest.fixture
+def make_plant():
+    """Build SimPlant nodes on a private context (no spinning: methods are called)."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id(40))
+    nodes = []
+
+    def build(**parameters):
+        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+        node = SimPlant(context=context, parameter_overrides=overrides)
+        nodes.append(node)
+        return node
+
+    yield build
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def command(linear, angular):
+    msg = Twist()
+    msg.linear.x, msg.angular.z = linear, angular
+    return msg
+
+
+def test_encoder_quantization(make_plant):
+    plant = make_plant(encoder_ticks=600, wheel_radius=0.05, track=0.3, lock_step=True)
+    plant._on_cmd(command(0.3, 0.2))
+    step = 2 * math.pi / 600
+    errors = []
+    for _ in range(400):
+        plant._integrate()
+        measured, wheels = plant._measured(plant.sim_time)
+        for angle in wheels:
+            assert angle / step == pytest.approx(round(angle / step), abs=1e-6)
+        errors.append(math.hypot(measured.x - plant.state.x, measured.y - plant.state.y))
+    # Odometry from quantized ticks stays within a few ticks of the truth over 2 s.
+    assert max(errors) < 5 * step * 0.05
+    assert errors[-1] > 0.0  # it really is the encoder path, not the true state
+
+
+def test_velocity_noise_has_the_configured_spread(make_plant):
+    plant = make_plant(velocity_noise=[0.01, 0.02], seed=3)
+    samples = np.array([(m.u - plant.state.u, m.w - plant.state.w)
+                        for m, _ in (plant._measured(0.0) for _ in range(4000))])
+    assert samples.std(axis=0) == pytest.approx([0.01, 0.02], rel=0.1)
+    assert np.abs(samples.mean(axis=0)).max() < 0.002
+
+
+def test_actuator_limits_clip_commands(make_plant):
+    plant = make_plant(max_linear=0.3, max_angular=0.5)
+    assert plant._limit((1.0, -2.0)) == (0.3, -0.5)
+    assert plant._limit((0.1, 0.2)) == (0.1, 0.2)
+    assert make_plant()._limit((5.0, 9.0)) == (5.0, 9.0)  # 0 = no limit
+
+
+def test_command_latency_delays_the_command(make_plant):
+    plant = make_plant(command_latency=0.05, control_period=0.005)
+    plant._on_cmd(command(0.4, 0.1))
+    assert plant._current_command(0.0) == (0.0, 0.0)
+    assert plant._current_command(0.045) == (0.0, 0.0)
+    assert plant._current_command(0.05) == (0.4, 0.1)
+
+
+def test_last_command_held_then_brake(make_plant):
+    plant = make_plant(cmd_timeout=0.1)
+    plant._on_cmd(command(0.4, 0.1))
+    assert plant._current_command(0.0) == (0.4, 0.1)
+    assert plant._current_command(0.1) == (0.4, 0.1)
+    assert plant._current_command(0.11) == (0.0, 0.0)  # braking after the timeout
