@@ -61,6 +61,9 @@ TRAJECTORY_GENERATOR: List[ParamSpec] = [
     ParamSpec('waypoints', [0.0, 0.0, 1.0, 0.0], 'waypoints as a flat list [x0, y0, x1, ...] [m]',
               check=_even_length, read_only=True),
     ParamSpec('start_time', 0.0, 'time at which the reference starts [s]', read_only=True),
+    ParamSpec('preview_steps', 1, 'extra reference points, one control period apart, so the '
+              'reference of the next instant is there before its odom', min_value=0,
+              max_value=1000),
     ParamSpec('path_samples', 400, 'points of the published reference_path', min_value=2,
               max_value=100000),
     ParamSpec('path_duration', 0.0, 'time span of reference_path [s]; 0 = one period or the '
@@ -167,4 +170,48 @@ SIM_PLANT: List[ParamSpec] = [
               read_only=True),
     ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
     ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
+]
+
+ARDUINO_BRIDGE: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    ParamSpec('port', '/dev/ttyACM0', 'serial_for_url target: device path (/dev/ttyACM0), '
+              'socket://host:port (Wi-Fi bridge), loop:// or a pty path', check=_nonempty,
+              read_only=True),
+    ParamSpec('baud', 0, 'baud rate of a serial device; 0 = the protocol default (115200 wmr, '
+              '57600 rosarduino)', min_value=0, max_value=10 ** 7, read_only=True),
+    ParamSpec('protocol', 'wmr', 'serial protocol: ours or ROSArduinoBridge compatibility',
+              choices=('wmr', 'rosarduino'), read_only=True),
+    ParamSpec('wheel_radius', 0.035, 'wheel radius [m]', min_value=1e-4, max_value=10.0,
+              read_only=True),
+    ParamSpec('track', 0.20, 'distance between the wheels [m]', min_value=1e-4,
+              max_value=100.0, read_only=True),
+    ParamSpec('ticks_per_turn', 600, 'encoder pulses per wheel turn (per channel)',
+              min_value=1, max_value=10 ** 7, read_only=True),
+    ParamSpec('quadrature_factor', 4, 'decoded counts per encoder pulse (1, 2 or 4)',
+              min_value=1, max_value=4, read_only=True),
+    ParamSpec('sample_rate', 50.0, 'encoder reports (wmr) or polls (rosarduino) per second '
+              '[Hz]', min_value=1.0, max_value=200.0, read_only=True),
+    ParamSpec('velocity_window', 1, 'encoder intervals averaged for the odom velocities '
+              '(quantization noise against delay)', min_value=1, max_value=100, read_only=True),
+    ParamSpec('cmd_vel_timeout', 0.5, 'wheel targets go to zero when no cmd_vel arrives for '
+              'this long [s]', min_value=0.01, max_value=10.0, read_only=True),
+    ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
+              read_only=True),
+    ParamSpec('pose_covariance', [1e-4, 1e-4, 1e-3], 'odom pose variances (x [m^2], '
+              'y [m^2], yaw [rad^2])', length=3, min_value=0.0),
+    ParamSpec('twist_covariance', [1e-3, 1e-2], 'odom twist variances (u [m^2/s^2], '
+              'w [rad^2/s^2])', length=2, min_value=0.0),
+    ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
+    ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
+    ParamSpec('left_wheel_joint', 'left_wheel_joint', 'left wheel joint in joint_states',
+              check=_nonempty, read_only=True),
+    ParamSpec('right_wheel_joint', 'right_wheel_joint', 'right wheel joint in joint_states',
+              check=_nonempty, read_only=True),
+    ParamSpec('initial_x', 0.0, 'axle-centre x at start-up [m]', read_only=True),
+    ParamSpec('initial_y', 0.0, 'axle-centre y at start-up [m]', read_only=True),
+    ParamSpec('initial_yaw', 0.0, 'heading at start-up [rad]', read_only=True),
+    ParamSpec('diagnostics_period', 1.0, 'diagnostics publication period [s]',
+              min_value=0.05, max_value=60.0, read_only=True),
+    ParamSpec('duration', 0.0, 'run length from start-up [s]; the bridge stops the robot and '
+              'ends the run after it; 0 = run forever', min_value=0.0, read_only=True),
 ]

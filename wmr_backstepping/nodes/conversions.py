@@ -6,7 +6,7 @@ the core, and build new messages here.
 """
 
 import math
-from typing import Sequence, Tuple
+from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import (
@@ -129,16 +129,7 @@ def odometry_state(msg: Odometry) -> RobotState:
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z)
 
 
-def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample
-                      ) -> MultiDOFJointTrajectory:
-    """
-    Build ``reference``: one point holding h_d, h_d' and h_d''.
-
-    :param stamp: time of the sample
-    :param frame_id: frame of the reference
-    :param sample: the trajectory sample
-    :returns: the message
-    """
+def _trajectory_point(sample: TrajectorySample) -> MultiDOFJointTrajectoryPoint:
     point = MultiDOFJointTrajectoryPoint()
     transform = Transform()
     transform.translation.x, transform.translation.y = sample.position
@@ -151,31 +142,66 @@ def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample
     point.velocities = [velocity]
     point.accelerations = [acceleration]
     point.time_from_start = duration(sample.t)
+    return point
+
+
+def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample,
+                      preview: Sequence[TrajectorySample] = ()) -> MultiDOFJointTrajectory:
+    """
+    Build ``reference``: the point of the stamp (h_d, h_d', h_d''), then preview points.
+
+    Point ``i`` is the reference at ``stamp + (t_i - t_0)``, with ``t`` the trajectory
+    time in ``time_from_start``.
+
+    :param stamp: time of the first sample
+    :param frame_id: frame of the reference
+    :param sample: the trajectory sample at ``stamp``
+    :param preview: later samples (e.g. the next control instants)
+    :returns: the message
+    """
     msg = MultiDOFJointTrajectory()
     msg.header = Header(stamp=stamp, frame_id=frame_id)
     msg.joint_names = [REFERENCE_JOINT]
-    msg.points = [point]
+    msg.points = [_trajectory_point(item) for item in (sample, *preview)]
     return msg
 
 
-def reference_sample(msg: MultiDOFJointTrajectory) -> Tuple[float, TrajectorySample]:
-    """
-    Read ``reference``.
-
-    :param msg: the message
-    :returns: (stamp [s], sample) where ``sample.t`` is the trajectory time
-    :raises ValueError: the message has no point, transform, velocity or acceleration
-    """
-    if not msg.points or not msg.points[0].transforms:
-        raise ValueError('reference holds no point')
-    point = msg.points[0]
+def _point_sample(point: MultiDOFJointTrajectoryPoint) -> TrajectorySample:
+    if not point.transforms:
+        raise ValueError('reference point holds no transform')
     position = (point.transforms[0].translation.x, point.transforms[0].translation.y)
     velocity = (point.velocities[0].linear.x, point.velocities[0].linear.y) \
         if point.velocities else (0.0, 0.0)
     acceleration = (point.accelerations[0].linear.x, point.accelerations[0].linear.y) \
         if point.accelerations else (0.0, 0.0)
     t = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
-    return to_seconds(msg.header.stamp), TrajectorySample(t, position, velocity, acceleration)
+    return TrajectorySample(t, position, velocity, acceleration)
+
+
+def reference_samples(msg: MultiDOFJointTrajectory) -> List[Tuple[float, TrajectorySample]]:
+    """
+    Read every point of ``reference`` with the instant it is for.
+
+    :param msg: the message
+    :returns: [(time [s], sample)], in the message's order
+    :raises ValueError: the message has no point, or a point has no transform
+    """
+    if not msg.points:
+        raise ValueError('reference holds no point')
+    stamp = to_seconds(msg.header.stamp)
+    samples = [_point_sample(point) for point in msg.points]
+    return [(stamp + sample.t - samples[0].t, sample) for sample in samples]
+
+
+def reference_sample(msg: MultiDOFJointTrajectory) -> Tuple[float, TrajectorySample]:
+    """
+    Read the first point of ``reference`` (the reference at the stamp).
+
+    :param msg: the message
+    :returns: (stamp [s], sample) where ``sample.t`` is the trajectory time
+    :raises ValueError: the message has no point or transform
+    """
+    return reference_samples(msg)[0]
 
 
 def path_message(stamp: Time, frame_id: str, samples: Sequence[TrajectorySample]) -> Path:

@@ -2,18 +2,22 @@
 ``dynamic_controller``: ``velocity_reference`` + ``odom`` -> ``cmd_vel`` and ``force_estimate``.
 
 Runs on the arrival of each ``velocity_reference`` (stamped with the odometry it answers),
-with ``dt`` from successive stamps, so sim time and lock-step work. ``mode`` selects the
+paired with the ``odom`` of that stamp (waiting for it, up to ``input_timeout`` of wall time,
+when it has not been taken yet), with ``dt`` from successive stamps, so sim time and
+lock-step work. ``mode`` selects the
 backstepping controller with force estimator (default) or a baseline. The gain/rate pair is
 checked at start-up and on every parameter change; a pair whose sampled loop would diverge
 is refused with what to change. When an input goes stale it sends zero (throttled
 warning) and restarts cleanly when inputs return.
 """
 
+from collections import deque
 import sys
-from typing import List, Optional
+from typing import Deque, List, Optional, Tuple
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from wmr_backstepping import scenario
@@ -22,6 +26,9 @@ from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
 from wmr_backstepping.nodes.conversions import to_seconds, twist, twist_stamped, wrench_stamped
 from wmr_backstepping.specs import DYNAMIC_CONTROLLER
+
+#: Odometry messages kept for pairing velocity references by stamp.
+ODOM_HISTORY = 50
 
 
 def check_stability(values) -> float:
@@ -52,7 +59,12 @@ class DynamicControllerNode(Node):
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
         self.create_subscription(Odometry, 'odom', self._on_odom, 10)
         self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
-        self._odom: Optional[Odometry] = None
+        # Recent (stamp, measured velocity), so each v_c is paired with the odom it answers.
+        self._odoms: Deque[Tuple[float, Tuple[float, float]]] = deque(maxlen=ODOM_HISTORY)
+        self._pending: Optional[TwistStamped] = None
+        self._pending_since = 0.0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.01, self._release_pending, clock=self._steady)
         self._last_stamp: Optional[float] = None
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
@@ -75,8 +87,29 @@ class DynamicControllerNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         self.watchdog.seen('odom')
-        self._odom = msg
+        self._odoms.append((to_seconds(msg.header.stamp),
+                            (msg.twist.twist.linear.x, msg.twist.twist.angular.z)))
         self._frame = msg.child_frame_id or 'base_link'
+        pending = self._pending
+        if pending is not None and self._odoms[-1][0] >= to_seconds(pending.header.stamp) - 1e-9:
+            self._pending = None
+            self._step(pending)
+
+    def _odom_for(self, stamp: float) -> Optional[Tuple[float, Tuple[float, float]]]:
+        """Return the latest kept (stamp, velocity) at or before ``stamp``."""
+        for item in reversed(self._odoms):
+            if item[0] <= stamp + 1e-9:
+                return item
+        return None
+
+    def _release_pending(self) -> None:
+        if self._pending is not None and \
+                self._wall() - self._pending_since > self.params['input_timeout']:
+            pending, self._pending = self._pending, None
+            self._step(pending)
+
+    def _wall(self) -> float:
+        return self._steady.now().nanoseconds * 1e-9
 
     def _publish(self, stamp, command, force) -> None:
         if self.params['cmd_vel_stamped']:
@@ -87,10 +120,22 @@ class DynamicControllerNode(Node):
 
     def _on_reference(self, msg: TwistStamped) -> None:
         self.watchdog.seen('velocity_reference')
-        odom = self._odom
+        stamp = to_seconds(msg.header.stamp)
+        if self._odoms and self._odoms[-1][0] < stamp - 1e-9:
+            # The odom this answers has not been taken yet (callbacks do not run in arrival
+            # order): wait for it rather than pair v_c with the previous velocity.
+            if self._pending is not None:
+                self._step(self._pending)
+            self._pending, self._pending_since = msg, self._wall()
+            return
+        self._step(msg)
+
+    def _step(self, msg: TwistStamped) -> None:
+        """Answer one velocity reference with the odometry of its stamp."""
         stamp = to_seconds(msg.header.stamp)
         timeout = self.params['input_timeout']
-        if odom is None or abs(stamp - to_seconds(odom.header.stamp)) > timeout:
+        odom = self._odom_for(stamp)
+        if odom is None or stamp - odom[0] > timeout:
             self._stop(msg.header.stamp, 'no odom matching velocity_reference')
             return
         if self._last_stamp is None or stamp - self._last_stamp > timeout:
@@ -103,8 +148,7 @@ class DynamicControllerNode(Node):
         self._last_stamp = stamp
         self.watchdog.resume()
         v_c = (msg.twist.linear.x, msg.twist.angular.z)
-        v = (odom.twist.twist.linear.x, odom.twist.twist.angular.z)
-        command = self.controller.step(v_c, v, dt)
+        command = self.controller.step(v_c, odom[1], dt)
         self._publish(msg.header.stamp, command, self.controller.force_estimate(self.robot))
 
     def _stop(self, stamp, reason: str) -> None:

@@ -10,8 +10,9 @@ own instant, so the result does not depend on process scheduling. When ``odom`` 
 (throttled), and resumes when they return.
 """
 
+import bisect
 import sys
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -21,11 +22,14 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping import scenario
 from wmr_backstepping.core.kinematic import KinematicController
-from wmr_backstepping.core.trajectory import extrapolate
+from wmr_backstepping.core.trajectory import extrapolate, TrajectorySample
 from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
 from wmr_backstepping.nodes.conversions import (
-    odometry_state, reference_sample, to_seconds, twist_stamped)
+    odometry_state, reference_samples, to_seconds, twist_stamped)
 from wmr_backstepping.specs import KINEMATIC_CONTROLLER
+
+#: Reference points kept for answering odometry by its own instant.
+REFERENCE_HISTORY = 200
 
 
 class KinematicControllerNode(Node):
@@ -39,7 +43,8 @@ class KinematicControllerNode(Node):
         self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
         self.create_subscription(Odometry, 'odom', self._on_odom, 10)
-        self._reference = None
+        self._times: List[float] = []  # instants of the kept reference points [s]
+        self._samples: List[TrajectorySample] = []
         self._odom_frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
                                       stopped=True)
@@ -57,15 +62,32 @@ class KinematicControllerNode(Node):
 
     def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
         try:
-            self._reference = reference_sample(msg)
+            points = reference_samples(msg)
         except ValueError as exc:
             self.get_logger().warning('ignoring reference: {}'.format(exc),
                                       throttle_duration_sec=2.0)
             return
+        # Keep recent points by instant, so an odom answered after a newer reference message
+        # still gets the point of its own instant (callbacks are not run in arrival order).
+        for time, sample in points:
+            index = bisect.bisect_left(self._times, time - 1e-9)
+            if index < len(self._times) and abs(self._times[index] - time) <= 1e-9:
+                self._samples[index] = sample
+            else:
+                self._times.insert(index, time)
+                self._samples.insert(index, sample)
+        del self._times[:-REFERENCE_HISTORY], self._samples[:-REFERENCE_HISTORY]
         pending = self._pending
-        if pending is not None and self._reference[0] >= to_seconds(pending.header.stamp) - 1e-9:
+        if pending is not None and self._times[-1] >= to_seconds(pending.header.stamp) - 1e-9:
             self._pending = None
             self._answer(pending)
+
+    def _reference_for(self, stamp: float) -> Optional[Tuple[float, TrajectorySample]]:
+        """Return the latest kept (time, sample) at or before ``stamp`` (else the oldest)."""
+        if not self._times:
+            return None
+        index = max(bisect.bisect_right(self._times, stamp + 1e-9) - 1, 0)
+        return self._times[index], self._samples[index]
 
     def _release_pending(self) -> None:
         if self._pending is not None and \
@@ -81,11 +103,10 @@ class KinematicControllerNode(Node):
     def _on_odom(self, msg: Odometry) -> None:
         self.watchdog.seen('odom')
         self._odom_frame = msg.child_frame_id or 'base_link'
-        reference = self._reference
         stamp = to_seconds(msg.header.stamp)
+        latest = self._times[-1] if self._times else None
         if self.params['reference_wait'] > 0.0 and (
-                reference is None or
-                stamp - self.params['input_timeout'] <= reference[0] < stamp - 1e-9):
+                latest is None or stamp - self.params['input_timeout'] <= latest < stamp - 1e-9):
             self._pending, self._pending_since = msg, self._wall()
             return
         self._answer(msg)
@@ -94,11 +115,12 @@ class KinematicControllerNode(Node):
         """Publish the velocity reference answering one odom."""
         stamp = to_seconds(msg.header.stamp)
         timeout = self.params['input_timeout']
-        if self._reference is None or stamp - self._reference[0] > timeout:
+        reference = self._reference_for(stamp)
+        if reference is None or stamp - reference[0] > timeout:
             self._stop(msg.header.stamp, 'no reference for {:.2f} s'.format(timeout)
-                       if self._reference is not None else 'no reference yet')
+                       if reference is not None else 'no reference yet')
             return
-        ref_stamp, sample = self._reference
+        ref_stamp, sample = reference
         desired = extrapolate(sample, stamp - ref_stamp)
         state = odometry_state(msg)
         u_c, w_c = self.controller.compute(state.x, state.y, state.yaw, desired.position,

@@ -1,8 +1,9 @@
 """
 ``trajectory_generator``: publishes the reference h_d, h_d', h_d'' and the whole path.
 
-Publishes ``reference`` (trajectory_msgs/MultiDOFJointTrajectory, one point) every
-``control_period`` of the node clock (sim time works) and ``reference_path``
+Publishes ``reference`` (trajectory_msgs/MultiDOFJointTrajectory: the point of the stamp,
+then ``preview_steps`` points one control period apart) every ``control_period`` of the
+node clock (sim time works) and ``reference_path``
 (nav_msgs/Path, transient local) once. The reference time is clock time minus
 ``start_time``.
 """
@@ -58,9 +59,12 @@ class TrajectoryGenerator(Node):
             self.path_pub.publish(path_message(from_seconds(now), self.params['frame_id'],
                                                samples))
             self._path_sent = True
-        sample = self.trajectory.sample(now - self.params['start_time'])
-        self.reference_pub.publish(
-            reference_message(from_seconds(now), self.params['frame_id'], sample))
+        t = now - self.params['start_time']
+        period = self.params['control_period']
+        preview = [self.trajectory.sample(t + i * period)
+                   for i in range(1, self.params['preview_steps'] + 1)]
+        self.reference_pub.publish(reference_message(
+            from_seconds(now), self.params['frame_id'], self.trajectory.sample(t), preview))
 
 
 #: The node class, for running several nodes in one process.
