@@ -1,0 +1,61 @@
+# The paper's circle on a real robot (or the emulated Arduino), in real time: the same
+# reference as paper_circle.yaml (circle centred at (0, 0), radius 2 m, period 40 s,
+# counter-clockwise from (2, 0)), the robot starting at rest at (2.0, 3.0) with heading 0.
+# Wall-clock time, no /clock; 50 Hz encoder reports from 600-pulse encoders (x4 quadrature)
+# drive the loop, so control_period matches them and the dynamic gains are moderate.
+# The emulated robot (wheel radius 0.035 m, track 0.20 m) has wheel-level PID speed loops,
+# not the Pioneer's dynamics: its model is a 'custom' theta of ~0.1 s first-order velocity
+# lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
+/**:
+  ros__parameters:
+    control_period: 0.02         # [s] 50 Hz: one encoder report per period
+    use_sim_time: false          # real time: every node runs on the wall clock
+
+trajectory_generator:
+  ros__parameters:
+    trajectory: circle
+    center: [0.0, 0.0]
+    radius: 2.0
+    period: 40.0
+    counter_clockwise: true
+    start_angle: 0.0
+    start_time: 0.0
+
+kinematic_controller:
+  ros__parameters:
+    reference_wait: 0.0          # real time: never hold an odom for its reference
+    input_timeout: 0.5
+    a: 0.2
+    kx: 1.0
+    ky: 1.0
+    lx: 0.4
+    ly: 0.4
+
+dynamic_controller:
+  ros__parameters:
+    mode: backstepping
+    robot: custom
+    theta: [0.1, 0.1, 0.0, 1.0, 0.0, 1.0]
+    mass: 1.5
+    inertia: 0.03
+    k1: [20.0, 10.0]
+    k2: [10.0, 5.0]
+    gamma: [1.0, 1.0]            # low: the estimator sees 50 Hz quantized velocities
+    filter_frequency: 20.0
+    input_timeout: 0.2           # [s] ten periods without odom: send zero
+
+arduino_bridge:
+  ros__parameters:
+    port: /dev/ttyACM0           # or socket://<yun address>:<port> over Wi-Fi
+    baud: 0                      # protocol default (115200 for wmr)
+    protocol: wmr
+    wheel_radius: 0.035
+    track: 0.20
+    ticks_per_turn: 600
+    quadrature_factor: 4
+    sample_rate: 50.0
+    cmd_vel_timeout: 0.5
+    initial_x: 2.0
+    initial_y: 3.0
+    initial_yaw: 0.0
+    duration: 0.0                # run until stopped

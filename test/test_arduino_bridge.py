@@ -1,0 +1,175 @@
+"""The arduino_bridge node against the emulated Arduino over a pty, on private domains."""
+
+import math
+import signal
+import subprocess
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile
+from test_nodes import Recording
+
+from wmr_backstepping.hardware.emulator import EmulatedArduino
+from wmr_backstepping.nodes.conversions import odometry_state, twist
+
+DEEP = QoSProfile(depth=10000)
+BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'
+
+
+class BridgeWatch:
+    """odom and diagnostics as the observer receives them, with arrival times."""
+
+    def __init__(self, observer: Observer) -> None:
+        self.lock = threading.Lock()
+        self.odom, self.levels = [], []
+        node = observer.node
+        node.create_subscription(Odometry, 'odom', self._on_odom, DEEP)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
+
+    def _on_odom(self, msg) -> None:
+        with self.lock:
+            self.odom.append((time.monotonic(), odometry_state(msg)))
+
+    def _on_diag(self, msg) -> None:
+        with self.lock:
+            for status in msg.status:
+                if status.name.startswith('arduino_bridge'):
+                    self.levels.append((time.monotonic(), status.level, status.message))
+
+    def level(self):
+        """Return the last diagnostic level received, or None."""
+        with self.lock:
+            return self.levels[-1][1] if self.levels else None
+
+    def odom_count(self) -> int:
+        """Return the number of odom messages received."""
+        with self.lock:
+            return len(self.odom)
+
+
+def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
+    domain = domain_id(20)
+    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=1).start()
+    observer = Observer(domain)
+    watch = BridgeWatch(observer)
+    cmd_pub = observer.node.create_publisher(type(twist(0.0, 0.0)), 'cmd_vel', 10)
+    command = {'on': True}
+
+    def tick() -> None:
+        if command['on']:
+            cmd_pub.publish(twist(0.2, 0.5))
+
+    timer = observer.node.create_timer(0.05, tick)
+    process = subprocess.Popen(
+        python_module(BRIDGE, '--ros-args', '-p', 'port:=' + emulator.url,
+                      '-p', 'initial_x:=2.0', '-p', 'initial_y:=3.0',
+                      '-p', 'diagnostics_period:=0.2'),
+        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    try:
+        # cmd_vel in -> wheels move -> odom out follows the emulator's true pose.
+        assert observer.wait_for(lambda: emulator.pose()[0] > 0.1, 20.0)
+        assert observer.wait_for(lambda: watch.level() == DiagnosticStatus.OK, 5.0)
+        left, right = emulator.wheel_speeds()
+        expected = (0.2 - 0.5 * 0.1) / 0.035, (0.2 + 0.5 * 0.1) / 0.035
+        assert left == pytest.approx(expected[0], rel=0.1)
+        assert right == pytest.approx(expected[1], rel=0.1)
+        command['on'] = False
+        stopped_at = time.monotonic()
+        with watch.lock:
+            state = watch.odom[-1][1]
+        x, y, yaw = emulator.pose()
+        # One report period (20 ms) of motion plus quantization apart at most.
+        assert state.x - 2.0 == pytest.approx(x, abs=0.01)
+        assert state.y - 3.0 == pytest.approx(y, abs=0.01)
+        assert state.yaw == pytest.approx(math.atan2(math.sin(yaw), math.cos(yaw)), abs=0.03)
+        assert state.u == pytest.approx(0.2, abs=0.03)
+        assert state.w == pytest.approx(0.5, abs=0.1)
+
+        # cmd_vel stops -> wheel targets zero within cmd_vel_timeout (plus one resend).
+        assert observer.wait_for(lambda: emulator.targets() == (0, 0), 2.0)
+        assert time.monotonic() - stopped_at <= 0.5 + 0.2
+        assert not emulator.watchdog_tripped()  # the bridge stopped it, not the firmware
+
+        # Link loss: ERROR, no odom; the link comes back by itself: OK, odom again.
+        emulator.disconnect(downtime=2.0)
+        assert observer.wait_for(lambda: watch.level() == DiagnosticStatus.ERROR, 1.5)
+        time.sleep(0.2)  # messages already in flight
+        count = watch.odom_count()
+        time.sleep(1.0)
+        assert watch.odom_count() == count
+        assert observer.wait_for(lambda: watch.level() == DiagnosticStatus.OK, 10.0)
+        assert observer.wait_for(lambda: watch.odom_count() > count + 20, 5.0)
+    finally:
+        timer.cancel()
+        kill_tree(process)
+        observer.close()
+        emulator.stop()
+    output = process.stdout.read()
+    assert 'Traceback' not in output, output
+    assert 'link DISCONNECTED' in output and 'link OK' in output
+    with watch.lock:
+        messages = [message for _, level, message in watch.levels
+                    if level == DiagnosticStatus.ERROR]
+    assert messages and all('DISCONNECTED' in message for message in messages)
+    assert_gone([process.pid])
+
+
+@pytest.mark.parametrize('argument,expected', [
+    ('wheel_radius:=0.0', "parameter 'wheel_radius'"),
+    ('track:=-0.2', "parameter 'track'"),
+    ('ticks_per_turn:=0', "parameter 'ticks_per_turn'"),
+    ('quadrature_factor:=3', 'quadrature_factor must be one of'),
+    ('protocol:=modbus', "'protocol' must be one of"),
+])
+def test_bad_parameters_give_one_error_line(argument, expected):
+    result = subprocess.run(python_module(BRIDGE, '--ros-args', '-p', argument),
+                            env=environment(domain_id(21)), capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert expected in lines[0]
+    assert 'Traceback' not in result.stderr + result.stdout
+
+
+def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
+    # The closed loop with sim_plant replaced by the bridge and the emulated Arduino.
+    domain = domain_id(22)
+    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=2).start()
+    observer = Observer(domain)
+    recording = Recording(observer)
+    argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
+                         '--set', 'arduino_bridge:port:=' + emulator.url)
+    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                               cwd=str(tmp_path))
+    try:
+        output, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+        kill_tree(process)
+        observer.close()
+        emulator.stop()
+    assert process.returncode == 0, output[-3000:]
+    assert 'scenario complete' in output, output[-3000:]
+    pids = started_pids(output)
+    assert len(pids) == 4
+    assert_gone(pids)
+    times, errors = recording.distance_error()
+    assert times.max() - times.min() >= 35.0, output[-3000:]
+    assert errors[0] > 0.5  # starts at (2, 3), the reference at (2, 0)
+    late = times >= times.max() - 15.0
+    rms = float(np.sqrt(np.mean(errors[late] ** 2)))
+    assert rms < 0.02, (rms, output[-3000:])
+    x, y, _ = emulator.pose()
+    with recording.lock:
+        last = sorted(recording.odom, key=lambda item: item[0])[-1][1]
+    assert math.hypot(last.x - 2.0 - x, last.y - 3.0 - y) < 0.05  # odometry = ground truth

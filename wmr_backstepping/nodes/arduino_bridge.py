@@ -1,0 +1,280 @@
+"""
+``arduino_bridge``: the real robot, ``cmd_vel`` -> wheel targets, encoder counts -> ``odom``.
+
+Takes ``sim_plant``'s place in the graph with the same topics: ``cmd_vel`` in, ``odom``
+and ``joint_states`` out, plus ``diagnostics`` (link state, frame rate, bad and dropped
+frames, reconnects, last error). The serial link (:class:`SerialLink`) runs its own I/O
+thread: it hands each encoder sample over through a lock-protected queue and a guard
+condition, so the executor is never blocked on the device. Odometry is integrated along
+exact arcs with velocities from the MCU's clock; ``odom`` is stamped with the node clock.
+When the link is down no ``odom`` is published (nothing is invented) and the link
+reconnects by itself. Wheel targets go to zero when ``cmd_vel`` is older than
+``cmd_vel_timeout``; on shutdown the bridge sends stop before closing the device.
+"""
+
+import collections
+import math
+import sys
+import threading
+import time
+from typing import Any, Deque, Dict, List, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
+from wmr_backstepping.hardware.link import EncoderSample, LinkState, LinkStats, SerialLink
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.nodes.conversions import from_seconds, odometry_message
+from wmr_backstepping.specs import ARDUINO_BRIDGE
+
+#: Samples held for the executor at most; older ones are dropped (and counted).
+SAMPLE_BACKLOG = 1000
+
+#: Largest MCU clock drift against the host's tracked by the stamp mapping (1000 ppm).
+CLOCK_DRIFT = 1e-3
+
+#: Diagnostic level of each link state.
+LEVELS = {
+    LinkState.OK: DiagnosticStatus.OK,
+    LinkState.CONNECTING: DiagnosticStatus.WARN,
+    LinkState.STALE: DiagnosticStatus.WARN,
+    LinkState.DISCONNECTED: DiagnosticStatus.ERROR,
+}
+
+
+def kinematics(values: Dict[str, Any]) -> DiffDriveKinematics:
+    """
+    Build the robot geometry from parameters.
+
+    :param values: parameter values
+    :returns: the kinematics
+    :raises ValueError: on a bad radius, track, ticks or quadrature factor
+    """
+    return DiffDriveKinematics(values['wheel_radius'], values['track'],
+                               values['ticks_per_turn'], values['quadrature_factor'])
+
+
+def make_link(values: Dict[str, Any], on_sample=None, on_state=None) -> SerialLink:
+    """
+    Build (not start) the serial link from parameters.
+
+    :param values: parameter values
+    :param on_sample: sample callback (I/O thread)
+    :param on_state: state callback (I/O thread)
+    :returns: the link
+    :raises ValueError: on a bad port, protocol, baud or rate
+    """
+    return SerialLink(values['port'], values['protocol'], baud=values['baud'] or None,
+                      on_sample=on_sample, on_state=on_state,
+                      sample_rate=values['sample_rate'],
+                      command_timeout=values['cmd_vel_timeout'])
+
+
+def diagnostic_status(name: str, hardware_id: str, stats: LinkStats) -> DiagnosticStatus:
+    """
+    Summarize the link's health as one diagnostic status.
+
+    :param name: status name
+    :param hardware_id: the device
+    :param stats: the link's counters
+    :returns: the status: DISCONNECTED is ERROR, CONNECTING and STALE are WARN
+    """
+    values = {
+        'state': stats.state.value, 'protocol': stats.protocol, 'url': stats.url,
+        'frame_rate_hz': '{:.1f}'.format(stats.frame_rate), 'samples': str(stats.samples),
+        'frames_ok': str(stats.frames_ok), 'frames_bad': str(stats.frames_bad),
+        'frames_dropped': str(stats.frames_dropped), 'timeouts': str(stats.timeouts),
+        'reconnects': str(stats.reconnects), 'mcu_resets': str(stats.mcu_resets),
+        'mcu_rx_errors': str(stats.mcu_rx_errors), 'firmware': stats.firmware,
+        'last_error': stats.last_error,
+        'last_sample_age_s': '' if stats.last_sample_age is None
+        else '{:.3f}'.format(stats.last_sample_age),
+    }
+    message = 'link {}'.format(stats.state.value)
+    if stats.state != LinkState.OK and stats.last_error:
+        message += ': ' + stats.last_error
+    return DiagnosticStatus(level=LEVELS[stats.state], name=name, message=message,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+
+class StampMapper:
+    """
+    Map MCU sample times onto the node clock, without the delivery jitter.
+
+    The offset (node time - MCU time) is the smallest seen, i.e. the fastest delivery,
+    allowed to grow by :data:`CLOCK_DRIFT` per second so a slow MCU crystal is followed;
+    stamps are then as regular as the MCU's clock and never later than the arrival.
+    """
+
+    def __init__(self) -> None:
+        self._offset: Optional[float] = None
+        self._mcu_time = 0.0
+
+    def stamp(self, mcu_time: float, node_time: float) -> float:
+        """
+        Return the node time of a sample.
+
+        :param mcu_time: the sample's MCU time [s], continuous
+        :param node_time: the node clock at its arrival [s]
+        :returns: its stamp [s]
+        """
+        measured = node_time - mcu_time
+        if self._offset is None:
+            self._offset = measured
+        else:
+            allowed = self._offset + CLOCK_DRIFT * max(0.0, mcu_time - self._mcu_time)
+            self._offset = min(allowed, measured)
+        self._mcu_time = mcu_time
+        return mcu_time + self._offset
+
+
+class ArduinoBridge(Node):
+    """The robot's MCU as a node."""
+
+    def __init__(self) -> None:
+        super().__init__('arduino_bridge')
+        self.params = declare_parameters(self, ARDUINO_BRIDGE, builds(kinematics, make_link))
+        values = self.params.as_dict()
+        self.kinematics = kinematics(values)
+        self.odometry = DiffDriveOdometry(self.kinematics, values['velocity_window'])
+        self.odometry.reset_pose(values['initial_x'], values['initial_y'],
+                                 values['initial_yaw'])
+        self.stamps = StampMapper()
+        self._lock = threading.Lock()
+        self._samples: Deque[EncoderSample] = collections.deque()
+        self._backlog_dropped = 0
+        self._closed = False
+        self._last_cmd: Optional[float] = None  # monotonic time of the last cmd_vel
+        self._commanding = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._started = time.monotonic()
+        self.finished = False
+
+        stamped = values['cmd_vel_stamped']
+        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd, 10)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # The I/O thread only appends and triggers; the executor does the rest.
+        self._wake = self.create_guard_condition(self._drain)
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
+                          clock=self._steady)
+        self.create_timer(0.05, self._watch, clock=self._steady)
+        self.link = make_link(values, self._on_sample, self._on_state)
+        self.link.start()
+        self.get_logger().info('{} link on {} (wheel radius {:g} m, track {:g} m, {} counts/turn)'
+                               .format(values['protocol'], values['port'],
+                                       self.kinematics.wheel_radius, self.kinematics.track,
+                                       self.kinematics.counts_per_turn))
+
+    # -- I/O thread -------------------------------------------------------------------
+
+    def _on_sample(self, sample: EncoderSample) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            if len(self._samples) >= SAMPLE_BACKLOG:
+                self._samples.popleft()
+                self._backlog_dropped += 1
+            self._samples.append(sample)
+            self._wake.trigger()
+
+    def _on_state(self, state: LinkState) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self.get_logger().info('link {}'.format(state.value))
+
+    # -- executor ---------------------------------------------------------------------
+
+    def _on_cmd(self, msg) -> None:
+        body = msg.twist if isinstance(msg, TwistStamped) else msg
+        linear, angular = body.linear.x, body.angular.z
+        if not (math.isfinite(linear) and math.isfinite(angular)):
+            self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
+            return
+        left, right = self.kinematics.body_to_counts_per_s(linear, angular)
+        self.link.set_wheel_speeds(left, right)
+        self._last_cmd = time.monotonic()
+        if not self._commanding:
+            self._commanding = True
+            self.get_logger().info('cmd_vel received: driving')
+
+    def _drain(self) -> None:
+        with self._lock:
+            samples = list(self._samples)
+            self._samples.clear()
+        if not samples:
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9
+        mono = time.monotonic()
+        for sample in samples:
+            # Arrival on the node clock: now, less the time the sample waited here.
+            stamp = self.stamps.stamp(sample.time, now - (mono - sample.host_time))
+            if self.odometry.update_ticks(sample.time, sample.left, sample.right):
+                self._publish(from_seconds(stamp))
+
+    def _publish(self, stamp) -> None:
+        odo = self.odometry
+        state = RobotState(odo.x, odo.y, odo.yaw, odo.linear, odo.angular)
+        self.odom_pub.publish(odometry_message(
+            stamp, state, self.params['odom_frame'], self.params['base_frame'],
+            self.params['pose_covariance'], self.params['twist_covariance']))
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = [self.params['left_wheel_joint'], self.params['right_wheel_joint']]
+        joints.position = [odo.left_position, odo.right_position]
+        joints.velocity = [odo.left_speed, odo.right_speed]
+        self.joint_pub.publish(joints)
+
+    def _watch(self) -> None:
+        now = time.monotonic()
+        if self._commanding and self._last_cmd is not None and \
+                now - self._last_cmd > self.params['cmd_vel_timeout']:
+            # The link already zeroes expired targets; log the stop once.
+            self._commanding = False
+            self.get_logger().warning('no cmd_vel for {:g} s: wheel targets zero'.format(
+                self.params['cmd_vel_timeout']))
+        duration = self.params['duration']
+        if duration > 0.0 and not self.finished and now - self._started >= duration:
+            self.finished = True
+            self.link.stop()
+            self.get_logger().info('scenario complete: {:.1f} s on the robot'.format(duration))
+            self.context.try_shutdown()
+
+    def _publish_diagnostics(self) -> None:
+        stats = self.link.stats()
+        status = diagnostic_status('arduino_bridge: serial link', stats.url, stats)
+        with self._lock:
+            dropped = self._backlog_dropped
+        status.values.append(KeyValue(key='backlog_dropped', value=str(dropped)))
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Send stop to the MCU and close the link, then destroy the node."""
+        with self._lock:
+            self._closed = True
+        self.link.close()
+        super().destroy_node()
+
+
+#: The node class, for running several nodes in one process.
+NODE_CLASS = ArduinoBridge
+
+
+def main(args: Optional[List[str]] = None) -> None:
+    """Run the node."""
+    sys.exit(run_node(ArduinoBridge, args, 'arduino_bridge', __doc__, ARDUINO_BRIDGE))
+
+
+if __name__ == '__main__':
+    main()
