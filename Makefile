@@ -14,7 +14,7 @@ SOURCES := $(shell find wmr_backstepping config launch -type f \( -name '*.py' -
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo simulate test lint bench clean
+.PHONY: venv demo compare simulate test lint bench clean
 
 venv: $(PKG_STAMP)
 
@@ -29,7 +29,10 @@ $(PKG_STAMP): $(DEPS_STAMP) $(SOURCES)
 	@touch $@
 
 demo: venv
-	$(BIN)/simulate paper_circle.yaml
+	$(BIN)/demo $(if $(SCENARIO),--params $(SCENARIO)) $(if $(OUT),--out $(OUT))
+
+compare: venv
+	$(BIN)/compare --out $(or $(OUT),results/comparison)
 
 simulate: venv
 	$(BIN)/simulate $(or $(SCENARIO),paper_circle.yaml)
@@ -39,6 +42,9 @@ test: venv
 
 lint: venv
 	$(BIN)/pytest -q -p no:cacheprovider test/test_flake8.py test/test_pep257.py
+
+bench: venv
+	$(BIN)/python benchmarks/bench_graph.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -17,6 +17,10 @@ EXECUTABLES = [
     ('sim_plant', 'wmr_backstepping.nodes.sim_plant:main'),
     ('recorder', 'wmr_backstepping.nodes.recorder:main'),
     ('emulated_arduino', 'wmr_backstepping.hardware.emulator:main'),
+    ('analyze', 'wmr_backstepping.analysis:main'),
+    ('compare', 'wmr_backstepping.tools.compare:main'),
+    ('demo', 'wmr_backstepping.tools.demo:main'),
+    ('arduino_bridge', 'wmr_backstepping.nodes.arduino_bridge:main'),
 ]
 
 setup(

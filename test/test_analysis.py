@@ -1,0 +1,217 @@
+"""Analysis of recorded runs, the controller comparison and the end-to-end demo."""
+
+import json
+import math
+from pathlib import Path
+import struct
+import subprocess
+
+from graph_helpers import assert_gone, domain_id, environment, python_module, started_pids
+from matplotlib import image
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+
+from wmr_backstepping import analysis
+from wmr_backstepping.bag import BagWriter
+from wmr_backstepping.core.metrics import effort_metrics, run_summary
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.core.trajectory import make_trajectory
+from wmr_backstepping.nodes.conversions import from_seconds, odometry_message, reference_message
+from wmr_backstepping.scenario import load_scenario
+from wmr_backstepping.tools import compare
+
+SAMPLES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'rosbag2_samples'
+DURATION = 60.0  # [s] of the lock-step run: 10 s past the disturbance at 50 s
+ALL_FIGURES = ('trajectory.png', 'distance_error.png', 'velocities.png', 'commands.png',
+               'force_estimate.png')
+
+
+def assert_real_png(path: Path) -> None:
+    """Check a PNG of the documented size (8 x 5 in at 120 dpi) that is not blank."""
+    data = path.read_bytes()
+    assert data[:8] == b'\x89PNG\r\n\x1a\n', path
+    width, height = struct.unpack('>II', data[16:24])
+    assert (width, height) == (960, 600), path
+    assert len(data) > 15000, path  # axes, labels and curves, not an empty canvas
+    pixels = image.imread(str(path))[:, :, :3]
+    assert np.mean(pixels < 0.5) > 0.005, path  # dark ink: text and curves
+
+
+@pytest.fixture(scope='module')
+def demo_run(tmp_path_factory):
+    """Run the demo (graph + recorder + analysis) once for the paper scenario, 60 s."""
+    folder = tmp_path_factory.mktemp('demo')
+    out = folder / 'results'
+    argv = python_module('wmr_backstepping.tools.demo', '--duration', str(DURATION),
+                         '--out', str(out))
+    process = subprocess.Popen(argv, env=environment(domain_id(30)), cwd=str(folder),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=DURATION * 6 + 120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 0, output[-3000:]
+    assert_gone(started_pids(output))
+    return out, output
+
+
+def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
+    out, output = demo_run
+    assert 'progress:  10.0 / 60 s simulated' in output
+    assert 'results in {}'.format(out.resolve()) in output
+    assert (out / 'bag' / 'metadata.yaml').is_file()
+    metrics = json.loads((out / 'metrics.json').read_text())
+    scenario = load_scenario('paper_circle.yaml')
+    scenario.duration = DURATION
+    result = simulate(scenario)
+    expected = run_summary(result['t'], result.distance_error, result.disturbance_onset,
+                           result['force_hat'], result['torque_hat'], result['force'],
+                           result['torque'], result['u_ref'], result['w_ref'])
+    # Lock-step makes the graph follow the simulator closely after start-up (the very
+    # first reference may come one period late, so 0-20 s differ and the 'before' window
+    # starts at 20 s). On a loaded machine a late message can still be paired with the
+    # previous instant now and then (seen: a 0.04 N, 50 ms blip in the force estimate
+    # right after the step), so the tolerances leave room for one such event while
+    # staying far tighter than the gaps between controllers (rms_after of the baselines
+    # is 60x to 1000x larger).
+    assert metrics['disturbance_onset'] == pytest.approx(50.0, abs=1e-6)
+    assert metrics['onset_source'] == 'first nonzero disturbance message'
+    assert metrics['duration'] == pytest.approx(DURATION, abs=0.05)
+    for key in ('rms_before', 'max_before', 'rms_after', 'max_after'):
+        assert metrics[key] == pytest.approx(expected[key], rel=0.1, abs=1e-7), key
+    assert metrics['final_error'] == pytest.approx(expected['final_error'], abs=1e-6)
+    assert metrics['recovery_time'] == pytest.approx(expected['recovery_time'], abs=0.05)
+    for key in ('force_convergence_time', 'torque_convergence_time'):
+        assert metrics[key] == pytest.approx(expected[key], abs=0.5), key
+    assert metrics['force_final_error'] == pytest.approx(expected['force_final_error'],
+                                                         abs=1e-3)
+    assert metrics['torque_final_error'] == pytest.approx(expected['torque_final_error'],
+                                                          abs=1e-4)
+    # Effort over the whole run includes the start-up, where the graph differs (a loaded
+    # machine has shown a brief kick of tens of m/s there), so it is only checked to be
+    # present; after the start-up the recorded commands, stamped with the odom they
+    # answer, agree with the simulator's in RMS to 1 % (a peak can move with one late
+    # pairing, so peaks are not compared).
+    for key in ('u_ref_rms', 'w_ref_rms', 'u_ref_max', 'w_ref_max', 'u_ref_rate_rms'):
+        assert math.isfinite(metrics[key]), key
+    commands = analysis.read_run(out / 'bag').series['cmd_vel']
+    late, sim_late = commands['t'] >= 20.0, result['t'] >= 20.0
+    assert np.all(np.diff(commands['t']) > 0.004)  # one command per 5 ms odom
+    graph_effort = effort_metrics(commands['t'][late], commands['u_ref'][late],
+                                  commands['w_ref'][late])
+    sim_effort = effort_metrics(result['t'][sim_late], result['u_ref'][sim_late],
+                                result['w_ref'][sim_late])
+    for key in ('u_ref_rms', 'w_ref_rms'):
+        assert graph_effort[key] == pytest.approx(sim_effort[key], rel=0.01), key
+    assert metrics['problems'] == []
+
+
+def test_demo_writes_every_figure_and_the_summary(demo_run):
+    out, _ = demo_run
+    for name in ALL_FIGURES:
+        assert_real_png(out / 'figures' / name)
+    summary = (out / 'summary.md').read_text()
+    assert '| distance error RMS after |' in summary
+    assert '![trajectory](figures/trajectory.png)' in summary
+    assert 'What is missing' not in summary
+
+
+def test_demo_moves_an_earlier_run_aside(tmp_path):
+    out = tmp_path / 'results'
+    out.mkdir()
+    (out / 'old.txt').write_text('earlier run')
+    from wmr_backstepping.tools.demo import prepare_output
+    moved = prepare_output(out)
+    assert moved is not None and (moved / 'old.txt').read_text() == 'earlier run'
+    assert out.is_dir() and not any(out.iterdir())
+    assert prepare_output(out) is None  # an empty folder is used as it is
+
+
+def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
+    """Write odom + reference only: h is ``offset`` [m] beside h_d along x, 30 s at 100 Hz."""
+    circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=40.0,
+                             counter_clockwise=True, start_angle=0.0)
+    with BagWriter(path) as bag:
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.add_topic('/reference', 'trajectory_msgs/msg/MultiDOFJointTrajectory')
+        for k in range(3000):
+            t = k * 0.01
+            sample = circle.sample(t)
+            yaw = math.atan2(sample.velocity[1], sample.velocity[0])
+            state = RobotState(sample.position[0] + offset - a * math.cos(yaw),
+                               sample.position[1] - a * math.sin(yaw), yaw, 0.31, 0.16)
+            stamp = from_seconds(t)
+            ns = int(round(t * 1e9))
+            bag.write('/odom', serialize_message(
+                odometry_message(stamp, state, 'odom', 'base_link')), ns, ns)
+            bag.write('/reference', serialize_message(
+                reference_message(stamp, 'odom', sample)), ns, ns)
+
+
+def test_bag_missing_topics_is_explained_and_drawn_as_far_as_possible(tmp_path, capsys):
+    bag = tmp_path / 'partial'
+    _partial_bag(bag)
+    out = tmp_path / 'analysis'
+    status = analysis.main([str(bag), '--out', str(out), '--onset', '25'])
+    captured = capsys.readouterr()
+    assert status == 0
+    summary = (out / 'summary.md').read_text()
+    for topic in ('velocity_reference', 'cmd_vel', 'force_estimate', 'disturbance'):
+        line = next(line for line in captured.err.splitlines()
+                    if 'missing topic {} '.format(topic) in line)
+        assert line.split('analyze: ', 1)[1] in summary
+    assert 'missing topic odom' not in captured.err
+    assert 'missing topic reference ' not in captured.err
+    assert 'commands.png not drawn: it needs cmd_vel' in captured.err
+    for name in ('trajectory.png', 'distance_error.png', 'velocities.png'):
+        assert_real_png(out / name)
+    assert not (out / 'commands.png').exists()
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['disturbance_onset'] == 25.0
+    assert metrics['onset_source'] == 'parameter (no disturbance topic)'
+    assert metrics['max_after'] == pytest.approx(0.01, abs=1e-9)  # the built-in offset
+    assert metrics['rms_before'] == pytest.approx(0.01, abs=1e-9)
+    assert metrics['recovery_time'] is None  # never under 5 mm
+    assert 'force_convergence_time' not in metrics and 'u_ref_rms' not in metrics
+
+
+@pytest.mark.parametrize('name', ['cdr_test', 'multiple_files',
+                                  'bag_with_topics_and_service_events'])
+def test_rosbag2_bags_without_our_topics_are_explained(tmp_path, capsys, name):
+    out = tmp_path / 'analysis'
+    status = analysis.main([str(SAMPLES / name), '--out', str(out)])
+    captured = capsys.readouterr()
+    assert status == 1
+    for topic in ('odom', 'reference', 'cmd_vel', 'force_estimate', 'disturbance'):
+        assert 'missing topic {} '.format(topic) in captured.err
+    assert 'nothing to draw' in captured.err
+    assert 'Traceback' not in captured.err
+    assert 'missing topic odom' in (out / 'summary.md').read_text()
+    assert not list(out.glob('*.png'))
+
+
+def test_unreadable_bag_gives_one_error_line(tmp_path, capsys):
+    assert analysis.main([str(tmp_path / 'nothing_here'), '--out', str(tmp_path / 'x')]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('analyze: error: no bag at')
+
+
+def test_comparison_puts_backstepping_ahead_after_the_disturbance(tmp_path, capsys):
+    out = tmp_path / 'comparison'
+    assert compare.main(['--out', str(out), '--duration', str(DURATION)]) == 0
+    results = json.loads((out / 'comparison.json').read_text())
+    assert set(results) == {'backstepping', 'inverse_dynamics', 'adaptive_inverse_dynamics',
+                            'kinematic'}
+    ours = results['backstepping']['rms_after']
+    others = [value['rms_after'] for mode, value in results.items() if mode != 'backstepping']
+    assert ours < 0.1 * min(others)
+    table = (out / 'comparison.md').read_text()
+    assert table.count('\n| ') == 5  # header and one row per mode
+    assert '**backstepping + force estimator (proposed)**' in table
+    assert_real_png(out / 'distance_error_comparison.png')
+    assert 'best after the disturbance: backstepping' in capsys.readouterr().out

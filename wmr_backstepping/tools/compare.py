@@ -1,0 +1,173 @@
+"""
+Compare the controller modes on one scenario: ``compare [--params FILE] [--out DIR]``.
+
+Runs the scenario once per velocity-loop mode (backstepping with force estimator and
+the baselines: inverse dynamics, adaptive inverse dynamics, kinematic loop only) in the
+core's pure simulator, not through the ROS graph: the simulator is the same control law
+and plant, about 50x faster than the lock-step graph (which runs near real time here),
+and the graph follows it to 1e-6 m once started (``test/test_nodes.py``). Writes
+``comparison.md`` (a table of the metrics per mode), ``comparison.json`` and
+``distance_error_comparison.png`` (the distance errors overlaid, log scale).
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from wmr_backstepping.analysis import DPI, ERROR_FLOOR, FIGURE_SIZE, format_value, json_ready
+from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.metrics import run_summary
+from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.parameters import ConfigError
+from wmr_backstepping.scenario import load_scenario
+
+#: Human names of the modes, for tables and legends.
+MODE_NAMES = {
+    'backstepping': 'backstepping + force estimator (proposed)',
+    'inverse_dynamics': 'inverse dynamics, no estimator',
+    'adaptive_inverse_dynamics': 'inverse dynamics + one-step estimator',
+    'kinematic': 'kinematic loop only',
+}
+
+#: Table columns: metric key, header.
+COLUMNS = (
+    ('rms_before', 'RMS before [m]'), ('rms_after', 'RMS after [m]'),
+    ('max_after', 'max after [m]'), ('recovery_time', 'recovery [s]'),
+    ('final_error', 'final [m]'), ('force_convergence_time', 'force conv. [s]'),
+    ('u_ref_rms', 'u_ref RMS [m/s]'), ('w_ref_rms', 'w_ref RMS [rad/s]'),
+)
+
+
+def run_modes(params: str, modes: Sequence[str] = MODES,
+              duration: Optional[float] = None) -> Dict[str, Dict[str, Any]]:
+    """
+    Simulate the scenario once per mode.
+
+    :param params: parameter file (path or name in ``config/``)
+    :param modes: controller modes to run
+    :param duration: override of the scenario length [s]
+    :returns: mode -> ``metrics`` and the ``t``/``error`` arrays
+    :raises ConfigError: a refused parameter file
+    :raises ValueError: a gain/period pair that the stability check refuses
+    """
+    results = {}
+    for mode in modes:
+        scenario = load_scenario(params)
+        scenario.mode = mode
+        if duration is not None:
+            scenario.duration = duration
+        result = simulate(scenario)
+        metrics = run_summary(
+            result['t'], result.distance_error, result.disturbance_onset, result['force_hat'],
+            result['torque_hat'], result['force'], result['torque'], result['u_ref'],
+            result['w_ref'])
+        results[mode] = {'metrics': metrics, 't': result['t'], 'error': result.distance_error}
+    return results
+
+
+def table(results: Dict[str, Dict[str, Any]]) -> str:
+    """
+    Format the metrics per mode as a Markdown table.
+
+    :param results: from :func:`run_modes`
+    :returns: the table
+    """
+    lines = ['| controller | ' + ' | '.join(header for _, header in COLUMNS) + ' |',
+             '|---|' + '---|' * len(COLUMNS)]
+    for mode, result in results.items():
+        cells = [format_value(result['metrics'].get(key)) for key, _ in COLUMNS]
+        lines.append('| {} | {} |'.format(MODE_NAMES.get(mode, mode), ' | '.join(cells)))
+    return '\n'.join(lines)
+
+
+def best_after(results: Dict[str, Dict[str, Any]]) -> str:
+    """
+    Return the mode with the lowest distance-error RMS after the disturbance.
+
+    :param results: from :func:`run_modes`
+    :returns: the mode
+    """
+    def key(mode: str) -> float:
+        value = results[mode]['metrics']['rms_after']
+        return value if value is not None and math.isfinite(value) else math.inf
+    return min(results, key=key)
+
+
+def plot(results: Dict[str, Dict[str, Any]], path: Path) -> None:
+    """
+    Overlay the distance errors of every mode (log scale).
+
+    :param results: from :func:`run_modes`
+    :param path: PNG to write
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+    figure, axis = pyplot.subplots(figsize=FIGURE_SIZE)
+    styles = {'backstepping': ('tab:blue', 2.0), 'inverse_dynamics': ('tab:orange', 1.2),
+              'adaptive_inverse_dynamics': ('tab:green', 1.2), 'kinematic': ('tab:red', 1.2)}
+    onset = None
+    for mode, result in results.items():
+        color, width = styles.get(mode, (None, 1.0))
+        axis.semilogy(result['t'], np.maximum(result['error'], ERROR_FLOOR), color=color,
+                      linewidth=width, label=MODE_NAMES.get(mode, mode))
+        onset = result['metrics'].get('disturbance_onset')
+    if onset is not None:
+        axis.axvline(onset, color='black', linestyle='--', linewidth=1.0,
+                     label='disturbance at {:g} s'.format(onset))
+    axis.axhline(0.005, color='tab:gray', linestyle=':', label='5 mm')
+    axis.set_xlabel('time [s]')
+    axis.set_ylabel('distance error [m] (log scale, floor 10 nm)')
+    axis.set_title('Distance error per controller')
+    axis.grid(True, which='both', alpha=0.3)
+    axis.legend(loc='upper right', fontsize=8)
+    figure.tight_layout()
+    figure.savefig(str(path), dpi=DPI)
+    pyplot.close(figure)
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """
+    Run the command line.
+
+    :param args: arguments (``sys.argv[1:]`` when None)
+    :returns: 0 when the proposed controller is ahead after the disturbance, 1 when not,
+        2 for a refused parameter file
+    """
+    parser = argparse.ArgumentParser(prog='compare', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--params', default='paper_circle.yaml',
+                        help='parameter file (default: paper_circle.yaml)')
+    parser.add_argument('--out', default='results/comparison', help='output folder')
+    parser.add_argument('--duration', type=float, help='override the scenario length [s]')
+    options = parser.parse_args(args)
+    try:
+        results = run_modes(options.params, duration=options.duration)
+    except (ConfigError, ValueError) as exc:
+        print('compare: error: {}'.format(exc), file=sys.stderr)
+        return 2
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot(results, out / 'distance_error_comparison.png')
+    text = table(results)
+    winner = best_after(results)
+    note = ('Pure simulator (core), scenario `{}`; "after" = from the disturbance onset to '
+            'the end, "before" = 20 s to the onset. Lowest RMS after the disturbance: '
+            '**{}**.'.format(options.params, MODE_NAMES.get(winner, winner)))
+    (out / 'comparison.md').write_text(
+        '# Controller comparison\n\n{}\n\n{}\n\n![distance error]'
+        '(distance_error_comparison.png)\n'.format(note, text), encoding='utf-8')
+    with open(out / 'comparison.json', 'w', encoding='utf-8') as stream:
+        json.dump({mode: {key: json_ready(value) for key, value in result['metrics'].items()}
+                   for mode, result in results.items()}, stream, indent=2)
+    print(text)
+    print('best after the disturbance: {}; wrote {}'.format(winner, out))
+    return 0 if winner == 'backstepping' else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
