@@ -1,6 +1,5 @@
 """The four nodes in separate processes over real DDS, in lock-step, on a private domain."""
 
-import math
 import subprocess
 import threading
 
@@ -13,9 +12,9 @@ import pytest
 from rclpy.qos import QoSProfile
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from wmr_backstepping.analysis import distance_error
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.simulator import simulate
-from wmr_backstepping.core.trajectory import extrapolate
 from wmr_backstepping.nodes.conversions import (
     from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
 from wmr_backstepping.scenario import load_scenario
@@ -51,17 +50,18 @@ class Recording:
     def distance_error(self):
         """Return (t, |h_d - h|) at each odom, with the reference carried to its stamp."""
         refs = sorted(self.reference, key=lambda item: item[0])
-        stamps = np.array([stamp for stamp, _ in refs])
-        times, errors = [], []
-        for t, state in sorted(self.odom, key=lambda item: item[0]):
-            index = int(np.searchsorted(stamps, t + 1e-9)) - 1
-            if index < 0:
-                continue
-            desired = extrapolate(refs[index][1], t - refs[index][0]).position
-            hx, hy = state.point_ahead(A)
-            times.append(t)
-            errors.append(math.hypot(desired[0] - hx, desired[1] - hy))
-        return np.array(times), np.array(errors)
+        reference = {'t': np.array([stamp for stamp, _ in refs])}
+        for key, field, axis in (('x', 'position', 0), ('y', 'position', 1),
+                                 ('vx', 'velocity', 0), ('vy', 'velocity', 1),
+                                 ('ax', 'acceleration', 0), ('ay', 'acceleration', 1)):
+            reference[key] = np.array([getattr(sample, field)[axis] for _, sample in refs])
+        states = sorted(self.odom, key=lambda item: item[0])
+        odom = {'t': np.array([stamp for stamp, _ in states]),
+                'x': np.array([state.x for _, state in states]),
+                'y': np.array([state.y for _, state in states]),
+                'yaw': np.array([state.yaw for _, state in states])}
+        times, errors, _ = distance_error(odom, reference, A)
+        return times, errors
 
 
 def run_scenario(tmp_path, duration: float, mode: str, offset: int):
