@@ -5,6 +5,7 @@
   ros__parameters:
     control_period: 0.01
     use_sim_time: true
+    executor: events  # C++ events executor: ~3x cheaper per message (lock-step speed)
 
 trajectory_generator:
   ros__parameters:

@@ -9,6 +9,7 @@
   ros__parameters:
     control_period: 0.005        # [s] 200 Hz: the paper's gains need <= 5 ms (docs/derivation.md)
     use_sim_time: true           # sim_plant owns time and publishes /clock
+    executor: events             # C++ events executor: ~3x cheaper per message (lock-step speed)
 
 trajectory_generator:
   ros__parameters:
@@ -39,6 +40,7 @@ dynamic_controller:
     k2: [75.0, 2.0]              # the paper's K2u, K2w
     gamma: [5.0, 5.0]            # estimator gain (the paper's beta, not given there)
     filter_frequency: 20.0
+    cmd_vel_stamped: true        # TwistStamped: the command carries the odom stamp it answers
 
 sim_plant:
   ros__parameters:
@@ -56,3 +58,4 @@ sim_plant:
     duration: 100.0
     lock_step: true
     publish_clock: true
+    cmd_vel_stamped: true

@@ -6,6 +6,7 @@ from pathlib import Path
 import struct
 import subprocess
 
+from geometry_msgs.msg import Twist
 from graph_helpers import assert_gone, domain_id, environment, python_module, started_pids
 from matplotlib import image
 import numpy as np
@@ -151,6 +152,37 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
                 odometry_message(stamp, state, 'odom', 'base_link')), ns, ns)
             bag.write('/reference', serialize_message(
                 reference_message(stamp, 'odom', sample)), ns, ns)
+
+
+@pytest.mark.parametrize('source_times', [True, False])
+def test_unstamped_commands_are_paired_by_source_time_when_known(tmp_path, source_times):
+    # The recorder's receive time lags (30 ms here); the source times tell which odom a
+    # Twist answers. Without them (a bag recorded with executor: events) the receive time
+    # stays and the analysis says why.
+    bag_path = tmp_path / 'bag'
+    with BagWriter(bag_path) as bag:
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.add_topic('/cmd_vel', 'geometry_msgs/msg/Twist')
+        for k in range(100):
+            t = k * 0.01
+            sent = 1_000_000_000 + k * 2_000_000  # sender wall clock [ns]
+            odom_ns, cmd_ns = int(round(t * 1e9)), int(round((t + 0.03) * 1e9))
+            bag.write('/odom', serialize_message(odometry_message(
+                from_seconds(t), RobotState(0.0, 0.0, 0.0, 0.3, 0.1), 'odom', 'base_link')),
+                odom_ns, sent if source_times else odom_ns)
+            command = Twist()
+            command.linear.x = float(k)
+            bag.write('/cmd_vel', serialize_message(command), cmd_ns,
+                      sent + 500_000 if source_times else cmd_ns)
+    data = analysis.read_run(bag_path)
+    commands = data.series['cmd_vel']
+    notes = [p for p in data.problems if 'no source times' in p]
+    if source_times:
+        assert commands['t'] == pytest.approx(0.01 * commands['u_ref'], abs=1e-9)
+        assert not notes
+    else:
+        assert commands['t'] == pytest.approx(0.01 * commands['u_ref'] + 0.03, abs=1e-9)
+        assert len(notes) == 1
 
 
 def test_bag_missing_topics_is_explained_and_drawn_as_far_as_possible(tmp_path, capsys):

@@ -130,12 +130,14 @@ def _clock(i):
     return msg
 
 
-def test_round_trip_of_published_topics(tmp_path, processes):
-    domain = _domain(1)
+@pytest.mark.parametrize('executor', ['single_threaded', 'events'])
+def test_round_trip_of_published_topics(tmp_path, processes, executor):
+    domain = _domain(1 if executor == 'events' else 6)
     log_path = tmp_path / 'recorder.log'
     bag_path = tmp_path / 'bag'
     recorder = _start_recorder(processes, domain, log_path, '-r', '__ns:=/rt',
-                               '-p', 'output:={}'.format(bag_path))
+                               '-p', 'output:={}'.format(bag_path),
+                               '-p', 'executor:=' + executor)
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -211,8 +213,12 @@ def test_round_trip_of_published_topics(tmp_path, processes):
     log_times = [r[1] for r in rows]
     assert log_times == sorted(log_times)
     for topic, log_time, publish_time, _ in rows:
+        assert log_time < after
+        if executor == 'events':  # no message info under it: the source time is unknown
+            assert publish_time == log_time
+            continue
         # publish_time is the source time, log_time the receive time (a little later).
-        assert publish_time <= log_time < after
+        assert publish_time <= log_time
         if topic != '/rt/reference_path':
             assert before <= publish_time
 

@@ -175,6 +175,11 @@ def _stamp_commands(data: RunData) -> None:
     commands, odom = data.series.get('cmd_vel'), data.series.get('odom')
     if commands is None or 'sent' not in commands or odom is None:
         return
+    if np.array_equal(commands['sent'], commands['t']):
+        data.problems.append('cmd_vel is an unstamped Twist and the bag has no source times '
+                             '(recorded with executor: events): commands are placed at their '
+                             'receive times')
+        return
     order = np.argsort(odom['sent'], kind='stable')
     index = np.searchsorted(odom['sent'][order], commands['sent'], side='right') - 1
     keep = index >= 0

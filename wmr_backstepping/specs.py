@@ -31,6 +31,16 @@ CONTROL_PERIOD = ParamSpec(
     'control_period', 0.005, 'control sample period [s] (reference, odom and control rate)',
     min_value=1e-4, max_value=1.0, read_only=True)
 
+#: How a node process waits for work. ``single_threaded`` is rclpy's standard executor;
+#: ``events`` is rclpy's experimental C++ EventsExecutor, about three times cheaper per
+#: delivered message here (docs/performance.md), which lock-step scenarios need.
+EXECUTORS = ('single_threaded', 'events')
+
+EXECUTOR = ParamSpec(
+    'executor', 'single_threaded', 'executor of the node process: rclpy standard or the '
+    'experimental C++ events executor (cheaper per message)', choices=EXECUTORS,
+    read_only=True)
+
 ROBOT = [
     ParamSpec('robot', 'pioneer3dx_laser', 'identified parameter set of the robot model',
               choices=ROBOTS, read_only=True),
@@ -44,6 +54,7 @@ ROBOT = [
 
 TRAJECTORY_GENERATOR: List[ParamSpec] = [
     CONTROL_PERIOD,
+    EXECUTOR,
     ParamSpec('trajectory', 'circle', 'reference shape', choices=TRAJECTORIES, read_only=True),
     ParamSpec('center', [0.0, 0.0], 'circle / figure-8 centre [m]', length=2, read_only=True),
     ParamSpec('radius', 2.0, 'circle / figure-8 radius [m]', min_value=1e-3, read_only=True),
@@ -73,6 +84,7 @@ TRAJECTORY_GENERATOR: List[ParamSpec] = [
 
 KINEMATIC_CONTROLLER: List[ParamSpec] = [
     CONTROL_PERIOD,
+    EXECUTOR,
     ParamSpec('a', 0.2, 'distance of the controlled point h ahead of the axle [m]',
               min_value=1e-3, max_value=10.0),
     ParamSpec('kx', 1.0, 'position gain along x [1/s]', min_value=1e-6, max_value=1e3),
@@ -90,6 +102,7 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
 
 DYNAMIC_CONTROLLER: List[ParamSpec] = [
     CONTROL_PERIOD,
+    EXECUTOR,
     ParamSpec('mode', 'backstepping', 'velocity-loop law: the proposed one or a baseline',
               choices=MODES),
     *ROBOT,
@@ -117,6 +130,7 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
 
 SIM_PLANT: List[ParamSpec] = [
     CONTROL_PERIOD,
+    EXECUTOR,
     *ROBOT,
     ParamSpec('initial_x', 0.0, 'initial axle-centre x [m]', read_only=True),
     ParamSpec('initial_y', 0.0, 'initial axle-centre y [m]', read_only=True),
@@ -174,6 +188,7 @@ SIM_PLANT: List[ParamSpec] = [
 
 ARDUINO_BRIDGE: List[ParamSpec] = [
     CONTROL_PERIOD,
+    EXECUTOR,
     ParamSpec('port', '/dev/ttyACM0', 'serial_for_url target: device path (/dev/ttyACM0), '
               'socket://host:port (Wi-Fi bridge), loop:// or a pty path', check=_nonempty,
               read_only=True),

@@ -15,6 +15,7 @@ from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -185,6 +186,30 @@ def print_help(name: str, summary: str, specs: Iterable[ParamSpec]) -> None:
         print('  {} [default {!r}]{}: {}'.format(spec.name, spec.default, flags, spec.description))
 
 
+def spin(node: Node) -> None:
+    """
+    Execute the node's callbacks until the context shuts down.
+
+    The node's read-only ``executor`` parameter, when declared, picks the executor.
+
+    :param node: the node
+    :raises ExternalShutdownException: the context was shut down (SIGINT/SIGTERM)
+    """
+    kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
+    if kind != 'events':
+        rclpy.spin(node)
+        return
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        # EventsExecutor.spin() of this Jazzy build runs no timers; spin_once() does. Each
+        # call blocks until work arrives, so this loop does not poll.
+        while node.context.ok():
+            executor.spin_once(timeout_sec=1.0)
+    finally:
+        executor.shutdown()
+
+
 def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
              name: str = 'node', summary: str = '',
              specs: Sequence[ParamSpec] = ()) -> int:
@@ -215,7 +240,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     status = 0
     try:
         node = node_factory()
-        rclpy.spin(node)
+        spin(node)
     except ConfigError as exc:
         print('[{}] error: {}'.format(name, exc), file=sys.stderr)
         status = EXIT_CONFIG_ERROR

@@ -105,8 +105,10 @@ class KinematicControllerNode(Node):
         self._odom_frame = msg.child_frame_id or 'base_link'
         stamp = to_seconds(msg.header.stamp)
         latest = self._times[-1] if self._times else None
-        if self.params['reference_wait'] > 0.0 and (
-                latest is None or stamp - self.params['input_timeout'] <= latest < stamp - 1e-9):
+        # Wait only for a reference that is running late; before the first one there is
+        # nothing to wait for (at t = 0 of a lock-step run the first tick is one period on).
+        if self.params['reference_wait'] > 0.0 and latest is not None and \
+                stamp - self.params['input_timeout'] <= latest < stamp - 1e-9:
             self._pending, self._pending_since = msg, self._wall()
             return
         self._answer(msg)

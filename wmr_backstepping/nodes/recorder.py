@@ -29,6 +29,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from wmr_backstepping.bag.schema import BagError, split_type_name
 from wmr_backstepping.bag.writer import BagWriter, COMPRESSIONS, DEFAULT_FLUSH_PERIOD
 from wmr_backstepping.nodes.common import ConfigError, declare_parameters, ParamSpec, run_node
+from wmr_backstepping.specs import EXECUTOR
 
 NODE_NAME = 'recorder'
 
@@ -52,6 +53,10 @@ def _check_topics(value: Any) -> Optional[str]:
 
 
 SPECS = (
+    ParamSpec(EXECUTOR.name, EXECUTOR.default, EXECUTOR.description + '; with events the '
+              'bag has no source times (publish_time = receive time): the events executor '
+              'of this Jazzy build does not pass the message info', choices=EXECUTOR.choices,
+              read_only=True),
     ParamSpec('topics', DEFAULT_TOPICS,
               'topics to record; relative names resolve in the node namespace',
               read_only=True, check=_check_topics),
@@ -162,6 +167,9 @@ class Recorder(Node):
             if resolved not in self._wanted:
                 self._wanted.append(resolved)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        # The events executor of this Jazzy build cannot call a callback that takes the
+        # message info (SystemError), so under it the source time is not known.
+        self._with_info = params['executor'] != 'events'
         self._subscribed: Dict[str, Any] = {}
         self._refused: Dict[str, str] = {}
         output = params['output'] or default_output_name()
@@ -220,10 +228,17 @@ class Recorder(Node):
             self._refused[topic] = str(exc)
             self.get_logger().error('not recording {} ({}): {}'.format(topic, type_name, exc))
             return
+        if self._with_info:
+            callback = functools.partial(self._on_message, topic)
+        else:
+            callback = functools.partial(self._on_bare_message, topic)
         self._subscribed[topic] = self.create_subscription(
-            message_class, topic, functools.partial(self._on_message, topic),
-            request_qos(offered), raw=True)
+            message_class, topic, callback, request_qos(offered), raw=True)
         self.get_logger().info('recording {} ({})'.format(topic, type_name))
+
+    def _on_bare_message(self, topic: str, data: bytes) -> None:
+        """Write one received message whose source time is unknown (the receive time)."""
+        self._on_message(topic, data, {})
 
     def _on_message(self, topic: str, data: bytes, info: Dict[str, Any]) -> None:
         """Write one received message with its receive and source times."""

@@ -86,6 +86,7 @@ class SimPlant(Node):
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
         self.clock_pub = None
+        self.clock_step = -1  # last control instant published on /clock
         if values['publish_clock']:
             self.clock_pub = self.create_publisher(
                 ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -192,8 +193,7 @@ class SimPlant(Node):
         self.sent_wall = self._wall()
         self.odom_pub.publish(odometry_message(stamp, measured, self.params['odom_frame'],
                                                self.params['base_frame']))
-        if self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
+        self._publish_clock(self.step_index)
         force, torque = self.disturbance(t, self.state)
         self.disturbance_pub.publish(wrench_stamped(stamp, self.params['base_frame'],
                                                     force, torque))
@@ -204,9 +204,19 @@ class SimPlant(Node):
         joints.velocity = list(self.kinematics.body_to_wheels(measured.u, measured.w))
         self.joint_pub.publish(joints)
 
+    def _publish_clock(self, step: int) -> None:
+        """Publish ``/clock`` at control instant ``step``, once, when owning time."""
+        if self.clock_pub is not None and step > self.clock_step:
+            self.clock_step = step
+            self.clock_pub.publish(ClockMsg(clock=from_seconds(step * self.period)))
+
     def _advance(self) -> None:
         if self.finished:
             return
+        # Time moves on before the state does: the work /clock triggers (the trajectory
+        # generator's tick, every node's time source) overlaps the integration instead of
+        # competing with the odom -> cmd_vel path.
+        self._publish_clock(self.step_index + 1)
         self._integrate()
         self._publish_or_finish()
 
