@@ -1,10 +1,11 @@
 """
 Benchmark: the four nodes in separate processes, and the core controllers' step time.
 
-``python benchmarks/bench_graph.py [--duration S]`` prints the lock-step real-time factor
-of the paper scenario, the latency from ``sim_plant`` publishing ``odom`` to receiving the
-answering ``cmd_vel`` (p50, p99, max) and the per-step compute time of each core
-controller. It measures; it asserts nothing (tests check behaviour, not speed).
+``python benchmarks/bench_graph.py [--duration S] [--runs N] [--executor E]`` prints the
+lock-step real-time factor of the paper scenario, the latency from ``sim_plant`` publishing
+``odom`` to receiving the answering ``cmd_vel`` (p50, p99, max), per executor of the nodes,
+and the per-step compute time of each core controller. It measures; it asserts nothing
+(tests check behaviour, not speed).
 """
 
 import argparse
@@ -47,20 +48,26 @@ def core_step_times(repeat: int = 20000) -> dict:
     return results
 
 
-def graph_run(duration: float) -> dict:
+NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
+
+
+def graph_run(duration: float, executor: str) -> dict:
     """
     Run the paper scenario through the four node processes in lock-step.
 
     :param duration: simulated time [s]
+    :param executor: executor of every node (``single_threaded`` or ``events``)
     :returns: the plant's timing statistics
     """
     with tempfile.TemporaryDirectory() as folder:
         stats = os.path.join(folder, 'stats.json')
         env = dict(os.environ)
         env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+        settings = ['--set', 'sim_plant:stats_file:=' + stats]
+        for node in NODES:
+            settings += ['--set', '{}:executor:={}'.format(node, executor)]
         subprocess.run([sys.executable, '-m', 'wmr_backstepping.tools.launcher', 'sim',
-                        '--duration', str(duration), '--set',
-                        'sim_plant:stats_file:=' + stats],
+                        '--duration', str(duration)] + settings,
                        env=env, check=True, stdout=subprocess.DEVNULL, timeout=duration * 10)
         with open(stats, encoding='utf-8') as stream:
             return json.load(stream)
@@ -71,19 +78,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--duration', type=float, default=30.0,
                         help='simulated seconds of the paper scenario')
+    parser.add_argument('--runs', type=int, default=3,
+                        help='graph runs per executor (this machine varies by +-25 %%)')
+    parser.add_argument('--executor', choices=('events', 'single_threaded', 'both'),
+                        default='both', help='executor of the four nodes')
     options = parser.parse_args()
     print('core step times (us):')
     for name, micro in core_step_times().items():
         print('  {:<44} {:8.1f}'.format(name, micro))
-    stats = graph_run(options.duration)
-    latency = stats['odom_to_cmd_vel']
-    print('lock-step paper scenario, 4 processes, 200 Hz:')
-    print('  simulated {:.1f} s in {:.1f} s wall: real-time factor {:.2f}'.format(
-        stats['simulated_s'], stats['wall_s'], stats['real_time_factor']))
-    print('  odom -> cmd_vel latency: p50 {:.2f} ms, p99 {:.2f} ms, max {:.2f} ms '
-          '({} steps, {} timeouts)'.format(
-              latency['p50_ms'], latency['p99_ms'], latency['max_ms'], latency['count'],
-              stats['lock_step_timeouts']))
+    executors = ('events', 'single_threaded') if options.executor == 'both' \
+        else (options.executor,)
+    for executor in executors:
+        print('lock-step paper scenario, 4 processes, 200 Hz, executor {}:'.format(executor))
+        factors = []
+        for _ in range(options.runs):
+            stats = graph_run(options.duration, executor)
+            latency = stats['odom_to_cmd_vel']
+            factors.append(stats['real_time_factor'])
+            print('  {:.1f} s simulated in {:.1f} s: real-time factor {:.2f}; odom -> cmd_vel '
+                  'p50 {:.2f} ms, p99 {:.2f} ms, max {:.2f} ms ({} steps, {} timeouts)'.format(
+                      stats['simulated_s'], stats['wall_s'], stats['real_time_factor'],
+                      latency['p50_ms'], latency['p99_ms'], latency['max_ms'],
+                      latency['count'], stats['lock_step_timeouts']))
+        print('  median real-time factor {:.2f}'.format(sorted(factors)[len(factors) // 2]))
 
 
 if __name__ == '__main__':

@@ -58,4 +58,5 @@ sim_plant:
     duration: 100.0
     lock_step: true
     publish_clock: true
+    joint_states_period: 0.02    # [s] wheel states at 50 Hz, as from the Arduino bridge
     cmd_vel_stamped: true

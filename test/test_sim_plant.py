@@ -83,3 +83,24 @@ def test_last_command_held_then_brake(make_plant):
     assert plant._current_command(0.0) == (0.4, 0.1)
     assert plant._current_command(0.1) == (0.4, 0.1)
     assert plant._current_command(0.11) == (0.0, 0.0)  # braking after the timeout
+
+
+def test_joint_states_at_their_own_period(make_plant):
+    plant = make_plant(control_period=0.005, joint_states_period=0.02)
+    sent = {'odom': [], 'joints': []}
+    plant.odom_pub.publish = lambda msg: sent['odom'].append(msg.header.stamp)
+    plant.joint_pub.publish = lambda msg: sent['joints'].append(msg.header.stamp)
+    plant._publish()
+    for _ in range(40):
+        plant._integrate()
+        plant._publish()
+    stamps = [s.sec + s.nanosec * 1e-9 for s in sent['joints']]
+    assert len(sent['odom']) == 41
+    assert stamps == pytest.approx([0.02 * k for k in range(11)], abs=1e-9)
+    every = make_plant(control_period=0.005)
+    count = []
+    every.joint_pub.publish = lambda msg: count.append(msg)
+    for _ in range(5):
+        every._integrate()
+        every._publish()
+    assert len(count) == 5

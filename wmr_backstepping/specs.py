@@ -180,6 +180,10 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
     ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
               read_only=True),
+    ParamSpec('joint_states_period', 0.0, 'publish joint_states every this much simulated '
+              'time [s]; 0 = every control period', min_value=0.0, read_only=True),
+    ParamSpec('progress_period', 0.0, 'log a progress line every this much simulated time '
+              '[s]; 0 = never', min_value=0.0),
     ParamSpec('stats_file', '', 'write lock-step timing statistics (JSON) here at the end',
               read_only=True),
     ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),

@@ -197,6 +197,8 @@ class SimPlant(Node):
         force, torque = self.disturbance(t, self.state)
         self.disturbance_pub.publish(wrench_stamped(stamp, self.params['base_frame'],
                                                     force, torque))
+        if not self._crossed(self.params['joint_states_period']):
+            return
         joints = JointState()
         joints.header.stamp = stamp
         joints.name = list(WHEEL_JOINTS)
@@ -220,7 +222,24 @@ class SimPlant(Node):
         self._integrate()
         self._publish_or_finish()
 
+    def _crossed(self, period: float) -> bool:
+        """Whether the last step reached a multiple of ``period`` [s] (always if <= 0)."""
+        if period <= 0.0:
+            return True
+        previous = max(self.step_index - 1, 0) * self.period
+        return self.step_index == 0 or \
+            int(self.sim_time / period + 1e-9) > int(previous / period + 1e-9)
+
+    def _report_progress(self) -> None:
+        period = self.params['progress_period']
+        if period > 0.0 and self.step_index > 0 and self._crossed(period):
+            duration = self.params['duration']
+            self.get_logger().info('progress: {:5.1f} / {} s simulated ({:.0f} s wall)'.format(
+                self.sim_time, '{:g}'.format(duration) if duration > 0.0 else '-',
+                self._wall() - (self.started_wall or self._wall())))
+
     def _publish_or_finish(self) -> None:
+        self._report_progress()
         duration = self.params['duration']
         if duration > 0.0 and self.sim_time >= duration - 1e-9:
             self._finish()

@@ -17,9 +17,8 @@ import os
 from pathlib import Path
 import sys
 import tempfile
-import threading
 import time
-from typing import Any, List, Optional
+from typing import List, Optional
 
 from wmr_backstepping.analysis import analyze, format_value, settings_from_parameters
 from wmr_backstepping.bag.schema import BagError
@@ -31,58 +30,6 @@ from wmr_backstepping.tools.launcher import GRAPHS, node_command, run_processes,
 
 #: Simulated time between progress lines [s].
 PROGRESS_PERIOD = 10.0
-
-
-class ClockProgress:
-    """
-    Print a line every ``period`` of simulated time, from a ``/clock`` subscription.
-
-    :param total: scenario length [s]
-    :param period: simulated time between lines [s]
-    """
-
-    def __init__(self, total: float, period: float = PROGRESS_PERIOD) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.signals import SignalHandlerOptions
-        from rosgraph_msgs.msg import Clock
-
-        self._total = total
-        self._period = period
-        self._next = period
-        self._started = time.monotonic()
-        self._context = Context()
-        # No rclpy signal handlers: the launcher handles Ctrl-C for the whole run.
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-        self._node = Node('demo_progress', context=self._context)
-        self._node.create_subscription(Clock, '/clock', self._on_clock, 10)
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self._node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self._executor.spin()
-        except Exception:  # the context shut down while spinning
-            pass
-
-    def _on_clock(self, msg: Any) -> None:
-        now = msg.clock.sec + msg.clock.nanosec * 1e-9
-        if now + 1e-9 >= self._next:
-            self._next = (int(now / self._period) + 1) * self._period
-            print('[demo] progress: {:5.1f} / {:g} s simulated ({:.0f} s wall)'.format(
-                now, self._total, time.monotonic() - self._started), flush=True)
-
-    def close(self) -> None:
-        """Stop spinning and shut the private context down."""
-        import rclpy
-        self._executor.shutdown(timeout_sec=1.0)
-        self._node.destroy_node()
-        rclpy.try_shutdown(context=self._context)
-        self._thread.join(timeout=2.0)
 
 
 def prepare_output(out: Path) -> Optional[Path]:
@@ -155,13 +102,12 @@ def main(args: Optional[List[str]] = None) -> int:
         Path(params_file).name, duration, bag), flush=True)
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix='wmr_demo_') as folder:
-        files = [params_file] + write_overrides({'sim_plant': {'duration': float(duration)}},
-                                                folder)
-        progress = ClockProgress(duration)
-        try:
-            status = run_processes(GRAPHS['sim'], files, [recorder_command(files, bag)])
-        finally:
-            progress.close()
+        # The plant reports progress itself: a /clock subscriber here would take every
+        # message of the 200 Hz clock, as much work as a node of the graph.
+        files = [params_file] + write_overrides(
+            {'sim_plant': {'duration': float(duration), 'progress_period': PROGRESS_PERIOD}},
+            folder)
+        status = run_processes(GRAPHS['sim'], files, [recorder_command(files, bag)])
     if status != 0:
         print('demo: error: the run ended with status {}'.format(status), file=sys.stderr)
         return status
