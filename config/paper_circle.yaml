@@ -20,6 +20,7 @@ trajectory_generator:
     counter_clockwise: true
     start_angle: 0.0
     start_time: 0.0
+    preview_steps: 4             # the next 4 instants too: a late tick never stalls the loop
 
 kinematic_controller:
   ros__parameters:

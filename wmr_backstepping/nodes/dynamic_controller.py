@@ -138,6 +138,10 @@ class DynamicControllerNode(Node):
         if odom is None or stamp - odom[0] > timeout:
             self._stop(msg.header.stamp, 'no odom matching velocity_reference')
             return
+        reason = self.watchdog.stale(timeout)
+        if reason is not None:  # stamps can still pair after the watchdog stopped the robot
+            self._stop(msg.header.stamp, reason)
+            return
         if self._last_stamp is None or stamp - self._last_stamp > timeout:
             dt = self.params['control_period']  # first sample, or restart after a gap
             self.controller.reset(d_hat=self.controller.d_hat)  # the load likely persists

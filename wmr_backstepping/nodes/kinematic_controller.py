@@ -93,8 +93,9 @@ class KinematicControllerNode(Node):
         if self._pending is not None and \
                 self._wall() - self._pending_since > self.params['reference_wait']:
             pending, self._pending = self._pending, None
-            self.get_logger().warning('reference late: carrying the last one forward',
-                                      throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                'reference late at t = {:.3f} s: carrying the last one forward'.format(
+                    to_seconds(pending.header.stamp)), throttle_duration_sec=5.0)
             self._answer(pending)
 
     def _wall(self) -> float:
