@@ -16,6 +16,7 @@ time is the node clock (simulated time), as ``ros2 bag record --use-sim-time`` d
 SIGINT, SIGTERM or an rclpy shutdown close the bag and write ``metadata.yaml``.
 """
 
+import dataclasses
 import functools
 import importlib
 import sys
@@ -53,10 +54,9 @@ def _check_topics(value: Any) -> Optional[str]:
 
 
 SPECS = (
-    ParamSpec(EXECUTOR.name, EXECUTOR.default, EXECUTOR.description + '; with events the '
-              'bag has no source times (publish_time = receive time): the events executor '
-              'of this Jazzy build does not pass the message info', choices=EXECUTOR.choices,
-              read_only=True),
+    dataclasses.replace(EXECUTOR, description=EXECUTOR.description + '; with events the '
+                        'bag has no source times (publish_time = receive time): the events '
+                        'executor of this Jazzy build does not pass the message info'),
     ParamSpec('topics', DEFAULT_TOPICS,
               'topics to record; relative names resolve in the node namespace',
               read_only=True, check=_check_topics),

@@ -224,11 +224,14 @@ class SimPlant(Node):
 
     def _crossed(self, period: float) -> bool:
         """Whether the last step reached a multiple of ``period`` [s] (always if <= 0)."""
-        if period <= 0.0:
+        if period <= 0.0 or self.step_index == 0:
             return True
-        previous = max(self.step_index - 1, 0) * self.period
-        return self.step_index == 0 or \
-            int(self.sim_time / period + 1e-9) > int(previous / period + 1e-9)
+        previous = (self.step_index - 1) * self.period
+        return int(self.sim_time / period + 1e-9) > int(previous / period + 1e-9)
+
+    def _elapsed_wall(self) -> float:
+        """Return the wall time since the run started [s] (0 before)."""
+        return self._wall() - (self.started_wall or self._wall())
 
     def _report_progress(self) -> None:
         period = self.params['progress_period']
@@ -236,7 +239,7 @@ class SimPlant(Node):
             duration = self.params['duration']
             self.get_logger().info('progress: {:5.1f} / {} s simulated ({:.0f} s wall)'.format(
                 self.sim_time, '{:g}'.format(duration) if duration > 0.0 else '-',
-                self._wall() - (self.started_wall or self._wall())))
+                self._elapsed_wall()))
 
     def _publish_or_finish(self) -> None:
         self._report_progress()
@@ -250,7 +253,7 @@ class SimPlant(Node):
 
     def _finish(self) -> None:
         self.finished = True
-        wall = self._wall() - (self.started_wall or self._wall())
+        wall = self._elapsed_wall()
         stats = {'simulated_s': self.sim_time, 'wall_s': wall,
                  'real_time_factor': self.sim_time / wall if wall > 0 else math.inf,
                  'steps': self.step_index, 'lock_step_timeouts': self.timeouts,
