@@ -1,6 +1,8 @@
 """The simulated plant's sensor realism, actuator limits and command hold, in-process."""
 
 import math
+import sys
+import types
 
 from geometry_msgs.msg import Twist
 from graph_helpers import domain_id
@@ -10,6 +12,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
+from wmr_backstepping.nodes.common import ConfigError, spin
 from wmr_backstepping.nodes.sim_plant import SimPlant
 
 
@@ -104,3 +107,11 @@ def test_joint_states_at_their_own_period(make_plant):
         every._integrate()
         every._publish()
     assert len(count) == 5
+
+
+def test_events_executor_missing_from_rclpy_is_a_config_error(make_plant, monkeypatch):
+    # Older Jazzy rclpy releases have no rclpy.experimental.EventsExecutor: asking for it
+    # must give the one-line parameter error, not an ImportError traceback.
+    monkeypatch.setitem(sys.modules, 'rclpy.experimental', types.ModuleType('rclpy.experimental'))
+    with pytest.raises(ConfigError, match="parameter 'executor' is events"):
+        spin(make_plant(executor='events'))

@@ -15,7 +15,6 @@ from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -194,11 +193,17 @@ def spin(node: Node) -> None:
 
     :param node: the node
     :raises ExternalShutdownException: the context was shut down (SIGINT/SIGTERM)
+    :raises ConfigError: ``executor`` is ``events`` and this rclpy has no EventsExecutor
     """
     kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
     if kind != 'events':
         rclpy.spin(node)
         return
+    try:  # experimental: not in every Jazzy rclpy, so imported only when asked for
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        raise ConfigError("parameter 'executor' is events, but this rclpy has no "
+                          'rclpy.experimental.EventsExecutor: use single_threaded') from None
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     try:
