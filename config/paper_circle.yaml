@@ -20,7 +20,7 @@ trajectory_generator:
     counter_clockwise: true
     start_angle: 0.0
     start_time: 0.0
-    preview_steps: 4             # the next 4 instants too: a late tick never stalls the loop
+    preview_steps: 4             # the next 4 instants too: covers a 20 ms clock step
 
 kinematic_controller:
   ros__parameters:
@@ -59,5 +59,7 @@ sim_plant:
     duration: 100.0
     lock_step: true
     publish_clock: true
+    clock_period: 0.02           # [s] /clock at 50 Hz (the preview's 4 instants span it)
+    disturbance_period: 0.02     # [s] the true load at 50 Hz, and at once when it changes
     joint_states_period: 0.02    # [s] wheel states at 50 Hz, as from the Arduino bridge
     cmd_vel_stamped: true

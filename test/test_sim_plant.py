@@ -115,3 +115,32 @@ def test_events_executor_missing_from_rclpy_is_a_config_error(make_plant, monkey
     monkeypatch.setitem(sys.modules, 'rclpy.experimental', types.ModuleType('rclpy.experimental'))
     with pytest.raises(ConfigError, match="parameter 'executor' is events"):
         spin(make_plant(executor='events'))
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def test_clock_and_disturbance_at_their_own_periods(make_plant):
+    # A 50 Hz /clock over a 200 Hz loop, like a simulator's clock rate; the true load at
+    # 50 Hz too, but published at once when it changes (a step onset off the grid).
+    plant = make_plant(control_period=0.005, clock_period=0.02, disturbance='step',
+                       disturbance_start=0.013, disturbance_period=0.02)
+    sent = {'clock': [], 'load': []}
+    plant.clock_pub.publish = lambda msg: sent['clock'].append(_seconds(msg.clock))
+    plant.disturbance_pub.publish = lambda msg: sent['load'].append(
+        (_seconds(msg.header.stamp), msg.wrench.force.x))
+    plant._publish()
+    for _ in range(40):
+        plant._advance()
+    assert sent['clock'] == pytest.approx([0.02 * k for k in range(11)], abs=1e-9)
+    times = [t for t, _ in sent['load']]
+    assert times == pytest.approx([0.0, 0.015] + [0.02 * k for k in range(1, 11)], abs=1e-9)
+    assert [force for _, force in sent['load']] == [0.0] + [-0.5] * 11
+    every = make_plant(control_period=0.005)
+    clock = []
+    every.clock_pub.publish = lambda msg: clock.append(_seconds(msg.clock))
+    every._publish()
+    for _ in range(4):
+        every._advance()
+    assert clock == pytest.approx([0.0, 0.005, 0.01, 0.015, 0.02], abs=1e-9)

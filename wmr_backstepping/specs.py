@@ -180,6 +180,12 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
     ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
               read_only=True),
+    ParamSpec('clock_period', 0.0, 'publish /clock every this much simulated time [s], like '
+              "a simulator's clock rate; node clocks advance in these steps; 0 = every "
+              'control period', min_value=0.0, read_only=True),
+    ParamSpec('disturbance_period', 0.0, 'publish the true load on disturbance at least every '
+              'this much simulated time and whenever it changes [s]; 0 = every control period',
+              min_value=0.0, read_only=True),
     ParamSpec('joint_states_period', 0.0, 'publish joint_states every this much simulated '
               'time [s]; 0 = every control period', min_value=0.0, read_only=True),
     ParamSpec('progress_period', 0.0, 'log a progress line every this much simulated time '

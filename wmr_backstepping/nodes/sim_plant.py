@@ -87,6 +87,7 @@ class SimPlant(Node):
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
         self.clock_pub = None
         self.clock_step = -1  # last control instant published on /clock
+        self.disturbance_sent: Optional[Tuple[float, float]] = None  # last published load
         if values['publish_clock']:
             self.clock_pub = self.create_publisher(
                 ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -194,9 +195,11 @@ class SimPlant(Node):
         self.odom_pub.publish(odometry_message(stamp, measured, self.params['odom_frame'],
                                                self.params['base_frame']))
         self._publish_clock(self.step_index)
-        force, torque = self.disturbance(t, self.state)
-        self.disturbance_pub.publish(wrench_stamped(stamp, self.params['base_frame'],
-                                                    force, torque))
+        load = self.disturbance(t, self.state)
+        if load != self.disturbance_sent or self._crossed(self.params['disturbance_period']):
+            self.disturbance_sent = load
+            self.disturbance_pub.publish(wrench_stamped(stamp, self.params['base_frame'],
+                                                        *load))
         if not self._crossed(self.params['joint_states_period']):
             return
         joints = JointState()
@@ -207,8 +210,9 @@ class SimPlant(Node):
         self.joint_pub.publish(joints)
 
     def _publish_clock(self, step: int) -> None:
-        """Publish ``/clock`` at control instant ``step``, once, when owning time."""
-        if self.clock_pub is not None and step > self.clock_step:
+        """Publish ``/clock`` at control instant ``step``, once, on its grid, when owning time."""
+        if self.clock_pub is not None and step > self.clock_step and \
+                self._crossed(self.params['clock_period'], step):
             self.clock_step = step
             self.clock_pub.publish(ClockMsg(clock=from_seconds(step * self.period)))
 
@@ -222,12 +226,19 @@ class SimPlant(Node):
         self._integrate()
         self._publish_or_finish()
 
-    def _crossed(self, period: float) -> bool:
-        """Whether the last step reached a multiple of ``period`` [s] (always if <= 0)."""
-        if period <= 0.0 or self.step_index == 0:
+    def _crossed(self, period: float, step: Optional[int] = None) -> bool:
+        """
+        Tell whether control instant ``step`` is the first at or past a multiple of ``period``.
+
+        :param period: publication period [s]; <= 0 means every instant
+        :param step: control instant; the current one when None
+        :returns: True at instant 0, at every instant when ``period`` <= 0, else once a period
+        """
+        step = self.step_index if step is None else step
+        if period <= 0.0 or step == 0:
             return True
-        previous = (self.step_index - 1) * self.period
-        return int(self.sim_time / period + 1e-9) > int(previous / period + 1e-9)
+        return int(step * self.period / period + 1e-9) > \
+            int((step - 1) * self.period / period + 1e-9)
 
     def _elapsed_wall(self) -> float:
         """Return the wall time since the run started [s] (0 before)."""

@@ -3,7 +3,8 @@
 
 Publishes ``reference`` (trajectory_msgs/MultiDOFJointTrajectory: the point of the stamp,
 then ``preview_steps`` points one control period apart) every ``control_period`` of the
-node clock (sim time works) and ``reference_path``
+node clock (sim time works; with a sim clock coarser than that, once per clock value, so
+``preview_steps`` should cover a clock step) and ``reference_path``
 (nav_msgs/Path, transient local) once. The reference time is clock time minus
 ``start_time``.
 """
@@ -31,14 +32,15 @@ PATH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 class TrajectoryGenerator(Node):
     """Publish the reference trajectory."""
 
-    def __init__(self) -> None:
-        super().__init__('trajectory_generator')
+    def __init__(self, **node_options) -> None:
+        super().__init__('trajectory_generator', **node_options)
         self.params = declare_parameters(self, TRAJECTORY_GENERATOR,
                                          builds(scenario.trajectory))
         self.trajectory = scenario.trajectory(self.params.as_dict())
         self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
         self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
         self._path_sent = False
+        self._last_tick: Optional[int] = None  # clock time of the last reference [ns]
         self.timer = self.create_timer(self.params['control_period'], self._tick)
 
     def _path_span(self) -> float:
@@ -52,7 +54,14 @@ class TrajectoryGenerator(Node):
         return total if math.isfinite(total) else 60.0
 
     def _tick(self) -> None:
-        now = self.get_clock().now().nanoseconds * 1e-9
+        nanoseconds = self.get_clock().now().nanoseconds
+        # A sim clock coarser than the period (the plant's clock_period) jumps several
+        # periods at once and the timer catches up with repeated calls at the same time:
+        # one reference per clock value (its preview covers the instants jumped over).
+        if nanoseconds == self._last_tick:
+            return
+        self._last_tick = nanoseconds
+        now = nanoseconds * 1e-9
         if not self._path_sent:
             samples = self.trajectory.path(0.0, self._path_span(),
                                            self.params['path_samples'])
