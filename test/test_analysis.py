@@ -157,8 +157,8 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
 @pytest.mark.parametrize('source_times', [True, False])
 def test_unstamped_commands_are_paired_by_source_time_when_known(tmp_path, source_times):
     # The recorder's receive time lags (30 ms here); the source times tell which odom a
-    # Twist answers. Without them (a bag recorded with executor: events) the receive time
-    # stays and the analysis says why.
+    # Twist answers. Without them (a recorder that writes publish_time = log_time) the
+    # receive time stays and the analysis says why.
     bag_path = tmp_path / 'bag'
     with BagWriter(bag_path) as bag:
         bag.add_topic('/odom', 'nav_msgs/msg/Odometry')

@@ -28,6 +28,7 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_backstepping.bag import BagError, BagReader, SchemaSource
+from wmr_backstepping.nodes.recorder import SimTimeline
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -214,10 +215,8 @@ def test_round_trip_of_published_topics(tmp_path, processes, executor):
     assert log_times == sorted(log_times)
     for topic, log_time, publish_time, _ in rows:
         assert log_time < after
-        if executor == 'events':  # no message info under it: the source time is unknown
-            assert publish_time == log_time
-            continue
-        # publish_time is the source time, log_time the receive time (a little later).
+        # publish_time is the source time, log_time the receive time (a little later),
+        # whatever the executor: the recording subscriptions are taken from, not spun.
         assert publish_time <= log_time
         if topic != '/rt/reference_path':
             assert before <= publish_time
@@ -225,6 +224,49 @@ def test_round_trip_of_published_topics(tmp_path, processes, executor):
     odom = [m.message for m in BagReader(bag_path).messages(['/rt/odom'])]
     assert [round(m.pose.pose.position.x, 6) for m in odom] == \
         [round(0.01 * i, 6) for i in range(count)]
+
+
+def test_sim_time_log_times_are_the_clock_in_effect(tmp_path, processes):
+    # With use_sim_time a message is logged at the simulated time of the last /clock
+    # received before it, as ros2 bag record --use-sim-time does.
+    domain = _domain(7)
+    log_path = tmp_path / 'recorder.log'
+    bag_path = tmp_path / 'sim'
+    recorder = _start_recorder(processes, domain, log_path, '-p', 'topics:=[odom, /clock]',
+                               '-p', 'use_sim_time:=true', '-p', 'output:={}'.format(bag_path))
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    count = 20
+    with _publisher_node(domain, '/') as node:
+        clock_pub = node.create_publisher(Clock, '/clock', reliable)
+        odom_pub = node.create_publisher(Odometry, 'odom', reliable)
+        _wait_matched([clock_pub, odom_pub], recorder, log_path)
+        for i in range(count):
+            clock_pub.publish(_clock(100 + i))
+            time.sleep(0.004)
+            odom_pub.publish(_odometry(i))
+            time.sleep(0.004)
+        time.sleep(0.5)
+        assert _stop(recorder, signal.SIGINT, log_path) == 0, log_path.read_text()
+    clock_ns = [(100 + i) * 10 ** 9 + 1000 * (100 + i) for i in range(count)]
+    rows = [(m.topic, m.log_time_ns, m.message) for m in BagReader(bag_path).messages()]
+    assert [t for topic, t, _ in rows if topic == '/clock'] == clock_ns
+    odom = [(t, m.pose.pose.position.x) for topic, t, m in rows if topic == '/odom']
+    assert [t for t, _ in odom] == clock_ns
+    assert [x for _, x in odom] == pytest.approx([0.01 * i for i in range(count)])
+
+
+def test_sim_timeline_gives_the_last_clock_received():
+    timeline = SimTimeline(keep=3)
+    assert timeline.at(5) is None
+    timeline.add(10, 1000)
+    timeline.add(30, 3000)
+    timeline.add(20, 2000)  # taken out of receive order
+    assert [timeline.at(t) for t in (9, 10, 15, 20, 29, 30, 99)] == \
+        [None, 1000, 1000, 2000, 2000, 3000, 3000]
+    for k in range(4, 10):
+        timeline.add(10 * k, 1000 * k)
+    # Bounded: past twice `keep` entries only the last `keep` stay (here 50, 60, 70 + 80, 90).
+    assert [timeline.at(t) for t in (45, 55, 95)] == [None, 5000, 9000]
 
 
 def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):

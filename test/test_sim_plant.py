@@ -9,6 +9,7 @@ from graph_helpers import domain_id
 import numpy as np
 import pytest
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
@@ -144,3 +145,24 @@ def test_clock_and_disturbance_at_their_own_periods(make_plant):
     for _ in range(4):
         every._advance()
     assert clock == pytest.approx([0.0, 0.005, 0.01, 0.015, 0.02], abs=1e-9)
+
+
+def test_spin_ends_quietly_when_a_signal_races_the_wait_set(make_plant, monkeypatch):
+    # rclpy raises RCLError when a signal shuts the context down between its ok() check
+    # and building the wait set: that is a stop (exit 0), while the same error with the
+    # context still up is a real failure.
+    plant = make_plant()
+
+    def failing_spin(node):
+        raise RCLError('failed to initialize wait set')
+
+    def racing_spin(node):
+        node.context.try_shutdown()
+        raise RCLError('failed to initialize wait set: the given context is not valid')
+
+    monkeypatch.setattr(rclpy, 'spin', failing_spin)
+    with pytest.raises(RCLError):
+        spin(plant)
+    monkeypatch.setattr(rclpy, 'spin', racing_spin)
+    spin(plant)
+    assert not plant.context.ok()

@@ -18,9 +18,12 @@ whatever does not need it is still drawn.
 """
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 import json
 import math
+import multiprocessing
+import os
 from pathlib import Path
 import sys
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
@@ -177,7 +180,7 @@ def _stamp_commands(data: RunData) -> None:
         return
     if np.array_equal(commands['sent'], commands['t']):
         data.problems.append('cmd_vel is an unstamped Twist and the bag has no source times '
-                             '(recorded with executor: events): commands are placed at their '
+                             '(publish_time = log_time): commands are placed at their '
                              'receive times')
         return
     order = np.argsort(odom['sent'], kind='stable')
@@ -353,10 +356,16 @@ def compute_metrics(data: RunData, settings: Settings) -> Tuple[Dict[str, Any], 
     return metrics, derived
 
 
-def _figure(rows: int = 1):
+def _figure_module():
+    """Return ``matplotlib.pyplot`` on the Agg backend (imported on first use: it is slow)."""
     import matplotlib
     matplotlib.use('Agg')
     from matplotlib import pyplot
+    return pyplot
+
+
+def _figure(rows: int = 1):
+    pyplot = _figure_module()
     figure, axes = pyplot.subplots(rows, 1, figsize=FIGURE_SIZE, sharex=rows > 1,
                                    squeeze=False)
     return pyplot, figure, [row[0] for row in axes]
@@ -633,6 +642,52 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+def draw_figure(path: Path, data: RunData, settings: Settings, derived: Dict[str, Any]
+                ) -> bool:
+    """
+    Draw one of :data:`FIGURES`, chosen by the file name.
+
+    :param path: PNG to write (its name is one of :data:`FIGURES`)
+    :param data: the run
+    :param settings: offset ``a`` and the fallback onset
+    :param derived: ``t``, ``error`` and ``onset`` from :func:`compute_metrics`
+    :returns: False when the run lacks what the figure needs
+    """
+    onset = derived['onset']
+    draw = {
+        'trajectory.png': lambda: plot_trajectory(data, settings, onset, path),
+        'distance_error.png': lambda: plot_distance_error(derived, path),
+        'velocities.png': lambda: plot_velocities(data, onset, path),
+        'commands.png': lambda: plot_commands(data, onset, path),
+        'force_estimate.png': lambda: plot_force_estimate(data, onset, path),
+    }[Path(path).name]
+    return draw()
+
+
+def draw_figures(paths: Sequence[Path], data: RunData, settings: Settings,
+                 derived: Dict[str, Any]) -> List[bool]:
+    """
+    Draw figures, in forked worker processes when there are cores to spare.
+
+    Rendering is CPU-bound matplotlib work, about half a second per figure here, so two
+    cores halve it.
+
+    :param paths: PNGs to write (names from :data:`FIGURES`)
+    :param data: the run
+    :param settings: offset ``a`` and the fallback onset
+    :param derived: from :func:`compute_metrics`
+    :returns: per path, whether it was drawn
+    """
+    workers = min(len(paths), os.cpu_count() or 1)
+    if workers < 2 or 'fork' not in multiprocessing.get_all_start_methods():
+        return [draw_figure(path, data, settings, derived) for path in paths]
+    _figure_module()  # imported once here, inherited by every worker
+    context = multiprocessing.get_context('fork')
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        jobs = [pool.submit(draw_figure, path, data, settings, derived) for path in paths]
+        return [job.result() for job in jobs]
+
+
 def analyze(bag: Union[str, Path], out: Union[str, Path], settings: Settings,
             figures_dir: Optional[Union[str, Path]] = None) -> Dict[str, Any]:
     """
@@ -651,19 +706,12 @@ def analyze(bag: Union[str, Path], out: Union[str, Path], settings: Settings,
     out.mkdir(parents=True, exist_ok=True)
     figures_path.mkdir(parents=True, exist_ok=True)
     metrics, derived = compute_metrics(data, settings)
-    onset = derived['onset']
-    drawn = {
-        'trajectory.png': lambda p: plot_trajectory(data, settings, onset, p),
-        'distance_error.png': lambda p: plot_distance_error(derived, p),
-        'velocities.png': lambda p: plot_velocities(data, onset, p),
-        'commands.png': lambda p: plot_commands(data, onset, p),
-        'force_estimate.png': lambda p: plot_force_estimate(data, onset, p),
-    }
+    targets = [figures_path / name for name, _ in FIGURES]
     written: List[Path] = []
     problems = list(data.problems)
-    for name, needs in FIGURES:
-        target = figures_path / name
-        if drawn[name](target):
+    for (name, needs), target, drawn in zip(FIGURES, targets,
+                                            draw_figures(targets, data, settings, derived)):
+        if drawn:
             written.append(target)
         else:
             problems.append('{} not drawn: it needs {}'.format(name, needs))

@@ -195,6 +195,17 @@ def spin(node: Node) -> None:
     :raises ExternalShutdownException: the context was shut down (SIGINT/SIGTERM)
     :raises ConfigError: ``executor`` is ``events`` and this rclpy has no EventsExecutor
     """
+    try:
+        _spin(node)
+    except RuntimeError:
+        # rclpy's shutdown race (ros2/rclpy#398): a signal shuts the context down between
+        # the executor's ok() check and its wait set, which then raises RCLError. A stop.
+        if node.context.ok():
+            raise
+
+
+def _spin(node: Node) -> None:
+    """Run the executor the ``executor`` parameter names (see :func:`spin`)."""
     kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
     if kind != 'events':
         rclpy.spin(node)

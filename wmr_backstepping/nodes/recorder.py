@@ -9,23 +9,31 @@ publisher offers it, so latched topics such as ``reference_path`` are recorded f
 their history). A periodic graph check picks up topics that appear late; topics that
 never appear are simply absent from the bag.
 
-Times: ``log_time`` is the receive time and ``publish_time`` the source time, both from
-the message info that rclpy passes to a two-argument subscription callback
-(``received_timestamp`` / ``source_timestamp`` [ns]); with ``use_sim_time`` the receive
-time is the node clock (simulated time), as ``ros2 bag record --use-sim-time`` does.
-SIGINT, SIGTERM or an rclpy shutdown close the bag and write ``metadata.yaml``.
+The recording subscriptions belong to a hidden helper node that no executor spins: the
+middleware queues what arrives (``QUEUE_DEPTH`` per topic) and a timer takes everything
+queued every ``TAKE_PERIOD``, so a message costs a take (a few microseconds) instead of
+an executor wake-up and callback, and the recorder does not compete with the graph it
+records. Each take returns the message info, whatever the executor.
+
+Times: ``log_time`` is the receive time and ``publish_time`` the source time, from the
+message info (``received_timestamp`` / ``source_timestamp`` [ns]). With ``use_sim_time``
+the receive time is the simulated time then in effect, as ``ros2 bag record
+--use-sim-time`` writes: the last ``/clock`` received before the message (when ``/clock``
+is recorded; otherwise the node clock when the message is taken).
+SIGINT, SIGTERM or an rclpy shutdown take what is still queued, close the bag and write
+``metadata.yaml``.
 """
 
-import dataclasses
-import functools
+import bisect
 import importlib
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.bag.schema import BagError, split_type_name
 from wmr_backstepping.bag.writer import BagWriter, COMPRESSIONS, DEFAULT_FLUSH_PERIOD
@@ -42,8 +50,15 @@ DEFAULT_TOPICS = (
 #: Period of the check for topics that have appeared [s] (steady clock).
 GRAPH_CHECK_PERIOD = 0.25
 
-#: Subscription queue depth; deep enough to ride out a slow executor turn.
-QUEUE_DEPTH = 100
+#: Subscription queue depth [messages]: what arrives between two takes, with room for a
+#: process stalled for a second or more (a 200 Hz topic at 3x real time).
+QUEUE_DEPTH = 1000
+
+#: Period of the take of everything queued [s] (steady clock).
+TAKE_PERIOD = 0.02
+
+#: The topic whose messages give the simulated time (``use_sim_time``).
+CLOCK_TOPIC = '/clock'
 
 
 def _check_topics(value: Any) -> Optional[str]:
@@ -54,9 +69,7 @@ def _check_topics(value: Any) -> Optional[str]:
 
 
 SPECS = (
-    dataclasses.replace(EXECUTOR, description=EXECUTOR.description + '; with events the '
-                        'bag has no source times (publish_time = receive time): the events '
-                        'executor of this Jazzy build does not pass the message info'),
+    EXECUTOR,
     ParamSpec('topics', DEFAULT_TOPICS,
               'topics to record; relative names resolve in the node namespace',
               read_only=True, check=_check_topics),
@@ -146,6 +159,46 @@ def import_message_class(type_name: str) -> Any:
         raise ImportError('{}.{} has no type {}'.format(package, kind, name)) from None
 
 
+class SimTimeline:
+    """
+    The simulated time in effect at each receive time: that of the last ``/clock`` received.
+
+    :param keep: clock messages remembered (a second or more of them)
+    """
+
+    def __init__(self, keep: int = 1000) -> None:
+        self._keep = keep
+        self._received: List[int] = []  # receive times [ns, wall], increasing
+        self._simulated: List[int] = []  # the clock values [ns]
+
+    def add(self, received_ns: int, simulated_ns: int) -> None:
+        """
+        Remember one received clock value.
+
+        :param received_ns: when it was received [ns, wall]
+        :param simulated_ns: the simulated time it carries [ns]
+        """
+        index = bisect.bisect_right(self._received, received_ns)
+        self._received.insert(index, received_ns)
+        self._simulated.insert(index, simulated_ns)
+        if len(self._received) > 2 * self._keep:
+            del self._received[:-self._keep], self._simulated[:-self._keep]
+
+    def at(self, received_ns: int) -> Optional[int]:
+        """
+        Return the simulated time at a receive time.
+
+        :param received_ns: receive time [ns, wall]
+        :returns: the last clock value received at or before it, None before the first
+        """
+        index = bisect.bisect_right(self._received, received_ns) - 1
+        return self._simulated[index] if index >= 0 else None
+
+
+def _ignore(_message: Any) -> None:
+    """Stand in for a callback: the recording subscriptions are taken from, never spun."""
+
+
 class Recorder(Node):
     """
     Record the configured topics into one bag until shut down.
@@ -167,10 +220,9 @@ class Recorder(Node):
             if resolved not in self._wanted:
                 self._wanted.append(resolved)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
-        # The events executor of this Jazzy build cannot call a callback that takes the
-        # message info (SystemError), so under it the source time is not known.
-        self._with_info = params['executor'] != 'events'
+        self._timeline = SimTimeline()
         self._subscribed: Dict[str, Any] = {}
+        self._clock_class: Any = None  # set when /clock is recorded
         self._refused: Dict[str, str] = {}
         output = params['output'] or default_output_name()
         # The bag is opened last: a refusal above must not leave an empty bag behind.
@@ -179,7 +231,13 @@ class Recorder(Node):
                                   flush_period=params['flush_period'])
         except (BagError, ValueError) as exc:
             raise ConfigError('cannot record: {}'.format(exc)) from None
+        # Hidden (leading underscore) and free of the command line's parameters and remaps:
+        # it only holds the subscriptions, on names this node has resolved already.
+        self._tap = Node('_{}_tap'.format(NODE_NAME), namespace=self.get_namespace(),
+                         context=self.context, use_global_arguments=False,
+                         start_parameter_services=False, enable_rosout=False)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all, clock=steady)
         self._graph_timer = self.create_timer(GRAPH_CHECK_PERIOD, self._check_graph,
                                               clock=steady)
         self._flush_timer = self.create_timer(params['flush_period'] / 2.0,
@@ -228,35 +286,59 @@ class Recorder(Node):
             self._refused[topic] = str(exc)
             self.get_logger().error('not recording {} ({}): {}'.format(topic, type_name, exc))
             return
-        if self._with_info:
-            callback = functools.partial(self._on_message, topic)
-        else:
-            callback = functools.partial(self._on_bare_message, topic)
-        self._subscribed[topic] = self.create_subscription(
-            message_class, topic, callback, request_qos(offered), raw=True)
+        if topic == CLOCK_TOPIC:
+            self._clock_class = message_class
+        self._subscribed[topic] = self._tap.create_subscription(
+            message_class, topic, _ignore, request_qos(offered), raw=True)
         self.get_logger().info('recording {} ({})'.format(topic, type_name))
 
-    def _on_bare_message(self, topic: str, data: bytes) -> None:
-        """Write one received message whose source time is unknown (the receive time)."""
-        self._on_message(topic, data, {})
+    def _take_queued(self) -> List[Tuple[int, str, bytes, Dict[str, Any]]]:
+        """Take every queued message: [(receive time [ns], topic, CDR bytes, info)]."""
+        taken = []
+        # /clock last: every clock value received before a message taken here is then known.
+        topics = sorted(self._subscribed, key=lambda name: name == CLOCK_TOPIC)
+        for topic in topics:
+            subscription = self._subscribed[topic]
+            while True:
+                message = subscription.handle.take_message(subscription.msg_type, True)
+                if message is None:
+                    break
+                data, info = message
+                taken.append((info.get('received_timestamp') or time.time_ns(), topic, data,
+                              info))
+        taken.sort(key=lambda item: item[0])
+        return taken
 
-    def _on_message(self, topic: str, data: bytes, info: Dict[str, Any]) -> None:
-        """Write one received message with its receive and source times."""
+    def _take_all(self) -> None:
+        """Write everything queued, in receive order, with its receive and source times."""
         if self._bag.closed:
             return
-        if self._use_sim_time:
-            log_time = self.get_clock().now().nanoseconds
-        else:
-            log_time = info.get('received_timestamp') or time.time_ns()
-        publish_time = info.get('source_timestamp') or log_time
-        sequence = info.get('publication_sequence_number') or 0
-        self._bag.write(topic, data, log_time, publish_time, sequence)
+        taken = self._take_queued()
+        if self._use_sim_time and self._clock_class is not None:
+            for received, topic, data, _ in taken:
+                if topic == CLOCK_TOPIC:
+                    clock = deserialize_message(data, self._clock_class).clock
+                    self._timeline.add(received, clock.sec * 10 ** 9 + clock.nanosec)
+        for received, topic, data, info in taken:
+            log_time = received
+            if self._use_sim_time:
+                simulated = self._timeline.at(received)
+                log_time = self.get_clock().now().nanoseconds if simulated is None \
+                    else simulated
+            publish_time = info.get('source_timestamp') or log_time
+            sequence = info.get('publication_sequence_number') or 0
+            self._bag.write(topic, data, log_time, publish_time, sequence)
 
     def close(self) -> None:
         """Close the bag (idempotent): summary, indexes and ``metadata.yaml``."""
         bag = getattr(self, '_bag', None)
         if bag is None or bag.closed:
             return
+        try:
+            self._take_all()
+        except Exception as exc:  # whatever the middleware says now, the bag must close
+            print('[{}] could not take the last queued messages: {}'.format(NODE_NAME, exc),
+                  file=sys.stderr)
         bag.close()
         missing = [t for t in self._wanted if t not in self._subscribed]
         message = 'closed {}: {} messages on {} topics'.format(
@@ -269,8 +351,11 @@ class Recorder(Node):
             print('[{}] {}'.format(NODE_NAME, message), file=sys.stderr)
 
     def destroy_node(self) -> None:
-        """Close the bag, then destroy the node."""
+        """Close the bag, then destroy the node and its subscription holder."""
         self.close()
+        tap = getattr(self, '_tap', None)
+        if tap is not None:
+            tap.destroy_node()
         super().destroy_node()
 
 

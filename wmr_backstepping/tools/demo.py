@@ -3,10 +3,10 @@ Run the paper's experiment end to end: ``demo [--params FILE] [--out DIR] [--dur
 
 Starts the four nodes and the ``recorder`` as separate processes (lock-step, simulated
 time), records every contract topic into ``<out>/bag``, then analyses the bag into
-``<out>/figures/``, ``<out>/metrics.json`` and ``<out>/summary.md``. A progress line is
-printed every 10 s of simulated time (this process subscribes to ``/clock``). The lock-step
-graph runs at about real time on a 2-core machine, so the 100 s scenario takes about
-100 s plus start-up and analysis.
+``<out>/figures/``, ``<out>/metrics.json`` and ``<out>/summary.md``. The plant logs a
+progress line every 10 s of simulated time. The lock-step graph runs at about 2.5x real
+time on a 2-core machine, so the 100 s scenario takes about 40 s plus start-up and
+analysis.
 
 The recorder never overwrites a bag, so an existing ``<out>`` folder holding a bag (an
 earlier run) is moved aside to ``<out>.previous-<time>`` first: nothing is deleted.
