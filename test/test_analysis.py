@@ -73,13 +73,14 @@ def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
     expected = run_summary(result['t'], result.distance_error, result.disturbance_onset,
                            result['force_hat'], result['torque_hat'], result['force'],
                            result['torque'], result['u_ref'], result['w_ref'])
-    # Lock-step makes the graph follow the simulator closely after start-up (the very
-    # first reference may come one period late, so 0-20 s differ and the 'before' window
-    # starts at 20 s). On a loaded machine a late message can still be paired with the
-    # previous instant now and then (seen: a 0.04 N, 50 ms blip in the force estimate
-    # right after the step), so the tolerances leave room for one such event while
-    # staying far tighter than the gaps between controllers (rms_after of the baselines
-    # is 60x to 1000x larger).
+    # Lock-step makes the graph follow the simulator closely after start-up (the first
+    # reference reaches the kinematic controller before the start only if discovery was
+    # done by then, else the first odoms are answered with zero, so 0-20 s may differ and
+    # the 'before' window starts at 20 s). On a loaded machine a late message can still
+    # be paired with the previous instant now and then (seen: a 0.04 N, 50 ms blip in the
+    # force estimate right after the step), so the tolerances leave room for one such
+    # event while staying far tighter than the gaps between controllers (rms_after of the
+    # baselines is 60x to 1000x larger).
     assert metrics['disturbance_onset'] == pytest.approx(50.0, abs=1e-6)
     assert metrics['onset_source'] == 'first nonzero disturbance message'
     assert metrics['duration'] == pytest.approx(DURATION, abs=0.05)

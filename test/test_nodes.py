@@ -109,8 +109,9 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
 
 
 def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
-    # Lock-step makes the graph deterministic: after the start-up (where the very first
-    # reference may be one period late) it follows the pure simulator's trajectory.
+    # Lock-step makes the graph deterministic: after the start-up (where the first odoms
+    # are answered with zero if the trajectory generator had not discovered the kinematic
+    # controller before the plant started) it follows the pure simulator's trajectory.
     recording, _ = backstepping_run
     scenario = load_scenario('paper_circle.yaml')
     scenario.duration = 70.0

@@ -51,3 +51,26 @@ def test_one_reference_per_clock_value_with_a_preview_over_the_jump(generator):
     first, second = reference_samples(sent[0])[-1][1], reference_samples(sent[1])[0][1]
     assert first.position == pytest.approx(second.position, abs=1e-12)
     assert first.velocity == pytest.approx(second.velocity, abs=1e-12)
+
+
+def test_new_subscribers_get_the_waiting_reference_until_the_first_tick(generator):
+    # Under sim time the clock stands at 0 until the lock-step plant starts, and the
+    # first tick would come only once it moved: each new subscriber is sent the
+    # reference of the instant time stands at, so the first odoms are answered.
+    node, clock, sent = generator
+    subscribers = [0]
+    node.reference_pub.get_subscription_count = lambda: subscribers[0]
+    node._greet()
+    assert sent == []
+    subscribers[0] = 1
+    node._greet()
+    node._greet()  # nobody new
+    assert len(sent) == 1
+    assert [t for t, _ in reference_samples(sent[0])] == \
+        pytest.approx([0.0, 0.005, 0.01, 0.015, 0.02], abs=1e-12)
+    clock.nanoseconds = 20_000_000
+    node._tick()
+    assert node._greet_timer is None  # time runs: the ticks take over
+    subscribers[0] = 2
+    node._greet()
+    assert len(sent) == 2  # the tick's reference only

@@ -6,7 +6,8 @@ then ``preview_steps`` points one control period apart) every ``control_period``
 node clock (sim time works; with a sim clock coarser than that, once per clock value, so
 ``preview_steps`` should cover a clock step) and ``reference_path``
 (nav_msgs/Path, transient local) once. The reference time is clock time minus
-``start_time``.
+``start_time``. Until the first tick (while a simulation waits to start) each new
+subscriber of ``reference`` is sent the reference of the current instant.
 """
 
 import math
@@ -14,8 +15,10 @@ import sys
 from typing import List, Optional
 
 from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping import scenario
@@ -23,6 +26,9 @@ from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.nodes.conversions import (
     from_seconds, path_message, reference_message)
 from wmr_backstepping.specs import TRAJECTORY_GENERATOR
+
+#: How often new reference subscribers are looked for before the first tick [s, wall].
+GREET_PERIOD = 0.1
 
 #: QoS of reference_path: latched for late viewers (RViz, the recorder).
 PATH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -42,6 +48,9 @@ class TrajectoryGenerator(Node):
         self._path_sent = False
         self._last_tick: Optional[int] = None  # clock time of the last reference [ns]
         self.timer = self.create_timer(self.params['control_period'], self._tick)
+        self._greeted = 0  # reference subscribers sent the reference of the waiting instant
+        self._greet_timer: Optional[Timer] = self.create_timer(
+            GREET_PERIOD, self._greet, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _path_span(self) -> float:
         span = self.params['path_duration']
@@ -53,6 +62,21 @@ class TrajectoryGenerator(Node):
         total = self.trajectory.duration
         return total if math.isfinite(total) else 60.0
 
+    def _greet(self) -> None:
+        """
+        Until the first tick, send the reference of the current instant to new subscribers.
+
+        Under sim time the first tick comes one period after the clock starts moving, and
+        a lock-step plant moves it only once its first odom is answered: without this the
+        kinematic controller would answer the odoms before that tick with zero.
+        """
+        if self._greet_timer is None:  # a call already queued when the first tick ran
+            return
+        count = self.reference_pub.get_subscription_count()
+        if count > self._greeted:
+            self._greeted = count
+            self._publish(self.get_clock().now().nanoseconds)
+
     def _tick(self) -> None:
         nanoseconds = self.get_clock().now().nanoseconds
         # A sim clock coarser than the period (the plant's clock_period) jumps several
@@ -61,6 +85,13 @@ class TrajectoryGenerator(Node):
         if nanoseconds == self._last_tick:
             return
         self._last_tick = nanoseconds
+        if self._greet_timer is not None:  # time runs: the ticks take over
+            self.destroy_timer(self._greet_timer)
+            self._greet_timer = None
+        self._publish(nanoseconds)
+
+    def _publish(self, nanoseconds: int) -> None:
+        """Publish the reference of a clock time (and, the first time, the path)."""
         now = nanoseconds * 1e-9
         if not self._path_sent:
             samples = self.trajectory.path(0.0, self._path_span(),
