@@ -181,8 +181,9 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
               read_only=True),
     ParamSpec('clock_period', 0.0, 'publish /clock every this much simulated time [s], like '
-              "a simulator's clock rate; node clocks advance in these steps; 0 = every "
-              'control period', min_value=0.0, read_only=True),
+              "a simulator's clock rate; node clocks advance in these steps, so keep it well "
+              "below the controllers' input_timeout; 0 = every control period",
+              min_value=0.0, read_only=True),
     ParamSpec('disturbance_period', 0.0, 'publish the true load on disturbance at least every '
               'this much simulated time and whenever it changes [s]; 0 = every control period',
               min_value=0.0, read_only=True),
