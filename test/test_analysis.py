@@ -155,6 +155,41 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
                 reference_message(stamp, 'odom', sample)), ns, ns)
 
 
+def test_reference_preview_points_give_the_error_between_messages(tmp_path):
+    # A sim clock coarser than the loop: one reference message every 4th odom, its preview
+    # points covering the instants in between. The error at each odom uses the point of
+    # its own instant: exact, where carrying the message's first point forward 10-30 ms
+    # on this fast circle (2 s period) would be off by about 1e-4 m.
+    circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=2.0,
+                             counter_clockwise=True, start_angle=0.0)
+    a = 0.2
+    path = tmp_path / 'bag'
+    with BagWriter(path) as bag:
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.add_topic('/reference', 'trajectory_msgs/msg/MultiDOFJointTrajectory')
+        for k in range(400):
+            t = k * 0.01
+            ns = int(round(t * 1e9))
+            if k % 4 == 0:
+                preview = [circle.sample(t + 0.01 * i) for i in range(1, 5)]
+                bag.write('/reference', serialize_message(reference_message(
+                    from_seconds(t), 'odom', circle.sample(t), preview)), ns, ns)
+            sample = circle.sample(t)
+            yaw = math.atan2(sample.velocity[1], sample.velocity[0])
+            state = RobotState(sample.position[0] - a * math.cos(yaw),
+                               sample.position[1] - a * math.sin(yaw), yaw, 0.0, 0.0)
+            bag.write('/odom', serialize_message(
+                odometry_message(from_seconds(t), state, 'odom', 'base_link')), ns, ns)
+    data = analysis.read_run(path)
+    assert len(data.series['reference']['t']) == 500  # 100 messages x 5 points
+    times, errors, _ = analysis.distance_error(data.series['odom'], data.series['reference'], a)
+    assert len(times) == 400
+    assert errors.max() < 1e-9
+    first_points = {key: values[::5] for key, values in data.series['reference'].items()}
+    _, carried, _ = analysis.distance_error(data.series['odom'], first_points, a)
+    assert carried.max() > 1e-5  # what the first points alone would give
+
+
 @pytest.mark.parametrize('source_times', [True, False])
 def test_unstamped_commands_are_paired_by_source_time_when_known(tmp_path, source_times):
     # The recorder's receive time lags (30 ms here); the source times tell which odom a

@@ -11,10 +11,11 @@ used). Stamps that look like simulated time (below 1e6 s) are used as they are, 
 numbers line up with the pure simulator; wall-clock stamps are measured from the first
 ``odom`` message. The distance error is |h_d - h| at each ``odom`` stamp, with h the
 point ``a`` ahead of the axle (``a`` from the kinematic_controller parameters) and h_d
-the last ``reference`` carried to that stamp. The disturbance onset is the first
-nonzero ``disturbance`` message, else ``--onset``, else the parameter file's
-``sim_plant`` ``disturbance_start``. A missing topic is named (stderr and summary) and
-whatever does not need it is still drawn.
+the latest ``reference`` point at or before that stamp (preview points included: point i
+of a message is for stamp + its time_from_start offset from point 0), carried to it.
+The disturbance onset is the first nonzero ``disturbance`` message, else ``--onset``,
+else the parameter file's ``sim_plant`` ``disturbance_start``. A missing topic is named
+(stderr and summary) and whatever does not need it is still drawn.
 """
 
 import argparse
@@ -90,6 +91,10 @@ class RunData:
 
 def _stamp(header: Any) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _duration(value: Any) -> float:
+    return value.sec + value.nanosec * 1e-9
 
 
 def _yaw(q: Any) -> float:
@@ -201,14 +206,17 @@ def _collect(name: str, message: Any, rows: Dict[str, List[float]], data: RunDat
                 yaw=_yaw(pose.orientation), u=twist.linear.x, w=twist.angular.z,
                 sent=message.publish_time_ns * 1e-9)
     elif name == 'reference':
-        point = msg.points[0]
-        velocity = point.velocities[0].linear if len(point.velocities) else None
-        acceleration = point.accelerations[0].linear if len(point.accelerations) else None
-        _append(rows, t=_stamp(msg.header),
-                x=point.transforms[0].translation.x, y=point.transforms[0].translation.y,
-                vx=velocity.x if velocity else 0.0, vy=velocity.y if velocity else 0.0,
-                ax=acceleration.x if acceleration else 0.0,
-                ay=acceleration.y if acceleration else 0.0)
+        # Point i is the reference at stamp + (time_from_start_i - time_from_start_0): the
+        # preview points cover the instants until the next message (a coarse sim clock).
+        stamp, start = _stamp(msg.header), _duration(msg.points[0].time_from_start)
+        for point in msg.points:
+            velocity = point.velocities[0].linear if len(point.velocities) else None
+            acceleration = point.accelerations[0].linear if len(point.accelerations) else None
+            _append(rows, t=stamp + _duration(point.time_from_start) - start,
+                    x=point.transforms[0].translation.x, y=point.transforms[0].translation.y,
+                    vx=velocity.x if velocity else 0.0, vy=velocity.y if velocity else 0.0,
+                    ax=acceleration.x if acceleration else 0.0,
+                    ay=acceleration.y if acceleration else 0.0)
     elif name == 'reference_path':
         if len(msg.poses):
             data.path = np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses])

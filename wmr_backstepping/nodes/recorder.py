@@ -233,7 +233,7 @@ class Recorder(Node):
             raise ConfigError('cannot record: {}'.format(exc)) from None
         # Hidden (leading underscore) and free of the command line's parameters and remaps:
         # it only holds the subscriptions, on names this node has resolved already.
-        self._tap = Node('_{}_tap'.format(NODE_NAME), namespace=self.get_namespace(),
+        self._tap = Node('_{}_tap'.format(self.get_name()), namespace=self.get_namespace(),
                          context=self.context, use_global_arguments=False,
                          start_parameter_services=False, enable_rosout=False)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
