@@ -134,14 +134,19 @@ def test_demo_moves_an_earlier_run_aside(tmp_path):
     assert prepare_output(out) is None  # an empty folder is used as it is
 
 
-def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
-    """Write odom + reference only: h is ``offset`` [m] beside h_d along x, 30 s at 100 Hz."""
-    circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=40.0,
+def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01, period: float = 40.0,
+                 steps: int = 3000, reference_every: int = 1) -> None:
+    """
+    Write odom + reference only: h is ``offset`` [m] beside h_d along x, at 100 Hz.
+
+    A reference message every ``reference_every`` odoms, with that many preview points.
+    """
+    circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=period,
                              counter_clockwise=True, start_angle=0.0)
     with BagWriter(path) as bag:
         bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
         bag.add_topic('/reference', 'trajectory_msgs/msg/MultiDOFJointTrajectory')
-        for k in range(3000):
+        for k in range(steps):
             t = k * 0.01
             sample = circle.sample(t)
             yaw = math.atan2(sample.velocity[1], sample.velocity[0])
@@ -151,8 +156,10 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01) -> None:
             ns = int(round(t * 1e9))
             bag.write('/odom', serialize_message(
                 odometry_message(stamp, state, 'odom', 'base_link')), ns, ns)
-            bag.write('/reference', serialize_message(
-                reference_message(stamp, 'odom', sample)), ns, ns)
+            if k % reference_every == 0:
+                preview = [circle.sample(t + 0.01 * i) for i in range(1, reference_every + 1)]
+                bag.write('/reference', serialize_message(reference_message(
+                    stamp, 'odom', sample, preview if reference_every > 1 else ())), ns, ns)
 
 
 def test_reference_preview_points_give_the_error_between_messages(tmp_path):
@@ -160,26 +167,9 @@ def test_reference_preview_points_give_the_error_between_messages(tmp_path):
     # points covering the instants in between. The error at each odom uses the point of
     # its own instant: exact, where carrying the message's first point forward 10-30 ms
     # on this fast circle (2 s period) would be off by about 1e-4 m.
-    circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=2.0,
-                             counter_clockwise=True, start_angle=0.0)
     a = 0.2
     path = tmp_path / 'bag'
-    with BagWriter(path) as bag:
-        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
-        bag.add_topic('/reference', 'trajectory_msgs/msg/MultiDOFJointTrajectory')
-        for k in range(400):
-            t = k * 0.01
-            ns = int(round(t * 1e9))
-            if k % 4 == 0:
-                preview = [circle.sample(t + 0.01 * i) for i in range(1, 5)]
-                bag.write('/reference', serialize_message(reference_message(
-                    from_seconds(t), 'odom', circle.sample(t), preview)), ns, ns)
-            sample = circle.sample(t)
-            yaw = math.atan2(sample.velocity[1], sample.velocity[0])
-            state = RobotState(sample.position[0] - a * math.cos(yaw),
-                               sample.position[1] - a * math.sin(yaw), yaw, 0.0, 0.0)
-            bag.write('/odom', serialize_message(
-                odometry_message(from_seconds(t), state, 'odom', 'base_link')), ns, ns)
+    _partial_bag(path, a=a, offset=0.0, period=2.0, steps=400, reference_every=4)
     data = analysis.read_run(path)
     assert len(data.series['reference']['t']) == 500  # 100 messages x 5 points
     times, errors, _ = analysis.distance_error(data.series['odom'], data.series['reference'], a)
