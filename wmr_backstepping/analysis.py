@@ -35,6 +35,7 @@ from wmr_backstepping.bag.reader import BagReader
 from wmr_backstepping.bag.schema import BagError
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.trajectory import extrapolate, TrajectorySample
+from wmr_backstepping.message_fields import quaternion_to_yaw, reference_samples, to_seconds
 from wmr_backstepping.parameters import ConfigError
 from wmr_backstepping.scenario import node_values, read_parameter_file
 from wmr_backstepping.specs import KINEMATIC_CONTROLLER, SIM_PLANT
@@ -89,18 +90,6 @@ class RunData:
         return bool(signals) and len(signals['t']) > 0
 
 
-def _stamp(header: Any) -> float:
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
-def _duration(value: Any) -> float:
-    return value.sec + value.nanosec * 1e-9
-
-
-def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def match_topics(available: Dict[str, str]) -> Tuple[Dict[str, str], List[str]]:
     """
     Find the contract topics among a bag's topics (any namespace).
@@ -150,7 +139,7 @@ def read_run(bag: Union[str, Path]) -> RunData:
             continue
         try:
             _collect(name, message, rows[name], data)
-        except (AttributeError, IndexError, TypeError) as exc:
+        except (AttributeError, IndexError, TypeError, ValueError) as exc:
             failed[name] = 'unexpected {} content ({}: {})'.format(
                 name, type(exc).__name__, exc)
     data.problems += ['topic {}: {}; ignored'.format(name, text) for name, text in failed.items()]
@@ -202,35 +191,31 @@ def _collect(name: str, message: Any, rows: Dict[str, List[float]], data: RunDat
     msg = message.message
     if name == 'odom':
         pose, twist = msg.pose.pose, msg.twist.twist
-        _append(rows, t=_stamp(msg.header), x=pose.position.x, y=pose.position.y,
-                yaw=_yaw(pose.orientation), u=twist.linear.x, w=twist.angular.z,
+        _append(rows, t=to_seconds(msg.header.stamp), x=pose.position.x, y=pose.position.y,
+                yaw=quaternion_to_yaw(pose.orientation), u=twist.linear.x, w=twist.angular.z,
                 sent=message.publish_time_ns * 1e-9)
     elif name == 'reference':
-        # Point i is the reference at stamp + (time_from_start_i - time_from_start_0): the
-        # preview points cover the instants until the next message (a coarse sim clock).
-        stamp, start = _stamp(msg.header), _duration(msg.points[0].time_from_start)
-        for point in msg.points:
-            velocity = point.velocities[0].linear if len(point.velocities) else None
-            acceleration = point.accelerations[0].linear if len(point.accelerations) else None
-            _append(rows, t=stamp + _duration(point.time_from_start) - start,
-                    x=point.transforms[0].translation.x, y=point.transforms[0].translation.y,
-                    vx=velocity.x if velocity else 0.0, vy=velocity.y if velocity else 0.0,
-                    ax=acceleration.x if acceleration else 0.0,
-                    ay=acceleration.y if acceleration else 0.0)
+        # Every point: the preview ones cover the instants until the next message (a coarse
+        # sim clock).
+        for time, sample in reference_samples(msg):
+            _append(rows, t=time, x=sample.position[0], y=sample.position[1],
+                    vx=sample.velocity[0], vy=sample.velocity[1],
+                    ax=sample.acceleration[0], ay=sample.acceleration[1])
     elif name == 'reference_path':
         if len(msg.poses):
             data.path = np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses])
     elif name == 'velocity_reference':
-        _append(rows, t=_stamp(msg.header), u_c=msg.twist.linear.x, w_c=msg.twist.angular.z)
+        _append(rows, t=to_seconds(msg.header.stamp), u_c=msg.twist.linear.x,
+                w_c=msg.twist.angular.z)
     elif name == 'cmd_vel':
         if hasattr(msg, 'header'):
-            _append(rows, t=_stamp(msg.header), u_ref=msg.twist.linear.x,
+            _append(rows, t=to_seconds(msg.header.stamp), u_ref=msg.twist.linear.x,
                     w_ref=msg.twist.angular.z)
         else:  # a plain Twist has no stamp: see _stamp_commands
             _append(rows, t=message.log_time_ns * 1e-9, u_ref=msg.linear.x,
                     w_ref=msg.angular.z, sent=message.publish_time_ns * 1e-9)
     else:  # force_estimate, disturbance
-        _append(rows, t=_stamp(msg.header), force=msg.wrench.force.x,
+        _append(rows, t=to_seconds(msg.header.stamp), force=msg.wrench.force.x,
                 torque=msg.wrench.torque.z)
 
 

@@ -30,7 +30,8 @@ from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.hardware.link import EncoderSample, LinkState, LinkStats, SerialLink
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
-from wmr_backstepping.nodes.conversions import from_seconds, odometry_message
+from wmr_backstepping.nodes.conversions import (
+    command_velocities, from_seconds, joint_state, odometry_message)
 from wmr_backstepping.specs import ARDUINO_BRIDGE
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
@@ -195,8 +196,7 @@ class ArduinoBridge(Node):
     # -- executor ---------------------------------------------------------------------
 
     def _on_cmd(self, msg) -> None:
-        body = msg.twist if isinstance(msg, TwistStamped) else msg
-        linear, angular = body.linear.x, body.angular.z
+        linear, angular = command_velocities(msg)
         if not (math.isfinite(linear) and math.isfinite(angular)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
             return
@@ -227,12 +227,9 @@ class ArduinoBridge(Node):
         self.odom_pub.publish(odometry_message(
             stamp, state, self.params['odom_frame'], self.params['base_frame'],
             self.params['pose_covariance'], self.params['twist_covariance']))
-        joints = JointState()
-        joints.header.stamp = stamp
-        joints.name = [self.params['left_wheel_joint'], self.params['right_wheel_joint']]
-        joints.position = [odo.left_position, odo.right_position]
-        joints.velocity = [odo.left_speed, odo.right_speed]
-        self.joint_pub.publish(joints)
+        self.joint_pub.publish(joint_state(
+            stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
+            [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
 
     def _watch(self) -> None:
         now = time.monotonic()

@@ -6,30 +6,24 @@ the core, and build new messages here.
 """
 
 import math
-from typing import List, Sequence, Tuple
+from typing import Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import (
     Pose, PoseStamped, Quaternion, Transform, Twist, TwistStamped, WrenchStamped)
 from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.trajectory import TrajectorySample
+# The readers work on any message object; the nodes take them from here with the builders.
+from wmr_backstepping.message_fields import (  # noqa: F401
+    quaternion_to_yaw, reference_samples, to_seconds)
 
 #: Joint name of the controlled point in ``reference``.
 REFERENCE_JOINT = 'h'
-
-
-def to_seconds(stamp: Time) -> float:
-    """
-    Convert a message time to seconds.
-
-    :param stamp: ``builtin_interfaces/Time``
-    :returns: seconds
-    """
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def _split(seconds: float) -> Tuple[int, int]:
@@ -67,16 +61,6 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     :returns: the quaternion
     """
     return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-
-
-def quaternion_to_yaw(q: Quaternion) -> float:
-    """
-    Return the yaw of a quaternion.
-
-    :param q: the quaternion
-    :returns: yaw [rad] in (-pi, pi]
-    """
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def odometry_message(stamp: Time, state: RobotState, odom_frame: str, base_frame: str,
@@ -166,33 +150,6 @@ def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample,
     return msg
 
 
-def _point_sample(point: MultiDOFJointTrajectoryPoint) -> TrajectorySample:
-    if not point.transforms:
-        raise ValueError('reference point holds no transform')
-    position = (point.transforms[0].translation.x, point.transforms[0].translation.y)
-    velocity = (point.velocities[0].linear.x, point.velocities[0].linear.y) \
-        if point.velocities else (0.0, 0.0)
-    acceleration = (point.accelerations[0].linear.x, point.accelerations[0].linear.y) \
-        if point.accelerations else (0.0, 0.0)
-    t = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
-    return TrajectorySample(t, position, velocity, acceleration)
-
-
-def reference_samples(msg: MultiDOFJointTrajectory) -> List[Tuple[float, TrajectorySample]]:
-    """
-    Read every point of ``reference`` with the instant it is for.
-
-    :param msg: the message
-    :returns: [(time [s], sample)], in the message's order
-    :raises ValueError: the message has no point, or a point has no transform
-    """
-    if not msg.points:
-        raise ValueError('reference holds no point')
-    stamp = to_seconds(msg.header.stamp)
-    samples = [_point_sample(point) for point in msg.points]
-    return [(stamp + sample.t - samples[0].t, sample) for sample in samples]
-
-
 def reference_sample(msg: MultiDOFJointTrajectory) -> Tuple[float, TrajectorySample]:
     """
     Read the first point of ``reference`` (the reference at the stamp).
@@ -237,6 +194,36 @@ def twist(linear: float, angular: float) -> Twist:
     msg = Twist()
     msg.linear.x = float(linear)
     msg.angular.z = float(angular)
+    return msg
+
+
+def command_velocities(msg) -> Tuple[float, float]:
+    """
+    Read a ``cmd_vel`` command, plain or stamped.
+
+    :param msg: ``geometry_msgs/Twist`` or ``geometry_msgs/TwistStamped``
+    :returns: (linear [m/s], angular [rad/s])
+    """
+    body = msg.twist if isinstance(msg, TwistStamped) else msg
+    return body.linear.x, body.angular.z
+
+
+def joint_state(stamp: Time, names: Sequence[str], positions: Sequence[float],
+                velocities: Sequence[float]) -> JointState:
+    """
+    Build ``joint_states`` for the wheels.
+
+    :param stamp: measurement time
+    :param names: joint names
+    :param positions: wheel angles [rad]
+    :param velocities: wheel speeds [rad/s]
+    :returns: the message
+    """
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    msg.position = [float(value) for value in positions]
+    msg.velocity = [float(value) for value in velocities]
     return msg
 
 

@@ -30,7 +30,7 @@ from wmr_backstepping.core.model import rk4_step, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.nodes.conversions import (
-    from_seconds, odometry_message, wrench_stamped)
+    command_velocities, from_seconds, joint_state, odometry_message, wrench_stamped)
 from wmr_backstepping.specs import SIM_PLANT
 
 Command = Tuple[float, float]
@@ -126,8 +126,7 @@ class SimPlant(Node):
     # -- commands ---------------------------------------------------------------------
 
     def _on_cmd(self, msg) -> None:
-        body = msg.twist if isinstance(msg, TwistStamped) else msg
-        command = self._limit((body.linear.x, body.angular.z))
+        command = self._limit(command_velocities(msg))
         self.pending.append((self.sim_time + self.params['command_latency'], command))
         if self.waiting:
             self.latencies.append(self._wall() - self.sent_wall)
@@ -202,12 +201,8 @@ class SimPlant(Node):
                                                         *load))
         if not self._crossed(self.params['joint_states_period']):
             return
-        joints = JointState()
-        joints.header.stamp = stamp
-        joints.name = list(WHEEL_JOINTS)
-        joints.position = wheels
-        joints.velocity = list(self.kinematics.body_to_wheels(measured.u, measured.w))
-        self.joint_pub.publish(joints)
+        self.joint_pub.publish(joint_state(
+            stamp, WHEEL_JOINTS, wheels, self.kinematics.body_to_wheels(measured.u, measured.w)))
 
     def _publish_clock(self, step: int) -> None:
         """Publish ``/clock`` at control instant ``step``, once, on its grid, when owning time."""
