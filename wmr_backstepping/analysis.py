@@ -349,7 +349,7 @@ def compute_metrics(data: RunData, settings: Settings) -> Tuple[Dict[str, Any], 
     return metrics, derived
 
 
-def _figure_module():
+def agg_pyplot():
     """Return ``matplotlib.pyplot`` on the Agg backend (imported on first use: it is slow)."""
     import matplotlib
     matplotlib.use('Agg')
@@ -357,14 +357,27 @@ def _figure_module():
     return pyplot
 
 
-def _figure(rows: int = 1):
-    pyplot = _figure_module()
+def new_figure(rows: int = 1):
+    """
+    Start a figure of the standard size with ``rows`` axes sharing the time axis.
+
+    :param rows: number of axes, stacked
+    :returns: (pyplot, figure, [axes])
+    """
+    pyplot = agg_pyplot()
     figure, axes = pyplot.subplots(rows, 1, figsize=FIGURE_SIZE, sharex=rows > 1,
                                    squeeze=False)
     return pyplot, figure, [row[0] for row in axes]
 
 
-def _save(pyplot, figure, path: Path) -> None:
+def save_figure(pyplot, figure, path: Path) -> None:
+    """
+    Lay out, write as PNG at :data:`DPI` and close a figure.
+
+    :param pyplot: ``matplotlib.pyplot``
+    :param figure: the figure
+    :param path: PNG to write
+    """
     figure.tight_layout()
     figure.savefig(str(path), dpi=DPI)
     pyplot.close(figure)
@@ -388,7 +401,7 @@ def plot_trajectory(data: RunData, settings: Settings, onset: float, path: Path)
     """
     if not (data.has('odom') or data.has('reference') or data.path is not None):
         return False
-    pyplot, figure, (axis,) = _figure()
+    pyplot, figure, (axis,) = new_figure()
     if data.has('reference'):
         ref = data.series['reference']
         axis.plot(ref['x'], ref['y'], color='tab:gray', linewidth=2.5, alpha=0.6,
@@ -413,7 +426,7 @@ def plot_trajectory(data: RunData, settings: Settings, onset: float, path: Path)
     axis.set_title('Trajectory in the plane')
     axis.grid(True, alpha=0.3)
     axis.legend(loc='best', fontsize=9)
-    _save(pyplot, figure, path)
+    save_figure(pyplot, figure, path)
     return True
 
 
@@ -428,7 +441,7 @@ def plot_distance_error(derived: Dict[str, Any], path: Path, threshold: float = 
     """
     if 'error' not in derived:
         return False
-    pyplot, figure, (axis,) = _figure()
+    pyplot, figure, (axis,) = new_figure()
     axis.semilogy(derived['t'], np.maximum(derived['error'], ERROR_FLOOR), color='tab:blue',
                   linewidth=1.0, label='$|h_d - h|$ (under 10 nm drawn at 10 nm)')
     axis.axhline(threshold, color='tab:gray', linestyle=':',
@@ -439,7 +452,7 @@ def plot_distance_error(derived: Dict[str, Any], path: Path, threshold: float = 
     axis.set_title('Distance error')
     axis.grid(True, which='both', alpha=0.3)
     axis.legend(loc='best', fontsize=9)
-    _save(pyplot, figure, path)
+    save_figure(pyplot, figure, path)
     return True
 
 
@@ -470,7 +483,7 @@ def _two_channel(path: Path, title: str, rows: Sequence[Tuple[str, Sequence[str]
     :param curves: per curve: (series, legend label, plot style)
     :param onset: disturbance instant [s]
     """
-    pyplot, figure, axes = _figure(2)
+    pyplot, figure, axes = new_figure(2)
     for axis, (ylabel, keys) in zip(axes, rows):
         for (series, label, style), key in zip(curves, keys):
             axis.plot(series['t'], series[key], label=label, **style)
@@ -482,7 +495,7 @@ def _two_channel(path: Path, title: str, rows: Sequence[Tuple[str, Sequence[str]
         axis.legend(loc='best', fontsize=9)
     axes[0].set_title(title)
     axes[-1].set_xlabel('time [s]')
-    _save(pyplot, figure, path)
+    save_figure(pyplot, figure, path)
 
 
 def plot_velocities(data: RunData, onset: float, path: Path) -> bool:
@@ -674,7 +687,7 @@ def draw_figures(paths: Sequence[Path], data: RunData, settings: Settings,
     workers = min(len(paths), os.cpu_count() or 1)
     if workers < 2 or 'fork' not in multiprocessing.get_all_start_methods():
         return [draw_figure(path, data, settings, derived) for path in paths]
-    _figure_module()  # imported once here, inherited by every worker
+    agg_pyplot()  # imported once here, inherited by every worker
     context = multiprocessing.get_context('fork')
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         jobs = [pool.submit(draw_figure, path, data, settings, derived) for path in paths]

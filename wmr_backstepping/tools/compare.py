@@ -4,8 +4,8 @@ Compare the controller modes on one scenario: ``compare [--params FILE] [--out D
 Runs the scenario once per velocity-loop mode (backstepping with force estimator and
 the baselines: inverse dynamics, adaptive inverse dynamics, kinematic loop only) in the
 core's pure simulator, not through the ROS graph: the simulator is the same control law
-and plant, about 50x faster than the lock-step graph (which runs near real time here),
-and the graph follows it to 1e-6 m once started (``test/test_nodes.py``). Writes
+and plant, runs the 100 s paper scenario in under 2 s where the lock-step graph takes
+about 40 s here, and the graph follows it to 1e-6 m once started (``test/test_nodes.py``). Writes
 ``comparison.md`` (a table of the metrics per mode), ``comparison.json`` and
 ``distance_error_comparison.png`` (the distance errors overlaid, log scale).
 """
@@ -19,7 +19,8 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from wmr_backstepping.analysis import DPI, ERROR_FLOOR, FIGURE_SIZE, format_value, json_ready
+from wmr_backstepping.analysis import (
+    ERROR_FLOOR, format_value, json_ready, new_figure, save_figure)
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.simulator import simulate
@@ -105,10 +106,7 @@ def plot(results: Dict[str, Dict[str, Any]], path: Path) -> None:
     :param results: from :func:`run_modes`
     :param path: PNG to write
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    from matplotlib import pyplot
-    figure, axis = pyplot.subplots(figsize=FIGURE_SIZE)
+    pyplot, figure, (axis,) = new_figure()
     styles = {'backstepping': ('tab:blue', 2.0), 'inverse_dynamics': ('tab:orange', 1.2),
               'adaptive_inverse_dynamics': ('tab:green', 1.2), 'kinematic': ('tab:red', 1.2)}
     onset = None
@@ -126,9 +124,7 @@ def plot(results: Dict[str, Dict[str, Any]], path: Path) -> None:
     axis.set_title('Distance error per controller')
     axis.grid(True, which='both', alpha=0.3)
     axis.legend(loc='upper right', fontsize=8)
-    figure.tight_layout()
-    figure.savefig(str(path), dpi=DPI)
-    pyplot.close(figure)
+    save_figure(pyplot, figure, path)
 
 
 def main(args: Optional[List[str]] = None) -> int:
