@@ -47,6 +47,22 @@ def kill_tree(process: subprocess.Popen) -> None:
     stop_all({'process': process})
 
 
+def refused_start(argv, domain: int) -> str:
+    """
+    Run an executable that must refuse to start and return its one error line.
+
+    It must exit with status 2, print exactly one non-empty line on stderr and no
+    traceback anywhere.
+    """
+    result = subprocess.run(argv, env=environment(domain), capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert 'Traceback' not in result.stderr + result.stdout
+    return lines[0]
+
+
 def python_module(module: str, *args: str) -> list:
     """Return the argv that runs a module of the package."""
     return [sys.executable, '-m', module, *args]

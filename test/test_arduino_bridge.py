@@ -8,7 +8,8 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
+    started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -129,14 +130,8 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
     ('protocol:=modbus', "'protocol' must be one of"),
 ])
 def test_bad_parameters_give_one_error_line(argument, expected):
-    result = subprocess.run(python_module(BRIDGE, '--ros-args', '-p', argument),
-                            env=environment(domain_id(21)), capture_output=True, text=True,
-                            timeout=60)
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    assert expected in lines[0]
-    assert 'Traceback' not in result.stderr + result.stdout
+    assert expected in refused_start(python_module(BRIDGE, '--ros-args', '-p', argument),
+                                     domain_id(21))
 
 
 def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):

@@ -5,7 +5,8 @@ import threading
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
+    started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -190,15 +191,9 @@ def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
 def test_bad_parameter_file_gives_one_error_line(tmp_path, content, expected):
     path = tmp_path / 'bad.yaml'
     path.write_text(content)
-    result = subprocess.run(
+    assert expected in refused_start(
         python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args',
-                      '--params-file', str(path)),
-        env=environment(domain_id(4)), capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    assert expected in lines[0]
-    assert 'Traceback' not in result.stderr + result.stdout
+                      '--params-file', str(path)), domain_id(4))
 
 
 def test_launcher_refuses_a_bad_file_before_starting(tmp_path):
