@@ -14,10 +14,12 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from wmr_backstepping.message_fields import to_seconds
 from wmr_backstepping.parameters import ConfigError, ParamSpec, ros_kind
 
 #: Exit status of a node refused at start-up (bad parameter or parameter file).
@@ -353,3 +355,59 @@ class InputWatchdog:
         if self.stopped:
             self._node.get_logger().info(self._resume_text)
             self.stopped = False
+
+
+class HeldInput:
+    """
+    One stamped input held until the other input of its instant has arrived.
+
+    Callbacks do not run in arrival order, so a controller that gets an input stamped
+    later than its partner input holds it (lock-step determinism) instead of pairing it
+    with the partner's previous instant; a 10 ms steady-clock timer lets it go after at
+    most ``wait()`` of wall time.
+
+    :param node: the controller node (the timer is created on it)
+    :param wait: the longest hold [s, wall clock], read at every check
+    :param on_timeout: called with the held message when the wait ran out
+    """
+
+    def __init__(self, node: Node, wait: Callable[[], float],
+                 on_timeout: Callable[[Any], None]) -> None:
+        self._wait = wait
+        self._on_timeout = on_timeout
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._message: Any = None
+        self._since = 0.0
+        node.create_timer(0.01, self._check, clock=self._steady)
+
+    def _now(self) -> float:
+        return self._steady.now().nanoseconds * 1e-9
+
+    def hold(self, message: Any) -> Any:
+        """
+        Hold a message (its ``header.stamp`` is its instant).
+
+        :param message: the input to hold
+        :returns: the message held until now, or None
+        """
+        previous = self._message
+        self._message, self._since = message, self._now()
+        return previous
+
+    def take_reached(self, latest: float) -> Any:
+        """
+        Give back the held message once the partner input has reached its instant.
+
+        :param latest: instant of the partner's newest sample [s]
+        :returns: the held message, now released, or None
+        """
+        message = self._message
+        if message is None or latest < to_seconds(message.header.stamp) - 1e-9:
+            return None
+        self._message = None
+        return message
+
+    def _check(self) -> None:
+        if self._message is not None and self._now() - self._since > self._wait():
+            message, self._message = self._message, None
+            self._on_timeout(message)

@@ -17,13 +17,13 @@ from typing import Deque, List, Optional, Tuple
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from wmr_backstepping import scenario
 from wmr_backstepping.core.dynamic import make_controller
 from wmr_backstepping.core.stability import check_gain_rate
-from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
+from wmr_backstepping.nodes.common import (
+    builds, declare_parameters, HeldInput, InputWatchdog, run_node)
 from wmr_backstepping.nodes.conversions import to_seconds, twist, twist_stamped, wrench_stamped
 from wmr_backstepping.specs import DYNAMIC_CONTROLLER
 
@@ -61,10 +61,7 @@ class DynamicControllerNode(Node):
         self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
         # Recent (stamp, measured velocity), so each v_c is paired with the odom it answers.
         self._odoms: Deque[Tuple[float, Tuple[float, float]]] = deque(maxlen=ODOM_HISTORY)
-        self._pending: Optional[TwistStamped] = None
-        self._pending_since = 0.0
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.01, self._release_pending, clock=self._steady)
+        self._held = HeldInput(self, lambda: self.params['input_timeout'], self._step)
         self._last_stamp: Optional[float] = None
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
@@ -90,10 +87,9 @@ class DynamicControllerNode(Node):
         self._odoms.append((to_seconds(msg.header.stamp),
                             (msg.twist.twist.linear.x, msg.twist.twist.angular.z)))
         self._frame = msg.child_frame_id or 'base_link'
-        pending = self._pending
-        if pending is not None and self._odoms[-1][0] >= to_seconds(pending.header.stamp) - 1e-9:
-            self._pending = None
-            self._step(pending)
+        released = self._held.take_reached(self._odoms[-1][0])
+        if released is not None:
+            self._step(released)
 
     def _odom_for(self, stamp: float) -> Optional[Tuple[float, Tuple[float, float]]]:
         """Return the latest kept (stamp, velocity) at or before ``stamp``."""
@@ -101,15 +97,6 @@ class DynamicControllerNode(Node):
             if item[0] <= stamp + 1e-9:
                 return item
         return None
-
-    def _release_pending(self) -> None:
-        if self._pending is not None and \
-                self._wall() - self._pending_since > self.params['input_timeout']:
-            pending, self._pending = self._pending, None
-            self._step(pending)
-
-    def _wall(self) -> float:
-        return self._steady.now().nanoseconds * 1e-9
 
     def _publish(self, stamp, command, force) -> None:
         if self.params['cmd_vel_stamped']:
@@ -124,9 +111,9 @@ class DynamicControllerNode(Node):
         if self._odoms and self._odoms[-1][0] < stamp - 1e-9:
             # The odom this answers has not been taken yet (callbacks do not run in arrival
             # order): wait for it rather than pair v_c with the previous velocity.
-            if self._pending is not None:
-                self._step(self._pending)
-            self._pending, self._pending_since = msg, self._wall()
+            previous = self._held.hold(msg)
+            if previous is not None:
+                self._step(previous)
             return
         self._step(msg)
 

@@ -16,14 +16,14 @@ from typing import List, Optional, Tuple
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping import scenario
 from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.core.trajectory import extrapolate, TrajectorySample
-from wmr_backstepping.nodes.common import builds, declare_parameters, InputWatchdog, run_node
+from wmr_backstepping.nodes.common import (
+    builds, declare_parameters, HeldInput, InputWatchdog, run_node)
 from wmr_backstepping.nodes.conversions import (
     odometry_state, reference_samples, to_seconds, twist_stamped)
 from wmr_backstepping.specs import KINEMATIC_CONTROLLER
@@ -50,12 +50,11 @@ class KinematicControllerNode(Node):
                                       stopped=True)
         self.create_timer(self.params['input_timeout'] / 4.0, self._watchdog)
         # An odom newer than the last reference, held until the reference of its instant
-        # arrives (lock-step determinism), with the wall time it was held at.
-        self._pending: Optional[Odometry] = None
-        self._pending_since = 0.0
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # arrives (lock-step determinism).
+        self._held: Optional[HeldInput] = None
         if self.params['reference_wait'] > 0.0:
-            self.create_timer(0.01, self._release_pending, clock=self._steady)
+            self._held = HeldInput(self, lambda: self.params['reference_wait'],
+                                   self._reference_late)
 
     def _on_change(self, changed) -> None:
         self.controller = KinematicController(scenario.kinematic_gains(self.params.as_dict()))
@@ -77,10 +76,9 @@ class KinematicControllerNode(Node):
                 self._times.insert(index, time)
                 self._samples.insert(index, sample)
         del self._times[:-REFERENCE_HISTORY], self._samples[:-REFERENCE_HISTORY]
-        pending = self._pending
-        if pending is not None and self._times[-1] >= to_seconds(pending.header.stamp) - 1e-9:
-            self._pending = None
-            self._answer(pending)
+        released = self._held.take_reached(self._times[-1]) if self._held is not None else None
+        if released is not None:
+            self._answer(released)
 
     def _reference_for(self, stamp: float) -> Optional[Tuple[float, TrajectorySample]]:
         """Return the latest kept (time, sample) at or before ``stamp`` (else the oldest)."""
@@ -89,17 +87,11 @@ class KinematicControllerNode(Node):
         index = max(bisect.bisect_right(self._times, stamp + 1e-9) - 1, 0)
         return self._times[index], self._samples[index]
 
-    def _release_pending(self) -> None:
-        if self._pending is not None and \
-                self._wall() - self._pending_since > self.params['reference_wait']:
-            pending, self._pending = self._pending, None
-            self.get_logger().warning(
-                'reference late at t = {:.3f} s: carrying the last one forward'.format(
-                    to_seconds(pending.header.stamp)), throttle_duration_sec=5.0)
-            self._answer(pending)
-
-    def _wall(self) -> float:
-        return self._steady.now().nanoseconds * 1e-9
+    def _reference_late(self, msg: Odometry) -> None:
+        self.get_logger().warning(
+            'reference late at t = {:.3f} s: carrying the last one forward'.format(
+                to_seconds(msg.header.stamp)), throttle_duration_sec=5.0)
+        self._answer(msg)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.watchdog.seen('odom')
@@ -108,9 +100,9 @@ class KinematicControllerNode(Node):
         latest = self._times[-1] if self._times else None
         # Wait only for a reference that is running late; before the first one there is
         # nothing to wait for (at t = 0 of a lock-step run the first tick is one period on).
-        if self.params['reference_wait'] > 0.0 and latest is not None and \
+        if self._held is not None and latest is not None and \
                 stamp - self.params['input_timeout'] <= latest < stamp - 1e-9:
-            self._pending, self._pending_since = msg, self._wall()
+            self._held.hold(msg)  # a newer odom replaces it (lock-step sends none meanwhile)
             return
         self._answer(msg)
 
