@@ -69,8 +69,10 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
     domain = domain_id(offset)
     observer = Observer(domain)
     recording = Recording(observer)
+    # The observer (this process) discovers the nodes' endpoints about 3.5 s after they
+    # start, later than they find each other: time starts once it can see the start-up.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
-                         '--mode', mode)
+                         '--mode', mode, '--set', 'sim_plant:start_delay:=5.0')
     process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True,
                                cwd=str(tmp_path))

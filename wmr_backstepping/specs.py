@@ -161,6 +161,9 @@ SIM_PLANT: List[ParamSpec] = [
               read_only=True),
     ParamSpec('publish_clock', True, 'own time: publish /clock (others use_sim_time)',
               read_only=True),
+    ParamSpec('start_delay', 1.0, 'lock-step: wait this long once the controllers are '
+              'connected before time starts, so every endpoint (recorders, viewers) is '
+              'discovered [s, wall clock]', min_value=0.0, max_value=600.0, read_only=True),
     ParamSpec('lock_step_timeout', 2.0, 'wait at most this for cmd_vel in lock-step '
               '[s, wall clock]', min_value=1e-3, max_value=600.0),
     ParamSpec('cmd_timeout', 0.5, 'hold the last cmd_vel at most this long, then brake [s]',

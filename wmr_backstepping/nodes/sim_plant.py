@@ -288,7 +288,7 @@ class SimPlant(Node):
                 return
             if self.ready_since is None:
                 self.ready_since = now
-            if now - self.ready_since < 1.0:  # let discovery of every endpoint settle
+            if now - self.ready_since < self.params['start_delay']:
                 return
             self.started_wall = now
             self.get_logger().info('controllers connected: starting lock-step')
