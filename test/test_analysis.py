@@ -15,12 +15,12 @@ from rclpy.serialization import serialize_message
 
 from wmr_backstepping import analysis
 from wmr_backstepping.bag import BagWriter
+from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.metrics import effort_metrics, run_summary
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.simulator import simulate
 from wmr_backstepping.core.trajectory import make_trajectory
-from wmr_backstepping.nodes.conversions import from_seconds, odometry_message, reference_message
-from wmr_backstepping.scenario import load_scenario
+from wmr_backstepping.messages.conversions import from_seconds, odometry_message, reference_message
 from wmr_backstepping.tools import compare
 
 SAMPLES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'rosbag2_samples'

@@ -17,7 +17,7 @@ from rclpy.qos import QoSProfile
 from test_nodes import Recording
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
-from wmr_backstepping.nodes.conversions import odometry_state, twist
+from wmr_backstepping.messages.conversions import odometry_state, twist
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'

@@ -14,11 +14,11 @@ from rclpy.qos import QoSProfile
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.analysis import distance_error
+from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.simulator import simulate
-from wmr_backstepping.nodes.conversions import (
+from wmr_backstepping.messages.conversions import (
     from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
-from wmr_backstepping.scenario import load_scenario
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)

@@ -93,7 +93,7 @@ def test_config_found_from_the_colcon_install(colcon_install):
     env = dict(os.environ)
     env['PYTHONPATH'] = str(site)
     env['AMENT_PREFIX_PATH'] = str(colcon_install)
-    code = 'from wmr_backstepping.resources import find_config; ' \
+    code = 'from wmr_backstepping.config.resources import find_config; ' \
         'print(find_config("paper_circle.yaml"))'
     result = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
                             text=True, cwd=str(colcon_install), timeout=60)

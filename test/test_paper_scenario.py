@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.core.metrics import convergence_time, rms, window
 from wmr_backstepping.core.simulator import simulate
-from wmr_backstepping.parameters import ConfigError
-from wmr_backstepping.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.tools import simulate as simulate_tool
 
 

@@ -7,7 +7,7 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 
-from wmr_backstepping.nodes.conversions import reference_samples
+from wmr_backstepping.messages.conversions import reference_samples
 from wmr_backstepping.nodes.trajectory_generator import TrajectoryGenerator
 
 

@@ -33,12 +33,12 @@ import numpy as np
 
 from wmr_backstepping.bag.reader import BagReader
 from wmr_backstepping.bag.schema import BagError
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.scenario import node_values, read_parameter_file
+from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER, SIM_PLANT
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.trajectory import extrapolate, TrajectorySample
-from wmr_backstepping.message_fields import quaternion_to_yaw, reference_samples, to_seconds
-from wmr_backstepping.parameters import ConfigError
-from wmr_backstepping.scenario import node_values, read_parameter_file
-from wmr_backstepping.specs import KINEMATIC_CONTROLLER, SIM_PLANT
+from wmr_backstepping.messages.fields import quaternion_to_yaw, reference_samples, to_seconds
 
 #: Contract topic -> (accepted types, what is lost without it).
 CONTRACT: Dict[str, Tuple[Tuple[str, ...], str]] = {

@@ -26,13 +26,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from wmr_backstepping.config.specs import ARDUINO_BRIDGE
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.hardware.link import EncoderSample, LinkState, LinkStats, SerialLink
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
-from wmr_backstepping.nodes.conversions import (
+from wmr_backstepping.messages.conversions import (
     command_velocities, from_seconds, joint_state, odometry_message)
-from wmr_backstepping.specs import ARDUINO_BRIDGE
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
 SAMPLE_BACKLOG = 1000

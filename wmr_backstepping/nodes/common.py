@@ -19,8 +19,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from wmr_backstepping.message_fields import to_seconds
-from wmr_backstepping.parameters import ConfigError, ParamSpec, ros_kind
+from wmr_backstepping.config.parameters import ConfigError, ParamSpec, ros_kind
+from wmr_backstepping.messages.fields import to_seconds
 
 #: Exit status of a node refused at start-up (bad parameter or parameter file).
 EXIT_CONFIG_ERROR = 2

@@ -19,13 +19,13 @@ from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from wmr_backstepping import scenario
+from wmr_backstepping.config import scenario
+from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
 from wmr_backstepping.core.dynamic import make_controller
 from wmr_backstepping.core.stability import check_gain_rate
+from wmr_backstepping.messages.conversions import to_seconds, twist, twist_stamped, wrench_stamped
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, HeldInput, InputWatchdog, run_node)
-from wmr_backstepping.nodes.conversions import to_seconds, twist, twist_stamped, wrench_stamped
-from wmr_backstepping.specs import DYNAMIC_CONTROLLER
 
 #: Odometry messages kept for pairing velocity references by stamp.
 ODOM_HISTORY = 50

@@ -19,14 +19,14 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_backstepping import scenario
+from wmr_backstepping.config import scenario
+from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER
 from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.core.trajectory import extrapolate, TrajectorySample
+from wmr_backstepping.messages.conversions import (
+    odometry_state, reference_samples, to_seconds, twist_stamped)
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, HeldInput, InputWatchdog, run_node)
-from wmr_backstepping.nodes.conversions import (
-    odometry_state, reference_samples, to_seconds, twist_stamped)
-from wmr_backstepping.specs import KINEMATIC_CONTROLLER
 
 #: Reference points kept for answering odometry by its own instant.
 REFERENCE_HISTORY = 200

@@ -37,8 +37,8 @@ from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.bag.schema import BagError, split_type_name
 from wmr_backstepping.bag.writer import BagWriter, COMPRESSIONS, DEFAULT_FLUSH_PERIOD
+from wmr_backstepping.config.specs import EXECUTOR
 from wmr_backstepping.nodes.common import ConfigError, declare_parameters, ParamSpec, run_node
-from wmr_backstepping.specs import EXECUTOR
 
 NODE_NAME = 'recorder'
 

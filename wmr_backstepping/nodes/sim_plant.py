@@ -25,13 +25,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from wmr_backstepping import scenario
+from wmr_backstepping.config import scenario
+from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.core.model import rk4_step, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
-from wmr_backstepping.nodes.conversions import (
+from wmr_backstepping.messages.conversions import (
     command_velocities, from_seconds, joint_state, odometry_message, wrench_stamped)
-from wmr_backstepping.specs import SIM_PLANT
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 
 Command = Tuple[float, float]
 

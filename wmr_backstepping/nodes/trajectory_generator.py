@@ -21,11 +21,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_backstepping import scenario
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
-from wmr_backstepping.nodes.conversions import (
+from wmr_backstepping.config import scenario
+from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
+from wmr_backstepping.messages.conversions import (
     from_seconds, path_message, reference_message)
-from wmr_backstepping.specs import TRAJECTORY_GENERATOR
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 
 #: How often new reference subscribers are looked for before the first tick [s, wall].
 GREET_PERIOD = 0.1

@@ -22,10 +22,10 @@ from typing import List, Optional
 
 from wmr_backstepping.analysis import analyze, format_value, settings_from_parameters
 from wmr_backstepping.bag.schema import BagError
-from wmr_backstepping.parameters import ConfigError
-from wmr_backstepping.resources import find_config
-from wmr_backstepping.scenario import node_values, read_parameter_file
-from wmr_backstepping.specs import SIM_PLANT
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.scenario import node_values, read_parameter_file
+from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.tools.launcher import GRAPHS, node_command, run_processes, write_overrides
 
 #: Simulated time between progress lines [s].

@@ -17,9 +17,9 @@ import threading
 import time
 from typing import Dict, List, Optional, Sequence
 
-from wmr_backstepping.parameters import ConfigError
-from wmr_backstepping.resources import find_config
-from wmr_backstepping.scenario import read_parameter_file
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.scenario import read_parameter_file
 import yaml
 
 #: Nodes of each graph, the plant (whose exit ends the run) last.

@@ -11,11 +11,11 @@ import sys
 import time
 from typing import List, Optional
 
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.simulator import simulate
-from wmr_backstepping.parameters import ConfigError
-from wmr_backstepping.scenario import load_scenario
 
 
 def format_summary(summary: dict) -> str:

@@ -19,7 +19,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.trajectory import TrajectorySample
 # The readers work on any message object; the nodes take them from here with the builders.
-from wmr_backstepping.message_fields import (  # noqa: F401
+from wmr_backstepping.messages.fields import (  # noqa: F401
     quaternion_to_yaw, reference_samples, to_seconds)
 
 #: Joint name of the controlled point in ``reference``.

@@ -3,7 +3,7 @@ Plain values out of message objects, by field name.
 
 Works on rclpy messages and on the ones ``rosbags`` decodes from a bag alike, and imports
 no message package, so the bag analysis needs no ROS install. The nodes use these through
-:mod:`wmr_backstepping.nodes.conversions`, where messages are also built.
+:mod:`wmr_backstepping.messages.conversions`, where messages are also built.
 """
 
 import math

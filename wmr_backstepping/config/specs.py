@@ -8,10 +8,10 @@ a parameter file configures the ROS graph and the simulator identically.
 import math
 from typing import Any, List, Optional
 
+from wmr_backstepping.config.parameters import ParamSpec
 from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.model import PRESETS
-from wmr_backstepping.parameters import ParamSpec
 
 ROBOTS = tuple(sorted(PRESETS)) + ('custom',)
 TRAJECTORIES = ('circle', 'figure8', 'line', 'waypoints')

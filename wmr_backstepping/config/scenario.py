@@ -9,6 +9,10 @@ parameter file, so both run the same experiment.
 from pathlib import Path
 from typing import Any, Dict, Mapping, Union
 
+from wmr_backstepping.config.parameters import ConfigError, node_parameters, resolve
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.specs import (
+    DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, SIM_PLANT, TRAJECTORY_GENERATOR)
 from wmr_backstepping.core.disturbance import Disturbance, make_disturbance
 from wmr_backstepping.core.dynamic import DynamicGains
 from wmr_backstepping.core.kinematic import KinematicGains
@@ -16,10 +20,6 @@ from wmr_backstepping.core.model import (
     DynamicParameters, preset, RobotParameters, RobotState)
 from wmr_backstepping.core.simulator import Scenario
 from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
-from wmr_backstepping.parameters import ConfigError, node_parameters, resolve
-from wmr_backstepping.resources import find_config
-from wmr_backstepping.specs import (
-    DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, SIM_PLANT, TRAJECTORY_GENERATOR)
 import yaml
 
 Values = Mapping[str, Any]

@@ -26,7 +26,7 @@ def share_directories() -> List[Path]:
             candidates.append(Path(prefix) / 'share' / PACKAGE)
     candidates.append(Path(sys.prefix) / 'share' / PACKAGE)
     # A source checkout (or an editable install): the repository root.
-    candidates.append(Path(__file__).resolve().parent.parent)
+    candidates.append(Path(__file__).resolve().parents[2])
     found = []
     for path in candidates:
         if (path / 'config').is_dir() and path not in found:

@@ -1,0 +1,1 @@
+"""Configuration: parameter specifications, scenario files and the package's data files."""

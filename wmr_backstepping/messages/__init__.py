@@ -1,0 +1,1 @@
+"""Messages: plain values read out of message objects, and standard messages built."""
