@@ -9,7 +9,7 @@ from rclpy.serialization import serialize_message
 
 from wmr_backstepping.bag import BagError, BagReader, BagWriter, read_messages
 
-SAMPLES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'rosbag2_samples'
+SAMPLES = Path(__file__).parent / 'data' / 'rosbag2_samples'
 
 
 def _in_log_time_order(messages):

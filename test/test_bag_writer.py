@@ -19,7 +19,7 @@ from wmr_backstepping.bag import (
 from wmr_backstepping.bag.schema import SEPARATOR
 import yaml
 
-SAMPLES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'rosbag2_samples'
+SAMPLES = Path(__file__).parent / 'data' / 'rosbag2_samples'
 
 INFINITE = {'sec': 9223372036, 'nsec': 854775807}
 

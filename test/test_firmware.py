@@ -1,13 +1,17 @@
 """
 The firmware: native C protocol test on the shared vectors, and AVR builds.
 
-Needs gcc, make and Debian's gcc-avr, avr-libc, arduino-core-avr and
-arduino-mk (CI installs them); everything is built under tmp_path.
+Needs make, gcc, libc6-dev and Debian's gcc-avr, avr-libc, arduino-core-avr and
+arduino-mk (`make test` installs them); a missing one fails its tests in one line
+naming the package, never skips them. Everything is built under tmp_path.
 """
 
 import pathlib
 import re
+import shutil
 import subprocess
+
+import pytest
 
 from wmr_backstepping.hardware import protocol
 
@@ -15,6 +19,23 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 FIRMWARE = ROOT / 'firmware'
 VECTORS = ROOT / 'test' / 'vectors' / 'serial_protocol.json'
 HEADER = FIRMWARE / 'wmr_firmware' / 'wmr_protocol.h'
+
+# Debian package -> the command or file of it that the build uses.
+NATIVE = {'make': 'make', 'gcc': 'cc', 'libc6-dev': '/usr/include/stdio.h'}
+AVR = {'make': 'make', 'gcc-avr': 'avr-gcc', 'avr-libc': '/usr/lib/avr/include/avr/io.h',
+       'arduino-core-avr': '/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h',
+       'arduino-mk': '/usr/share/arduino/Arduino.mk'}
+
+
+def _require(packages):
+    """Fail, in one line naming what to install, when a package the build needs is missing."""
+    missing = [package for package, probe in packages.items()
+               if not (pathlib.Path(probe).is_file() if probe.startswith('/')
+                       else shutil.which(probe))]
+    if missing:
+        names = ' '.join(missing)
+        pytest.fail(f'missing Debian package(s) {names}: run '
+                    f'`sudo apt-get install --no-install-recommends {names}`', pytrace=False)
 
 
 def _make(tmp_path, *targets, timeout=300):
@@ -24,6 +45,7 @@ def _make(tmp_path, *targets, timeout=300):
 
 
 def test_native_protocol_core_passes_the_shared_vectors(tmp_path):
+    _require(NATIVE)
     result = _make(tmp_path, 'test')
     assert result.returncode == 0, result.stdout + result.stderr
     summary = re.search(r'^(\d+) passed, (\d+) failed$', result.stdout, re.MULTILINE)
@@ -32,6 +54,7 @@ def test_native_protocol_core_passes_the_shared_vectors(tmp_path):
 
 
 def test_native_test_fails_on_a_wrong_vector(tmp_path):
+    _require(NATIVE)
     # The C test must be able to fail: feed it a vector file with one CRC altered.
     binary = tmp_path / 'native' / 'test_wmr_protocol'
     assert _make(tmp_path, str(binary)).returncode == 0
@@ -68,6 +91,7 @@ def test_c_header_constants_match_python():
 
 
 def test_sketch_builds_for_uno_leonardo_and_yun(tmp_path):
+    _require(AVR)
     result = _make(tmp_path, '-j2', 'boards')
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     for board in ('uno', 'leonardo', 'yun'):

@@ -1,0 +1,52 @@
+"""
+Test tiers: every test module belongs to exactly one, marked here rather than in the files.
+
+- core: plain pytest, no rclpy context and no ROS process (`make test-core`, fast);
+- node: rclpy in-process, one node at a time in a private context;
+- graph: several ROS processes talking over DDS (whole scenarios, the slowest);
+- firmware: the C and AVR toolchains (gcc, gcc-avr, arduino-mk).
+
+`make test` runs them all; `pytest -m <tier>` runs one. A test module missing from TIERS
+fails collection, so that a new test file cannot escape the tiers.
+"""
+
+import pytest
+
+TIERS = {
+    'core': (
+        'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_flake8', 'test_link',
+        'test_model', 'test_odometry', 'test_paper_scenario', 'test_pep257', 'test_protocol',
+        'test_plant', 'test_runtime', 'test_trajectory',
+        # package.xml with catkin_pkg and a colcon build into a scratch workspace: only what
+        # the venv installs, no rclpy context, no DDS, about 10 s.
+        'test_package'),
+    'node': ('test_sim_plant', 'test_trajectory_generator'),
+    'graph': ('test_analysis', 'test_arduino_bridge', 'test_lock_step', 'test_nodes',
+              'test_recorder'),
+    'firmware': ('test_firmware',),
+}
+
+MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """
+    Mark every collected test with its module's tier, before `-m` deselects by marker.
+
+    :param config: the pytest configuration (unused)
+    :param items: the collected tests, marked in place
+    :raises pytest.UsageError: when a test module has no tier in TIERS
+    """
+    unmapped = set()
+    for item in items:
+        module = item.path.stem
+        tier = MODULE_TIER.get(module)
+        if tier is None:
+            unmapped.add(module)
+        else:
+            item.add_marker(getattr(pytest.mark, tier))
+    if unmapped:
+        raise pytest.UsageError(
+            'test module(s) without a tier: {}; add each to TIERS in test/conftest.py'.format(
+                ', '.join(sorted(unmapped))))
