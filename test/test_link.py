@@ -13,8 +13,8 @@ import serial
 from wmr_backstepping.core.odometry import DiffDriveKinematics
 from wmr_backstepping.core.odometry import DiffDriveOdometry
 from wmr_backstepping.hardware import protocol
+from wmr_backstepping.hardware.emulated_robot import RobotParams
 from wmr_backstepping.hardware.emulator import EmulatedArduino
-from wmr_backstepping.hardware.emulator import RobotParams
 from wmr_backstepping.hardware.link import LinkState
 from wmr_backstepping.hardware.link import PidGains
 from wmr_backstepping.hardware.link import SerialLink
@@ -387,8 +387,8 @@ def test_unreachable_device_backs_off_and_recovers(tmp_path):
 def test_emulator_command_line(tmp_path):
     link_path = tmp_path / 'ttyCLI'
     process = subprocess.Popen(
-        [sys.executable, '-m', 'wmr_backstepping.hardware.emulator', '--link', str(link_path),
-         '--seed', '5', '--sample-rate', '25'],
+        [sys.executable, '-m', 'wmr_backstepping.tools.emulated_arduino',
+         '--link', str(link_path), '--seed', '5', '--sample-rate', '25'],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     try:

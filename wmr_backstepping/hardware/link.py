@@ -1,23 +1,24 @@
 """
-Serial link to the robot's MCU, free of ROS.
+Serial link to the robot's MCU, free of ROS: the part common to both protocols.
 
 :class:`SerialLink` owns one I/O thread that opens the transport with pyserial's
 ``serial_for_url`` (``/dev/ttyACM0`` with a baud rate, ``socket://host:port``
-with TCP_NODELAY, ``loop://``, a pty path), runs the version handshake, keeps
-the firmware's watchdog fed with the latest wheel targets, decodes encoder
-reports into continuous :class:`EncoderSample` objects delivered through a
-callback or a bounded queue, and reconnects with exponential back-off when the
-device goes away or falls silent.  No public method blocks for long: commands
-are queued for the I/O thread.
+with TCP_NODELAY, ``loop://``, a pty path), hands each connection to its
+protocol's session, keeps the wheel targets (expiring after
+``command_timeout``), the link state and the statistics, delivers the
+session's continuous :class:`EncoderSample` objects through a callback or a
+bounded queue, and reconnects with exponential back-off when the device goes
+away or falls silent.  No public method blocks for long: commands are queued
+for the I/O thread.
 
-Two protocols: ``'wmr'`` (ours, ``docs/serial_protocol.md``) and
-``'rosarduino'`` (ROSArduinoBridge, polled; an unanswered or malformed poll is
-counted, never turned into zero counts).
+Two protocols, each a :class:`~wmr_backstepping.hardware.link_types.LinkSession`:
+``'wmr'`` (ours, ``docs/serial_protocol.md``; ``link_wmr``) and
+``'rosarduino'`` (ROSArduinoBridge, polled; ``link_rosarduino``).  The types
+of the public API (``LinkState``, ``PidGains``, ``EncoderSample``,
+``LinkStats``, ``LinkLost``) live in ``link_types`` and are importable from here.
 """
 
 import collections
-import dataclasses
-import enum
 import math
 import queue
 import select
@@ -28,102 +29,18 @@ from typing import Callable, Deque, List, Optional, Tuple
 
 import serial
 
-from wmr_backstepping.core.odometry import CounterUnwrapper, EncoderTracker
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware import rosarduino
-from wmr_backstepping.hardware.protocol import AckResult, StatusFlag
+from wmr_backstepping.hardware.link_rosarduino import RosArduinoSession
+from wmr_backstepping.hardware.link_types import (  # re-exported: the link's public API
+    Command, EncoderSample, LinkLost, LinkSession, LinkState, LinkStats, PidGains,
+    READ_TIMEOUT)
+from wmr_backstepping.hardware.link_wmr import WmrSession
 
 PROTOCOLS = ('wmr', 'rosarduino')
-# Read timeout of the port: the I/O loop's tick [s].
-READ_TIMEOUT = 0.01
 WRITE_TIMEOUT = 0.1
 DEFAULT_BAUD = 115200
 RATE_WINDOW = 2.0  # [s] of samples used for the frame rate
-
-
-class LinkState(enum.Enum):
-    """State of the link, as reported in diagnostics."""
-
-    DISCONNECTED = 'DISCONNECTED'  # no device open (or it just failed): ERROR
-    CONNECTING = 'CONNECTING'      # device open, handshake not done yet
-    OK = 'OK'                      # handshake done, reports flowing
-    STALE = 'STALE'                # handshake done, reports late
-
-
-@dataclasses.dataclass(frozen=True)
-class PidGains:
-    """
-    Wheel PID gains.
-
-    wmr firmware: error in counts/s, output PWM; ``kf`` feed-forward on the
-    target.  ROSArduinoBridge: integers Kp, Kd, Ki and the divisor ``ko``.
-    """
-
-    kp: float
-    ki: float
-    kd: float
-    kf: float = 0.0
-    ko: float = 1.0
-
-
-@dataclasses.dataclass(frozen=True)
-class EncoderSample:
-    """
-    One encoder reading, made continuous.
-
-    :ivar host_time: ``time.monotonic()`` when it arrived [s]
-    :ivar time: MCU time [s], continuous across clock wrap and MCU resets
-        (rosarduino: the host clock, that firmware has none)
-    :ivar left: left counts, continuous across wrap, resets and counter zeroing
-    :ivar right: right counts, likewise
-    :ivar raw_time_us: MCU clock as received [us] (0 for rosarduino)
-    :ivar raw_left: left counter as received
-    :ivar raw_right: right counter as received
-    :ivar seq: frame sequence number (-1 for rosarduino)
-    :ivar status: :class:`~wmr_backstepping.hardware.protocol.StatusFlag` bits
-    :ivar epoch: MCU resets seen before this sample
-    :ivar gap: reports lost just before this one (sequence gap)
-    """
-
-    host_time: float
-    time: float
-    left: int
-    right: int
-    raw_time_us: int
-    raw_left: int
-    raw_right: int
-    seq: int
-    status: int
-    epoch: int
-    gap: int
-
-
-@dataclasses.dataclass(frozen=True)
-class LinkStats:
-    """Snapshot of the link's health for diagnostics."""
-
-    state: LinkState
-    protocol: str
-    url: str
-    samples: int
-    frames_ok: int
-    frames_bad: int
-    frames_dropped: int
-    timeouts: int
-    reconnects: int
-    mcu_resets: int
-    mcu_rx_errors: int
-    frame_rate: float
-    last_error: str
-    bytes_rx: int
-    bytes_tx: int
-    firmware: str
-    boot_id: Optional[int]
-    last_sample_age: Optional[float]
-
-
-class LinkLost(Exception):
-    """The session must end: the device went away, fell silent or is incompatible."""
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -140,7 +57,7 @@ def _check_speed(name: str, value: float) -> int:
 
 
 class SerialLink:
-    """The I/O thread, handshake, framing, watchdog feeding, reconnect and statistics."""
+    """The I/O thread, port, reconnect, targets and statistics; its session speaks the protocol."""
 
     def __init__(self, url: str, protocol_name: str = 'wmr', baud: Optional[int] = None,
                  on_sample: Optional[Callable[[EncoderSample], None]] = None,
@@ -229,7 +146,7 @@ class SerialLink:
         self._target = (0, 0)
         self._target_time = -math.inf
         self._target_dirty = False
-        self._commands: Deque[protocol.Message] = collections.deque()
+        self._commands: Deque[Command] = collections.deque()
         self._pid: Optional[PidGains] = None
         # Statistics (written by the I/O thread under the lock).
         self._samples = 0
@@ -247,16 +164,12 @@ class SerialLink:
         self._boot_id: Optional[int] = None
         self._last_sample_time: Optional[float] = None
         self._sample_times: Deque[float] = collections.deque()
-        # Continuity, kept across sessions (a reconnect without MCU reset continues).
-        self._tracker = EncoderTracker(counter_bits=counter_bits)
-        self._compat_left = CounterUnwrapper(counter_bits)
-        self._compat_right = CounterUnwrapper(counter_bits)
-        self._last_status = 0
-        self._last_seq: Optional[int] = None
-        self._last_rx_errors: Optional[int] = None
-        self._tx_seq = 0
         self._reached_ok = False
         self._fd: Optional[int] = None
+        # The protocol, and the continuity it keeps across connections (a
+        # reconnect without MCU reset continues).
+        self._session: LinkSession = (WmrSession(self) if protocol_name == 'wmr'
+                                      else RosArduinoSession(self))
 
     # -- public API --------------------------------------------------------------
     def start(self) -> 'SerialLink':
@@ -347,7 +260,7 @@ class SerialLink:
             raise ValueError(f'PID gain ko must be >= 1 for rosarduino, got {gains.ko!r}')
         with self._lock:
             self._pid = gains
-            self._commands.append(self._pid_message(gains))
+            self._commands.append(self._session.pid_message(gains))
 
     def get_sample(self, timeout: Optional[float] = None) -> Optional[EncoderSample]:
         """
@@ -384,13 +297,7 @@ class SerialLink:
                 bytes_tx=self._bytes_tx, firmware=self._firmware, boot_id=self._boot_id,
                 last_sample_age=age)
 
-    # -- helpers -----------------------------------------------------------------
-    def _pid_message(self, gains: PidGains):
-        if self.protocol_name == 'wmr':
-            return protocol.SetPid(kp=gains.kp, ki=gains.ki, kd=gains.kd, kf=gains.kf)
-        return ('pid', rosarduino.encode_pid(int(round(gains.kp)), int(round(gains.kd)),
-                                             int(round(gains.ki)), int(round(gains.ko))))
-
+    # -- helpers (the session's too) ---------------------------------------------
     def _set_state(self, state: LinkState) -> None:
         with self._state_changed:
             if state == self._state:
@@ -413,6 +320,23 @@ class SerialLink:
     def _count(self, name: str, amount: int = 1) -> None:
         with self._lock:
             setattr(self, name, getattr(self, name) + amount)
+
+    def _begin_session(self) -> Optional[PidGains]:
+        # A new connection: drop the commands queued for the last one but STOP,
+        # and return the PID gains to replay.
+        with self._lock:
+            self._commands = collections.deque(
+                c for c in self._commands if isinstance(c, protocol.Stop))
+            return self._pid
+
+    def _take_commands(self) -> Tuple[List[Command], bool]:
+        # The queued commands, and whether the targets changed since last taken.
+        with self._lock:
+            commands = list(self._commands)
+            self._commands.clear()
+            dirty = self._target_dirty
+            self._target_dirty = False
+        return commands, dirty
 
     def _current_target(self, now: float) -> Tuple[int, int]:
         with self._lock:
@@ -492,10 +416,7 @@ class SerialLink:
                 if sessions:
                     self._count('_reconnects')
                 sessions += 1
-                if self.protocol_name == 'wmr':
-                    self._serve_wmr(port)
-                else:
-                    self._serve_rosarduino(port)
+                self._session.serve(port)
             except LinkLost as error:
                 self._error(str(error))
                 self._set_state(LinkState.DISCONNECTED)
@@ -516,306 +437,3 @@ class SerialLink:
             self._closing.wait(backoff)
             backoff = min(2.0 * backoff, self.backoff_max)
         self._set_state(LinkState.DISCONNECTED)
-
-    # -- wmr protocol ------------------------------------------------------------
-    def _send(self, port: serial.SerialBase, message: protocol.Message) -> int:
-        seq = self._tx_seq
-        self._tx_seq = (self._tx_seq + 1) & 0xFF
-        self._write(port, protocol.encode(message, seq))
-        return seq
-
-    def _serve_wmr(self, port: serial.SerialBase) -> None:
-        parser = protocol.FrameParser()
-        session = _WmrSession(start=time.monotonic())
-        with self._lock:
-            # Replay the PID gains after every (re)connect; drop stale commands.
-            self._commands = collections.deque(
-                c for c in self._commands if isinstance(c, protocol.Stop))
-            pid = self._pid
-        while True:
-            now = time.monotonic()
-            if self._closing.is_set():
-                if session.handshake_done or session.last_valid > session.start:
-                    self._stop_on_close(port, parser, session)
-                return
-            data = self._read(port)
-            now = time.monotonic()
-            if data:
-                bad_before = parser.stats.bad_frames
-                packets = parser.feed(data)
-                bad = parser.stats.bad_frames - bad_before
-                if bad:
-                    self._count('_frames_bad', bad)
-                    self._error(f'bad frame: {parser.last_error}')
-                for packet in packets:
-                    self._handle_wmr(port, packet, now, session)
-            if not session.handshake_done:
-                if now - session.hello_sent >= self.handshake_timeout:
-                    self._send(port, protocol.Hello())
-                    session.hello_sent = now
-            else:
-                if session.configure:
-                    session.configure = False
-                    self._send(port, protocol.SetConfig(
-                        sample_period_ms=int(round(1000.0 / self.sample_rate)),
-                        watchdog_ms=int(round(1000.0 * self.watchdog_timeout))))
-                    if pid is not None:
-                        self._send(port, self._pid_message(pid))
-                self._send_commands(port, now, session)
-            silence = now - session.last_valid
-            if silence > self.reconnect_timeout:
-                raise LinkLost(f'no valid frame for {silence:.2f} s')
-            if session.handshake_done:
-                last_report = session.last_report or session.start
-                if now - last_report > self.stale_timeout:
-                    self._set_state(LinkState.STALE)
-
-    def _send_commands(self, port: serial.SerialBase, now: float, session: '_WmrSession'):
-        with self._lock:
-            commands = list(self._commands)
-            self._commands.clear()
-            dirty = self._target_dirty
-            self._target_dirty = False
-        for command in commands:
-            self._send(port, command)
-        target = self._current_target(now)
-        if dirty or target != session.sent_target or now - session.target_sent >= self.tx_period:
-            self._send(port, protocol.SetSpeed(left=target[0], right=target[1]))
-            session.sent_target = target
-            session.target_sent = now
-
-    def _handle_wmr(self, port: serial.SerialBase, packet: protocol.Packet, now: float,
-                    session: '_WmrSession') -> None:
-        message = packet.message
-        if int(packet.msg_type) & 0x80 == 0:
-            self._count('_frames_bad')  # a host -> MCU frame: an echo or a loop-back
-            self._error(f'unexpected {type(message).__name__} frame from the MCU')
-            return
-        gap = 0
-        if session.last_seq is not None:
-            gap = (packet.seq - session.last_seq - 1) & 0xFF
-        session.last_seq = packet.seq
-        with self._lock:
-            self._frames_ok += 1
-            self._frames_dropped += gap
-        session.last_valid = now
-        if isinstance(message, protocol.HelloReply):
-            self._on_hello_reply(message, session)
-        elif isinstance(message, protocol.EncoderReport):
-            self._on_report(packet.seq, gap, message, now, session)
-        elif isinstance(message, protocol.Ack):
-            session.acks.append((message.cmd_type, message.cmd_seq))
-            if message.result != AckResult.OK:
-                name = protocol.MsgType(message.cmd_type).name \
-                    if message.cmd_type in protocol.MESSAGE_CLASSES else hex(message.cmd_type)
-                self._error(f'MCU refused {name}: {AckResult(message.result).name}'
-                            if message.result in AckResult._value2member_map_
-                            else f'MCU refused {name}: code {message.result}')
-
-    def _on_hello_reply(self, reply: protocol.HelloReply, session: '_WmrSession') -> None:
-        if reply.protocol_version != protocol.PROTOCOL_VERSION:
-            raise LinkLost(f'firmware speaks protocol {reply.protocol_version}, '
-                           f'this host speaks {protocol.PROTOCOL_VERSION}: reflash the firmware')
-        board = protocol.Board(reply.board).name \
-            if reply.board in protocol.Board._value2member_map_ else str(reply.board)
-        with self._lock:
-            known = self._boot_id
-            self._boot_id = reply.boot_id
-            self._firmware = f'{reply.fw_major}.{reply.fw_minor} ({board})'
-        if known is not None and known != reply.boot_id and not session.restart_since_hello:
-            session.pending_restart = True
-        session.restart_since_hello = False
-        if not session.handshake_done:
-            session.handshake_done = True
-            session.configure = True
-            self._reached_ok = True
-            self._set_state(LinkState.OK)
-
-    def _on_report(self, seq: int, gap: int, report: protocol.EncoderReport, now: float,
-                   session: '_WmrSession') -> None:
-        booting = bool(report.status & StatusFlag.BOOT)
-        restart = session.pending_restart or (
-            booting and self._tracker.last is not None and not self._last_status & StatusFlag.BOOT)
-        session.pending_restart = False
-        if booting and session.handshake_done and now - session.hello_sent > \
-                self.handshake_timeout:
-            session.handshake_done = False  # not greeted: the MCU rebooted, greet it again
-        restarts_before = self._tracker.restarts
-        time_s, left, right = self._tracker.update(
-            report.time_us, report.left, report.right, restart=restart,
-            zeroed_after=bool(report.status & StatusFlag.COUNTERS_ZEROED))
-        restarted = self._tracker.restarts > restarts_before
-        if restarted:
-            session.restart_since_hello = True
-            with self._lock:
-                self._frames_dropped -= gap  # the sequence restarted: not a loss
-            gap = 0
-        self._last_status = report.status
-        with self._lock:
-            if restarted:
-                self._mcu_resets += 1
-                self._last_error = 'MCU reset detected; odometry continued'
-            if self._last_rx_errors is not None:
-                self._mcu_rx_errors += (report.rx_errors - self._last_rx_errors) & 0xFF
-            self._last_rx_errors = report.rx_errors
-        session.last_report = now
-        if session.handshake_done:
-            self._set_state(LinkState.OK)
-        self._deliver(EncoderSample(
-            host_time=now, time=time_s, left=left, right=right, raw_time_us=report.time_us,
-            raw_left=report.left, raw_right=report.right, seq=seq, status=report.status,
-            epoch=self._tracker.restarts, gap=gap))
-
-    def _stop_on_close(self, port: serial.SerialBase, parser: protocol.FrameParser,
-                       session: '_WmrSession') -> None:
-        try:
-            seq = self._send(port, protocol.Stop())
-            deadline = time.monotonic() + self.stop_timeout
-            while time.monotonic() < deadline:
-                for packet in parser.feed(self._read(port)):
-                    message = packet.message
-                    if isinstance(message, protocol.Ack) \
-                            and message.cmd_type == protocol.MsgType.STOP \
-                            and message.cmd_seq == seq:
-                        return
-            self._error('no ACK for the stop sent on close')
-        except (serial.SerialException, OSError) as error:
-            self._error(f'stop on close failed: {error}')
-
-    # -- ROSArduinoBridge protocol -------------------------------------------------
-    def _transact(self, port: serial.SerialBase, reader: rosarduino.LineReader,
-                  command: bytes) -> Optional[str]:
-        # No sequence numbers: discard anything unsolicited so it cannot be
-        # taken for the reply to this command.
-        stray = self._read(port, 0.0)
-        if stray:
-            self._count('_frames_bad', sum(1 for _ in reader.feed(stray)) or 1)
-        reader.clear()
-        self._write(port, command)
-        deadline = time.monotonic() + self.reply_timeout
-        while time.monotonic() < deadline:
-            for line in reader.feed(self._read(port)):
-                if line is None or line == '':
-                    self._count('_frames_bad')
-                    self._error(f'bad or empty reply to {command!r}')
-                    return None
-                return line
-        self._count('_timeouts')
-        self._error(f'no reply to {command!r} within {self.reply_timeout} s')
-        return None
-
-    def _expect_ok(self, port, reader, command: bytes) -> bool:
-        reply = self._transact(port, reader, command)
-        if reply is None:
-            return False
-        if reply != rosarduino.OK_REPLY:
-            self._count('_frames_bad')
-            self._error(f'unexpected reply {reply!r} to {command!r}')
-            return False
-        self._count('_frames_ok')
-        return True
-
-    def _serve_rosarduino(self, port: serial.SerialBase) -> None:
-        reader = rosarduino.LineReader()
-        start = time.monotonic()
-        last_valid = start
-        last_sample: Optional[float] = None
-        sent_target: Optional[Tuple[int, int]] = None
-        target_sent = -math.inf
-        poll_period = 1.0 / self.sample_rate
-        next_poll = start
-        connected = False
-        with self._lock:
-            self._commands = collections.deque(
-                c for c in self._commands if isinstance(c, protocol.Stop))
-            pid = self._pid
-        if pid is not None:
-            with self._lock:
-                self._commands.append(self._pid_message(pid))
-        while True:
-            now = time.monotonic()
-            if self._closing.is_set():
-                if connected:
-                    self._expect_ok(port, reader, rosarduino.encode_motor_speeds(0, 0))
-                return
-            if connected:
-                with self._lock:
-                    commands = list(self._commands)
-                    self._commands.clear()
-                    self._target_dirty = False
-                for command in commands:
-                    if isinstance(command, protocol.Stop):
-                        data = rosarduino.encode_motor_speeds(0, 0)
-                    elif isinstance(command, protocol.ResetCounters):
-                        data = rosarduino.encode_reset_encoders()
-                    else:
-                        data = command[1]
-                    if self._expect_ok(port, reader, data):
-                        last_valid = time.monotonic()
-                        if isinstance(command, protocol.ResetCounters):
-                            # Counted from zero again: keep the samples continuous.
-                            self._compat_left.rebase(0)
-                            self._compat_right.rebase(0)
-                target = self._current_target(now)
-                frame_target = (rosarduino.counts_per_frame(target[0], self.pid_rate),
-                                rosarduino.counts_per_frame(target[1], self.pid_rate))
-                if frame_target != sent_target or now - target_sent >= self.tx_period:
-                    if self._expect_ok(port, reader, rosarduino.encode_motor_speeds(
-                            *frame_target)):
-                        last_valid = time.monotonic()
-                        sent_target = frame_target
-                    target_sent = now
-            if now >= next_poll:
-                # Never two polls back to back (after a timeout): a tiny interval
-                # would turn one count of quantisation into a velocity spike.
-                next_poll = max(next_poll + poll_period, now + 0.5 * poll_period)
-                sent_at = time.monotonic()
-                reply = self._transact(port, reader, rosarduino.encode_read_encoders())
-                received_at = time.monotonic()
-                counts = None if reply is None else rosarduino.parse_encoder_reply(reply)
-                if reply is not None and counts is None:
-                    self._count('_frames_bad')
-                    self._error(f'malformed encoder reply {reply!r}')
-                if counts is not None:
-                    self._count('_frames_ok')
-                    last_valid = received_at
-                    last_sample = received_at
-                    if not connected:
-                        connected = True
-                        self._reached_ok = True
-                        with self._lock:
-                            self._firmware = 'ROSArduinoBridge'
-                    self._set_state(LinkState.OK)
-                    self._deliver(EncoderSample(
-                        host_time=received_at, time=0.5 * (sent_at + received_at),
-                        left=self._compat_left.update(counts[0]),
-                        right=self._compat_right.update(counts[1]),
-                        raw_time_us=0, raw_left=counts[0], raw_right=counts[1], seq=-1,
-                        status=0, epoch=0, gap=0))
-            now = time.monotonic()
-            if now - last_valid > self.reconnect_timeout:
-                raise LinkLost(f'no valid reply for {now - last_valid:.2f} s')
-            if connected and now - (last_sample or start) > self.stale_timeout:
-                self._set_state(LinkState.STALE)
-            self._closing.wait(max(0.0, min(next_poll - time.monotonic(), READ_TIMEOUT)))
-
-
-@dataclasses.dataclass
-class _WmrSession:
-    """State of one connection (a reconnect starts a new one)."""
-
-    start: float
-    hello_sent: float = -math.inf
-    handshake_done: bool = False
-    configure: bool = False
-    last_valid: float = dataclasses.field(default=0.0)
-    last_report: Optional[float] = None
-    last_seq: Optional[int] = None
-    pending_restart: bool = False
-    restart_since_hello: bool = False
-    sent_target: Optional[Tuple[int, int]] = None
-    target_sent: float = -math.inf
-    acks: List[Tuple[int, int]] = dataclasses.field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self.last_valid = self.start

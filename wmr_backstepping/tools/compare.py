@@ -19,13 +19,13 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from wmr_backstepping.analysis import (
-    ERROR_FLOOR, format_value, json_ready, new_figure, save_figure)
+from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figure
+from wmr_backstepping.analysis.report import format_value, json_ready
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary
-from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.runtime.simulator import simulate
 
 #: Human names of the modes, for tables and legends.
 MODE_NAMES = {

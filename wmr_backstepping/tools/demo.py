@@ -20,13 +20,17 @@ import tempfile
 import time
 from typing import List, Optional
 
-from wmr_backstepping.analysis import analyze, format_value, settings_from_parameters
+from wmr_backstepping.analysis.metrics import settings_from_parameters
+from wmr_backstepping.analysis.report import analyze, format_value
 from wmr_backstepping.bag.schema import BagError
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.tools.launcher import GRAPHS, node_command, run_processes, write_overrides
+
+#: The node through which the recorder subscribes (see nodes/recorder.py).
+RECORDER_TAP = '_recorder_tap'
 
 #: Simulated time between progress lines [s].
 PROGRESS_PERIOD = 10.0
@@ -105,8 +109,9 @@ def main(args: Optional[List[str]] = None) -> int:
         # The plant reports progress itself: a /clock subscriber here would take every
         # message of the 200 Hz clock, as much work as a node of the graph.
         files = [params_file] + write_overrides(
-            {'sim_plant': {'duration': float(duration), 'progress_period': PROGRESS_PERIOD}},
-            folder)
+            {'sim_plant': {'duration': float(duration), 'progress_period': PROGRESS_PERIOD,
+                           # Time starts once the recorder takes odom: the bag has t = 0.
+                           'wait_for_nodes': [RECORDER_TAP]}}, folder)
         status = run_processes(GRAPHS['sim'], files, [recorder_command(files, bag)])
     if status != 0:
         print('demo: error: the run ended with status {}'.format(status), file=sys.stderr)

@@ -1,0 +1,1 @@
+"""Analysis of recorded runs: series, metrics, figures and the report (one module each)."""
