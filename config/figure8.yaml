@@ -6,6 +6,7 @@
     control_period: 0.01
     use_sim_time: true
     executor: events  # C++ events executor: ~3x cheaper per message (lock-step speed)
+    lock_step: true   # plant and controllers: every instant answered by its own inputs
 
 trajectory_generator:
   ros__parameters:
@@ -16,7 +17,6 @@ trajectory_generator:
 
 kinematic_controller:
   ros__parameters:
-    reference_wait: 0.5  # [s] lock-step: answer each odom with its own reference
     a: 0.2
     kx: 1.0
     ky: 1.0

@@ -10,6 +10,7 @@
   ros__parameters:
     control_period: 0.02         # [s] 50 Hz: one encoder report per period
     use_sim_time: false          # real time: every node runs on the wall clock
+    lock_step: false             # real time: answer each input at once
 
 trajectory_generator:
   ros__parameters:
@@ -23,7 +24,6 @@ trajectory_generator:
 
 kinematic_controller:
   ros__parameters:
-    reference_wait: 0.0          # real time: never hold an odom for its reference
     input_timeout: 0.5
     a: 0.2
     kx: 1.0
@@ -50,7 +50,7 @@ arduino_bridge:
     baud: 0                      # protocol default (115200 for wmr)
     protocol: wmr
     wheel_radius: 0.035
-    track: 0.20
+    wheel_separation: 0.20
     ticks_per_turn: 600
     quadrature_factor: 4
     sample_rate: 50.0

@@ -10,6 +10,7 @@
     control_period: 0.005        # [s] 200 Hz: the paper's gains need <= 5 ms (docs/derivation.md)
     use_sim_time: true           # sim_plant owns time and publishes /clock
     executor: events             # C++ events executor: ~3x cheaper per message (lock-step speed)
+    lock_step: true              # plant and controllers: every instant answered by its own inputs
 
 trajectory_generator:
   ros__parameters:
@@ -24,7 +25,6 @@ trajectory_generator:
 
 kinematic_controller:
   ros__parameters:
-    reference_wait: 0.5  # [s] lock-step: answer each odom with its own reference
     a: 0.2
     kx: 1.0
     ky: 1.0
@@ -41,7 +41,6 @@ dynamic_controller:
     k2: [75.0, 2.0]              # the paper's K2u, K2w
     gamma: [5.0, 5.0]            # estimator gain (the paper's beta, not given there)
     filter_frequency: 20.0
-    cmd_vel_stamped: true        # TwistStamped: the command carries the odom stamp it answers
 
 sim_plant:
   ros__parameters:
@@ -57,9 +56,7 @@ sim_plant:
     disturbance_torque: 0.02
     integration_step: 0.001
     duration: 100.0
-    lock_step: true
     publish_clock: true
     clock_period: 0.02           # [s] /clock at 50 Hz (the preview's 4 instants span it)
     disturbance_period: 0.02     # [s] the true load at 50 Hz, and at once when it changes
     joint_states_period: 0.02    # [s] wheel states at 50 Hz, as from the Arduino bridge
-    cmd_vel_stamped: true

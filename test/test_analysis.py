@@ -13,17 +13,18 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from wmr_backstepping import analysis
+from wmr_backstepping.analysis.metrics import distance_error
+from wmr_backstepping.analysis.series import read_run
 from wmr_backstepping.bag import BagWriter
 from wmr_backstepping.config.scenario import load_scenario
-from wmr_backstepping.core.metrics import effort_metrics, run_summary
+from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.model import RobotState
-from wmr_backstepping.core.simulator import simulate
 from wmr_backstepping.core.trajectory import make_trajectory
 from wmr_backstepping.messages.conversions import from_seconds, odometry_message, reference_message
-from wmr_backstepping.tools import compare
+from wmr_backstepping.runtime.simulator import simulate
+from wmr_backstepping.tools import analyze, compare
 
-SAMPLES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'rosbag2_samples'
+SAMPLES = Path(__file__).parent / 'data' / 'rosbag2_samples'
 DURATION = 60.0  # [s] of the lock-step run: 10 s past the disturbance at 50 s
 ALL_FIGURES = ('trajectory.png', 'distance_error.png', 'velocities.png', 'commands.png',
                'force_estimate.png')
@@ -70,46 +71,38 @@ def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
     scenario = load_scenario('paper_circle.yaml')
     scenario.duration = DURATION
     result = simulate(scenario)
-    expected = run_summary(result['t'], result.distance_error, result.disturbance_onset,
-                           result['force_hat'], result['torque_hat'], result['force'],
-                           result['torque'], result['u_ref'], result['w_ref'])
-    # Lock-step makes the graph follow the simulator closely after start-up (the first
-    # reference reaches the kinematic controller before the start only if discovery was
-    # done by then, else the first odoms are answered with zero, so 0-20 s may differ and
-    # the 'before' window starts at 20 s). On a loaded machine a late message can still
-    # be paired with the previous instant now and then (seen: a 0.04 N, 50 ms blip in the
-    # force estimate right after the step), so the tolerances leave room for one such
-    # event while staying far tighter than the gaps between controllers (rms_after of the
-    # baselines is 60x to 1000x larger).
+    sent = result['t'] < DURATION - 1e-9  # the plant publishes no odom at the end instant
+    expected = run_summary(result['t'][sent], result.distance_error[sent],
+                           result.disturbance_onset,
+                           *(result[name][sent] for name in (
+                               'force_hat', 'torque_hat', 'force', 'torque', 'u_ref',
+                               'w_ref')))
+    # Lock-step makes the graph the pure simulator from t = 0 (the plant starts once the
+    # recorder takes odom), so the metrics of the bag are the simulator's.
     assert metrics['disturbance_onset'] == pytest.approx(50.0, abs=1e-6)
     assert metrics['onset_source'] == 'first nonzero disturbance message'
     assert metrics['duration'] == pytest.approx(DURATION, abs=0.05)
     for key in ('rms_before', 'max_before', 'rms_after', 'max_after'):
-        assert metrics[key] == pytest.approx(expected[key], rel=0.1, abs=1e-7), key
-    assert metrics['final_error'] == pytest.approx(expected['final_error'], abs=1e-6)
-    assert metrics['recovery_time'] == pytest.approx(expected['recovery_time'], abs=0.05)
+        assert metrics[key] == pytest.approx(expected[key], rel=1e-6, abs=1e-9), key
+    assert metrics['final_error'] == pytest.approx(expected['final_error'], abs=1e-9)
+    assert metrics['recovery_time'] == pytest.approx(expected['recovery_time'], abs=1e-6)
     for key in ('force_convergence_time', 'torque_convergence_time'):
-        assert metrics[key] == pytest.approx(expected[key], abs=0.5), key
+        assert metrics[key] == pytest.approx(expected[key], abs=1e-6), key
     assert metrics['force_final_error'] == pytest.approx(expected['force_final_error'],
-                                                         abs=1e-3)
+                                                         abs=1e-9)
     assert metrics['torque_final_error'] == pytest.approx(expected['torque_final_error'],
-                                                          abs=1e-4)
-    # Effort over the whole run includes the start-up, where the graph differs (a loaded
-    # machine has shown a brief kick of tens of m/s there), so it is only checked to be
-    # present; after the start-up the recorded commands, stamped with the odom they
-    # answer, agree with the simulator's in RMS to 1 % (a peak can move with one late
-    # pairing, so peaks are not compared).
+                                                          abs=1e-9)
     for key in ('u_ref_rms', 'w_ref_rms', 'u_ref_max', 'w_ref_max', 'u_ref_rate_rms'):
         assert math.isfinite(metrics[key]), key
-    commands = analysis.read_run(out / 'bag').series['cmd_vel']
-    late, sim_late = commands['t'] >= 20.0, result['t'] >= 20.0
+    # Every recorded command, stamped with the odom it answers, is the simulator's of that
+    # instant (the recorder may join the dynamic controller's publisher a few ms late).
+    commands = read_run(out / 'bag').series['cmd_vel']
     assert np.all(np.diff(commands['t']) > 0.004)  # one command per 5 ms odom
-    graph_effort = effort_metrics(commands['t'][late], commands['u_ref'][late],
-                                  commands['w_ref'][late])
-    sim_effort = effort_metrics(result['t'][sim_late], result['u_ref'][sim_late],
-                                result['w_ref'][sim_late])
-    for key in ('u_ref_rms', 'w_ref_rms'):
-        assert graph_effort[key] == pytest.approx(sim_effort[key], rel=0.01), key
+    assert len(commands['t']) >= 0.99 * np.count_nonzero(sent)
+    index = np.round(commands['t'] / scenario.control_period).astype(int)
+    np.testing.assert_allclose(commands['t'], result['t'][index], rtol=0, atol=1e-9)
+    assert np.abs(commands['u_ref'] - result['u_ref'][index]).max() < 1e-9
+    assert np.abs(commands['w_ref'] - result['w_ref'][index]).max() < 1e-9
     assert metrics['problems'] == []
 
 
@@ -157,9 +150,10 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01, period: float
             bag.write('/odom', serialize_message(
                 odometry_message(stamp, state, 'odom', 'base_link')), ns, ns)
             if k % reference_every == 0:
-                preview = [circle.sample(t + 0.01 * i) for i in range(1, reference_every + 1)]
-                bag.write('/reference', serialize_message(reference_message(
-                    stamp, 'odom', sample, preview if reference_every > 1 else ())), ns, ns)
+                count = reference_every if reference_every > 1 else 0
+                bag.write('/reference', serialize_message(reference_message('odom', [
+                    (t + 0.01 * i, circle.sample(t + 0.01 * i)) for i in range(count + 1)])),
+                    ns, ns)
 
 
 def test_reference_preview_points_give_the_error_between_messages(tmp_path):
@@ -170,13 +164,13 @@ def test_reference_preview_points_give_the_error_between_messages(tmp_path):
     a = 0.2
     path = tmp_path / 'bag'
     _partial_bag(path, a=a, offset=0.0, period=2.0, steps=400, reference_every=4)
-    data = analysis.read_run(path)
+    data = read_run(path)
     assert len(data.series['reference']['t']) == 500  # 100 messages x 5 points
-    times, errors, _ = analysis.distance_error(data.series['odom'], data.series['reference'], a)
+    times, errors, _ = distance_error(data.series['odom'], data.series['reference'], a)
     assert len(times) == 400
     assert errors.max() < 1e-9
     first_points = {key: values[::5] for key, values in data.series['reference'].items()}
-    _, carried, _ = analysis.distance_error(data.series['odom'], first_points, a)
+    _, carried, _ = distance_error(data.series['odom'], first_points, a)
     assert carried.max() > 1e-5  # what the first points alone would give
 
 
@@ -200,7 +194,7 @@ def test_unstamped_commands_are_paired_by_source_time_when_known(tmp_path, sourc
             command.linear.x = float(k)
             bag.write('/cmd_vel', serialize_message(command), cmd_ns,
                       sent + 500_000 if source_times else cmd_ns)
-    data = analysis.read_run(bag_path)
+    data = read_run(bag_path)
     commands = data.series['cmd_vel']
     notes = [p for p in data.problems if 'no source times' in p]
     if source_times:
@@ -215,7 +209,7 @@ def test_bag_missing_topics_is_explained_and_drawn_as_far_as_possible(tmp_path, 
     bag = tmp_path / 'partial'
     _partial_bag(bag)
     out = tmp_path / 'analysis'
-    status = analysis.main([str(bag), '--out', str(out), '--onset', '25'])
+    status = analyze.main([str(bag), '--out', str(out), '--onset', '25'])
     captured = capsys.readouterr()
     assert status == 0
     summary = (out / 'summary.md').read_text()
@@ -242,7 +236,7 @@ def test_bag_missing_topics_is_explained_and_drawn_as_far_as_possible(tmp_path, 
                                   'bag_with_topics_and_service_events'])
 def test_rosbag2_bags_without_our_topics_are_explained(tmp_path, capsys, name):
     out = tmp_path / 'analysis'
-    status = analysis.main([str(SAMPLES / name), '--out', str(out)])
+    status = analyze.main([str(SAMPLES / name), '--out', str(out)])
     captured = capsys.readouterr()
     assert status == 1
     for topic in ('odom', 'reference', 'cmd_vel', 'force_estimate', 'disturbance'):
@@ -254,7 +248,7 @@ def test_rosbag2_bags_without_our_topics_are_explained(tmp_path, capsys, name):
 
 
 def test_unreadable_bag_gives_one_error_line(tmp_path, capsys):
-    assert analysis.main([str(tmp_path / 'nothing_here'), '--out', str(tmp_path / 'x')]) == 2
+    assert analyze.main([str(tmp_path / 'nothing_here'), '--out', str(tmp_path / 'x')]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith('analyze: error: no bag at')
 

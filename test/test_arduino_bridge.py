@@ -7,6 +7,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import TwistStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
     started_pids)
@@ -17,7 +18,7 @@ from rclpy.qos import QoSProfile
 from test_nodes import Recording
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
-from wmr_backstepping.messages.conversions import odometry_state, twist
+from wmr_backstepping.messages.conversions import odometry_state, twist_stamped
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'
@@ -59,12 +60,14 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
     emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=1).start()
     observer = Observer(domain)
     watch = BridgeWatch(observer)
-    cmd_pub = observer.node.create_publisher(type(twist(0.0, 0.0)), 'cmd_vel', 10)
+    # TwistStamped: the bridge's default cmd_vel type, as Jazzy's diff_drive_controller.
+    cmd_pub = observer.node.create_publisher(TwistStamped, 'cmd_vel', 10)
     command = {'on': True}
 
     def tick() -> None:
         if command['on']:
-            cmd_pub.publish(twist(0.2, 0.5))
+            cmd_pub.publish(twist_stamped(observer.node.get_clock().now().to_msg(), 'base_link',
+                                          0.2, 0.5))
 
     timer = observer.node.create_timer(0.05, tick)
     process = subprocess.Popen(

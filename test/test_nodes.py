@@ -3,7 +3,7 @@
 import subprocess
 import threading
 
-from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
     started_pids)
@@ -13,12 +13,12 @@ import pytest
 from rclpy.qos import QoSProfile
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_backstepping.analysis import distance_error
+from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.model import RobotState
-from wmr_backstepping.core.simulator import simulate
 from wmr_backstepping.messages.conversions import (
     from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
+from wmr_backstepping.runtime.simulator import simulate
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
@@ -69,10 +69,9 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
     domain = domain_id(offset)
     observer = Observer(domain)
     recording = Recording(observer)
-    # The observer (this process) discovers the nodes' endpoints about 3.5 s after they
-    # start, later than they find each other: time starts once it can see the start-up.
+    # Time starts once the observer (this process) subscribes to odom: it sees t = 0.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
-                         '--mode', mode, '--set', 'sim_plant:start_delay:=5.0')
+                         '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
     process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True,
                                cwd=str(tmp_path))
@@ -105,29 +104,28 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
     assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), warnings
     assert np.all(np.abs(force[late, 2] - 0.02) <= 0.05 * 0.02), warnings
     times, errors = recording.distance_error()
-    assert errors[0] > 0.1  # still converging from (2, 3) when the observer joined
+    assert times[0] == 0.0 and errors[0] > 0.1  # from t = 0, converging from (2, 3)
     assert times.max() >= 69.0
     assert errors[times >= 60.0].max() < 0.005
     assert errors[(times >= 50.0)].max() < 0.02
 
 
 def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
-    # Lock-step makes the graph deterministic: after the start-up (where the first odoms
-    # are answered with zero if the trajectory generator had not discovered the kinematic
-    # controller before the plant started) it follows the pure simulator's trajectory.
+    # Lock-step makes the graph deterministic from t = 0: every force estimate received
+    # is the pure simulator's of the same instant (test_lock_step checks odom under load).
     recording, _ = backstepping_run
     scenario = load_scenario('paper_circle.yaml')
     scenario.duration = 70.0
     reference = simulate(scenario)
     force = np.array(sorted(recording.force))
-    settled = force[:, 0] >= 20.0
-    expected = np.interp(force[settled, 0], reference['t'], reference['force_hat'])
-    assert np.abs(force[settled, 1] - expected).max() < 1e-6
+    index = np.round(force[:, 0] / scenario.control_period).astype(int)
+    np.testing.assert_allclose(force[:, 0], reference['t'][index], rtol=0, atol=1e-9)
+    assert np.abs(force[:, 1] - reference['force_hat'][index]).max() < 1e-9
+    assert np.abs(force[:, 2] - reference['torque_hat'][index]).max() < 1e-9
     states = sorted(recording.odom, key=lambda item: item[0])
-    t = np.array([stamp for stamp, _ in states])
     x = np.array([state.x for _, state in states])
-    difference = np.abs(x - np.interp(t, reference['t'], reference['x']))
-    assert difference[t >= 20.0].max() < 1e-6
+    assert len(x) == 14000 and states[0][0] == 0.0
+    assert np.abs(x - reference['odom_x'][:14000]).max() < 1e-9
 
 
 def test_kinematic_baseline_keeps_an_error(tmp_path):
@@ -142,8 +140,8 @@ def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
     observer = Observer(domain)
     node = observer.node
     commands = []
-    node.create_subscription(Twist, 'cmd_vel', lambda m: commands.append(
-        (node.get_clock().now().nanoseconds * 1e-9, m.linear.x, m.angular.z)), DEEP)
+    node.create_subscription(TwistStamped, 'cmd_vel', lambda m: commands.append(
+        (node.get_clock().now().nanoseconds * 1e-9, m.twist.linear.x, m.twist.angular.z)), DEEP)
     odom_pub = node.create_publisher(Odometry, 'odom', 10)
     ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
     process = subprocess.Popen(
@@ -189,6 +187,8 @@ def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
     ('/**:\n  ros__parameters:\n    control_period: 0.01\n', 'diverge at control_period 0.01'),
     ('dynamic_controller:\n  ros__parameters:\n    mode: pid\n', "'mode' must be one of"),
     ('dynamic_controller: [\n', 'cannot start'),
+    ('dynamic_controller:\n  ros__parameters:\n    max_linear: 0.5\n',
+     "'max_linear' was renamed: use"),
 ])
 def test_bad_parameter_file_gives_one_error_line(tmp_path, content, expected):
     path = tmp_path / 'bad.yaml'

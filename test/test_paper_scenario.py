@@ -6,7 +6,7 @@ import pytest
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.core.metrics import convergence_time, rms, window
-from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools import simulate as simulate_tool
 
 
@@ -22,16 +22,21 @@ def paper_runs():
 
 def test_paper_scenario_file_matches_the_paper():
     scenario = load_scenario('paper_circle.yaml')
-    assert scenario.robot.dynamics.theta1 == 0.2604
-    assert (scenario.robot.mass, scenario.robot.inertia) == (1.5, 0.03)
+    plant = scenario.plant
+    assert plant.robot.dynamics.theta1 == 0.2604
+    assert scenario.controller_robot == plant.robot  # the controller knows the plant exactly
+    assert (plant.robot.mass, plant.robot.inertia) == (1.5, 0.03)
     assert scenario.kinematic.a == 0.2
-    assert (scenario.initial_state.x, scenario.initial_state.y) == (2.0, 3.0)
-    assert scenario.initial_state.yaw == 0.0
+    assert (plant.initial_state.x, plant.initial_state.y) == (2.0, 3.0)
+    assert plant.initial_state.yaw == 0.0
     assert scenario.dynamic.k1 == (120.0, 14.0) and scenario.dynamic.k2 == (75.0, 2.0)
     assert scenario.trajectory.sample(0.0).position == pytest.approx((2.0, 0.0))
     assert scenario.trajectory.sample(10.0).position == pytest.approx((0.0, 2.0))
-    assert scenario.disturbance(49.99, scenario.initial_state) == (0.0, 0.0)
-    assert scenario.disturbance(50.0, scenario.initial_state) == (-0.5, 0.02)
+    assert plant.disturbance(49.99, plant.initial_state) == (0.0, 0.0)
+    assert plant.disturbance(50.0, plant.initial_state) == (-0.5, 0.02)
+    # Ideal sensors and actuators, a 50 Hz clock whose instants the preview covers.
+    assert (plant.encoder_ticks, plant.velocity_noise, plant.command_latency) == (0, (0, 0), 0)
+    assert (scenario.clock_period, scenario.preview_steps) == (0.02, 4)
     assert scenario.duration == 100.0
 
 
@@ -86,6 +91,18 @@ def test_bad_scenario_files_refused(tmp_path):
     unknown.write_text('sim_plant:\n  ros__parameters:\n    duration: 10.0\n    colour: 1\n')
     with pytest.raises(ConfigError, match=r'sim_plant: unknown parameter\(s\): colour'):
         load_scenario(unknown)
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('dynamic_controller:\n  ros__parameters:\n    gama: [1.0, 1.0]\n')
+    with pytest.raises(ConfigError, match=r'gama \(did you mean gamma\?\)'):
+        load_scenario(typo)
+    renamed = tmp_path / 'renamed.yaml'
+    renamed.write_text('/**:\n  ros__parameters:\n    track: 0.3\n')
+    with pytest.raises(ConfigError, match=r"'track' was renamed: use wheel_separation"):
+        load_scenario(renamed)
+    coarse = tmp_path / 'coarse.yaml'
+    coarse.write_text('trajectory_generator:\n  ros__parameters:\n    preview_steps: 1\n')
+    with pytest.raises(ConfigError, match=r'use preview_steps >= 3'):
+        load_scenario(_with(coarse, 'paper_circle.yaml'))
     broken = tmp_path / 'broken.yaml'
     broken.write_text('sim_plant: [\n')
     with pytest.raises(ConfigError, match=r'is not valid YAML'):
@@ -98,6 +115,15 @@ def test_bad_scenario_files_refused(tmp_path):
         'sim_plant:\n  ros__parameters:\n    duration: 10.0\n')
     with pytest.raises(ValueError, match=r'diverge at control_period 0.01 s.*use control_period'):
         simulate(load_scenario(unstable))
+
+
+def _with(extra, name):
+    """Return a scenario document: a shipped file with the sections of ``extra`` merged."""
+    document = read_parameter_file(name)
+    for node, section in read_parameter_file(extra).items():
+        document.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(
+            section['ros__parameters'])
+    return document
 
 
 def test_simulate_command_prints_metrics(capsys, tmp_path):

@@ -1,12 +1,9 @@
-"""The simulated plant's sensor realism, actuator limits and command hold, in-process."""
+"""The sim_plant node's wiring in-process: refused configurations, publication grids."""
 
-import math
 import sys
 import types
 
-from geometry_msgs.msg import Twist
 from graph_helpers import domain_id
-import numpy as np
 import pytest
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -36,57 +33,14 @@ def make_plant():
     rclpy.try_shutdown(context=context)
 
 
-def command(linear, angular):
-    msg = Twist()
-    msg.linear.x, msg.angular.z = linear, angular
-    return msg
+def test_lock_step_needs_a_stamped_cmd_vel(make_plant):
+    with pytest.raises(ConfigError, match='lock_step needs cmd_vel_stamped: true'):
+        make_plant(lock_step=True, cmd_vel_stamped=False)
 
 
-def test_encoder_quantization(make_plant):
-    plant = make_plant(encoder_ticks=600, wheel_radius=0.05, track=0.3, lock_step=True)
-    plant._on_cmd(command(0.3, 0.2))
-    step = 2 * math.pi / 600
-    errors = []
-    for _ in range(400):
-        plant._integrate()
-        measured, wheels = plant._measured(plant.sim_time)
-        for angle in wheels:
-            assert angle / step == pytest.approx(round(angle / step), abs=1e-6)
-        errors.append(math.hypot(measured.x - plant.state.x, measured.y - plant.state.y))
-    # Odometry from quantized ticks stays within a few ticks of the truth over 2 s.
-    assert max(errors) < 5 * step * 0.05
-    assert errors[-1] > 0.0  # it really is the encoder path, not the true state
-
-
-def test_velocity_noise_has_the_configured_spread(make_plant):
-    plant = make_plant(velocity_noise=[0.01, 0.02], seed=3)
-    samples = np.array([(m.u - plant.state.u, m.w - plant.state.w)
-                        for m, _ in (plant._measured(0.0) for _ in range(4000))])
-    assert samples.std(axis=0) == pytest.approx([0.01, 0.02], rel=0.1)
-    assert np.abs(samples.mean(axis=0)).max() < 0.002
-
-
-def test_actuator_limits_clip_commands(make_plant):
-    plant = make_plant(max_linear=0.3, max_angular=0.5)
-    assert plant._limit((1.0, -2.0)) == (0.3, -0.5)
-    assert plant._limit((0.1, 0.2)) == (0.1, 0.2)
-    assert make_plant()._limit((5.0, 9.0)) == (5.0, 9.0)  # 0 = no limit
-
-
-def test_command_latency_delays_the_command(make_plant):
-    plant = make_plant(command_latency=0.05, control_period=0.005)
-    plant._on_cmd(command(0.4, 0.1))
-    assert plant._current_command(0.0) == (0.0, 0.0)
-    assert plant._current_command(0.045) == (0.0, 0.0)
-    assert plant._current_command(0.05) == (0.4, 0.1)
-
-
-def test_last_command_held_then_brake(make_plant):
-    plant = make_plant(cmd_timeout=0.1)
-    plant._on_cmd(command(0.4, 0.1))
-    assert plant._current_command(0.0) == (0.4, 0.1)
-    assert plant._current_command(0.1) == (0.4, 0.1)
-    assert plant._current_command(0.11) == (0.0, 0.0)  # braking after the timeout
+def test_old_parameter_names_are_refused_with_the_new_one(make_plant):
+    with pytest.raises(ConfigError, match="'track' was renamed: use wheel_separation"):
+        make_plant(track=0.3)
 
 
 def test_joint_states_at_their_own_period(make_plant):
@@ -94,10 +48,9 @@ def test_joint_states_at_their_own_period(make_plant):
     sent = {'odom': [], 'joints': []}
     plant.odom_pub.publish = lambda msg: sent['odom'].append(msg.header.stamp)
     plant.joint_pub.publish = lambda msg: sent['joints'].append(msg.header.stamp)
-    plant._publish()
+    plant.publish_measurement()
     for _ in range(40):
-        plant._integrate()
-        plant._publish()
+        plant.advance()
     stamps = [s.sec + s.nanosec * 1e-9 for s in sent['joints']]
     assert len(sent['odom']) == 41
     assert stamps == pytest.approx([0.02 * k for k in range(11)], abs=1e-9)
@@ -105,8 +58,7 @@ def test_joint_states_at_their_own_period(make_plant):
     count = []
     every.joint_pub.publish = lambda msg: count.append(msg)
     for _ in range(5):
-        every._integrate()
-        every._publish()
+        every.advance()
     assert len(count) == 5
 
 
@@ -131,9 +83,9 @@ def test_clock_and_disturbance_at_their_own_periods(make_plant):
     plant.clock_pub.publish = lambda msg: sent['clock'].append(_seconds(msg.clock))
     plant.disturbance_pub.publish = lambda msg: sent['load'].append(
         (_seconds(msg.header.stamp), msg.wrench.force.x))
-    plant._publish()
+    plant.publish_measurement()
     for _ in range(40):
-        plant._advance()
+        plant.advance()
     assert sent['clock'] == pytest.approx([0.02 * k for k in range(11)], abs=1e-9)
     times = [t for t, _ in sent['load']]
     assert times == pytest.approx([0.0, 0.015] + [0.02 * k for k in range(1, 11)], abs=1e-9)
@@ -141,9 +93,9 @@ def test_clock_and_disturbance_at_their_own_periods(make_plant):
     every = make_plant(control_period=0.005)
     clock = []
     every.clock_pub.publish = lambda msg: clock.append(_seconds(msg.clock))
-    every._publish()
+    every.publish_measurement()
     for _ in range(4):
-        every._advance()
+        every.advance()
     assert clock == pytest.approx([0.0, 0.005, 0.01, 0.015, 0.02], abs=1e-9)
 
 

@@ -8,6 +8,7 @@ through :func:`node_parameters`, so a scenario file means the same thing in both
 """
 
 from dataclasses import dataclass
+from difflib import get_close_matches
 import math
 from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Sequence
 
@@ -56,6 +57,7 @@ class ParamSpec:
     :param choices: allowed values of a string parameter
     :param check: extra check returning a reason when the value is bad, else None
     :param length: required length of an array parameter
+    :param kind: the ROS type, where the default does not say it (an empty array)
     """
 
     name: str
@@ -67,6 +69,12 @@ class ParamSpec:
     choices: Optional[Sequence[str]] = None
     check: Optional[Checker] = None
     length: Optional[int] = None
+    kind: Optional[str] = None
+
+    @property
+    def ros_type(self) -> str:
+        """Return the ROS parameter type ('double', 'string_array', ...)."""
+        return self.kind or ros_kind(self.default)
 
     def validate(self, value: Any) -> Optional[str]:
         """
@@ -76,7 +84,7 @@ class ParamSpec:
         :returns: None when acceptable, else the reason
         """
         value = _coerce(self, value)
-        if ros_kind(self.default).endswith('array'):
+        if self.ros_type.endswith('array'):
             if not isinstance(value, (list, tuple)):
                 return 'must be a list (got {!r})'.format(value)
             if self.length is not None and len(value) != self.length:
@@ -101,7 +109,7 @@ class ParamSpec:
 
 def _coerce(spec: ParamSpec, value: Any) -> Any:
     """Widen integers written in a file where a double (array) is declared."""
-    kind = ros_kind(spec.default)
+    kind = spec.ros_type
     if kind == 'double' and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if kind == 'double_array' and isinstance(value, (list, tuple)):
@@ -110,23 +118,57 @@ def _coerce(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
+def refuse_renamed(names: Iterable[str], renamed: Mapping[str, str]) -> None:
+    """
+    Refuse the first old parameter name among ``names``, naming its replacement.
+
+    :param names: parameter names given (e.g. in a parameter file)
+    :param renamed: old name -> the name that replaced it
+    :raises ConfigError: one of ``names`` is an old name
+    """
+    for name in sorted(names):
+        if name in renamed:
+            raise ConfigError('parameter {!r} was renamed: use {}'.format(name, renamed[name]))
+
+
+def check_names(specs: Iterable[ParamSpec], names: Iterable[str],
+                renamed: Optional[Mapping[str, str]] = None) -> None:
+    """
+    Refuse parameter names that the specs do not declare, naming the closest known one.
+
+    :param specs: the parameters
+    :param names: names given (e.g. in a node's own section of a parameter file)
+    :param renamed: old name -> new name, refused with the new name
+    :raises ConfigError: an old or unknown name
+    """
+    known = sorted(spec.name for spec in specs)
+    unknown = sorted(set(names) - set(known) - {'use_sim_time'})
+    refuse_renamed(unknown, renamed or {})
+    if unknown:
+        hints = ['{}{}'.format(name, ''.join(' (did you mean {}?)'.format(close)
+                                             for close in get_close_matches(name, known, 1)))
+                 for name in unknown]
+        raise ConfigError('unknown parameter(s): {}'.format(', '.join(hints)))
+
+
 def resolve(specs: Iterable[ParamSpec], overrides: Mapping[str, Any],
-            strict: bool = True) -> Dict[str, Any]:
+            strict: bool = True, renamed: Optional[Mapping[str, str]] = None
+            ) -> Dict[str, Any]:
     """
     Merge overrides into the defaults and validate every value.
 
     :param specs: the parameters
     :param overrides: name -> value, e.g. from a parameter file
-    :param strict: refuse names that are not declared
+    :param strict: refuse names that are not declared (else they are ignored)
+    :param renamed: old name -> new name, always refused with the new name
     :returns: name -> value for every spec
-    :raises ConfigError: a refused value or unknown name
+    :raises ConfigError: a refused value, an old name or (strict) an unknown name
     """
     specs = list(specs)
     known = {spec.name for spec in specs}
+    refuse_renamed(set(overrides) - known, renamed or {})
     if strict:
-        unknown = sorted(set(overrides) - known - {'use_sim_time'})
-        if unknown:
-            raise ConfigError('unknown parameter(s): {}'.format(', '.join(unknown)))
+        check_names(specs, overrides)
     values = {}
     for spec in specs:
         value = _coerce(spec, overrides.get(spec.name, spec.default))
@@ -137,7 +179,8 @@ def resolve(specs: Iterable[ParamSpec], overrides: Mapping[str, Any],
     return values
 
 
-def node_parameters(document: Mapping[str, Any], node_name: str) -> Dict[str, Any]:
+def node_parameters(document: Mapping[str, Any], node_name: str,
+                    wildcards: bool = True) -> Dict[str, Any]:
     """
     Extract one node's parameters from a ROS 2 parameter file document.
 
@@ -145,13 +188,15 @@ def node_parameters(document: Mapping[str, Any], node_name: str) -> Dict[str, An
 
     :param document: the parsed YAML
     :param node_name: node name, without namespace
+    :param wildcards: include the wildcard sections (else only the node's own)
     :returns: parameter name -> value
     :raises ConfigError: the document is not a ROS 2 parameter file
     """
     if not isinstance(document, Mapping):
         raise ConfigError('a parameter file must map node names to ros__parameters')
     merged: Dict[str, Any] = {}
-    for key in ('/**', '**', node_name, '/' + node_name, '/**/' + node_name):
+    keys = ('/**', '**') if wildcards else ()
+    for key in keys + (node_name, '/' + node_name, '/**/' + node_name):
         section = document.get(key)
         if section is None:
             continue
@@ -160,5 +205,22 @@ def node_parameters(document: Mapping[str, Any], node_name: str) -> Dict[str, An
         params = section['ros__parameters'] or {}
         if not isinstance(params, Mapping):
             raise ConfigError('ros__parameters of {!r} must be a mapping'.format(key))
-        merged.update(params)
+        merged.update(flatten(params))
     return merged
+
+
+def flatten(params: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
+    """
+    Flatten nested parameter mappings into dotted names, as rcl reads a parameter file.
+
+    :param params: ``{'linear': {'x': {'max_velocity': 0.5}}}``
+    :param prefix: name prefix of this level
+    :returns: ``{'linear.x.max_velocity': 0.5}``
+    """
+    flat: Dict[str, Any] = {}
+    for name, value in params.items():
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, prefix + str(name) + '.'))
+        else:
+            flat[prefix + str(name)] = value
+    return flat

@@ -9,17 +9,19 @@ parameter file, so both run the same experiment.
 from pathlib import Path
 from typing import Any, Dict, Mapping, Union
 
-from wmr_backstepping.config.parameters import ConfigError, node_parameters, resolve
+from wmr_backstepping.config.parameters import (
+    check_names, ConfigError, node_parameters, resolve)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.specs import (
-    DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, SIM_PLANT, TRAJECTORY_GENERATOR)
+    DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, RENAMED, SIM_PLANT, TRAJECTORY_GENERATOR)
 from wmr_backstepping.core.disturbance import Disturbance, make_disturbance
 from wmr_backstepping.core.dynamic import DynamicGains
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import (
     DynamicParameters, preset, RobotParameters, RobotState)
-from wmr_backstepping.core.simulator import Scenario
 from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
+from wmr_backstepping.runtime.plant import PlantConfig
+from wmr_backstepping.runtime.simulator import Scenario
 import yaml
 
 Values = Mapping[str, Any]
@@ -112,6 +114,24 @@ def disturbance(values: Values) -> Disturbance:
     return make_disturbance('none')
 
 
+def plant_config(values: Values) -> PlantConfig:
+    """
+    Build the simulated robot of ``sim_plant``'s parameters.
+
+    :param values: parameter values
+    :returns: the plant configuration
+    """
+    return PlantConfig(
+        robot=robot_parameters(values), initial_state=initial_state(values),
+        disturbance=disturbance(values), integration_step=values['integration_step'],
+        command_latency=values['command_latency'],
+        max_linear=values['linear.x.max_velocity'],
+        max_angular=values['angular.z.max_velocity'],
+        cmd_vel_timeout=values['cmd_vel_timeout'], encoder_ticks=values['encoder_ticks'],
+        wheel_radius=values['wheel_radius'], wheel_separation=values['wheel_separation'],
+        velocity_noise=tuple(values['velocity_noise']), seed=values['seed'])
+
+
 def initial_state(values: Values) -> RobotState:
     """
     Build the plant's initial state (at rest).
@@ -161,7 +181,11 @@ def node_values(document: Mapping[str, Any], node_name: str, specs) -> Dict[str,
     :raises ConfigError: a bad value or unknown parameter, naming the node
     """
     try:
-        return resolve(specs, node_parameters(document, node_name))
+        # A node refuses unknown names in its own section; wildcard sections configure
+        # several nodes, each taking what it declares (as rcl does).
+        check_names(specs, node_parameters(document, node_name, wildcards=False), RENAMED)
+        return resolve(specs, node_parameters(document, node_name), strict=False,
+                       renamed=RENAMED)
     except ConfigError as exc:
         raise ConfigError('{}: {}'.format(node_name, exc)) from None
 
@@ -183,12 +207,14 @@ def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
         raise ConfigError('sim_plant: duration must be > 0 s for a simulation')
     try:
         return Scenario(
-            robot=robot_parameters(plant), trajectory=trajectory(generator),
-            kinematic=kinematic_gains(kinematic), dynamic=dynamic_gains(dynamic),
-            mode=dynamic['mode'], initial_state=initial_state(plant),
-            disturbance=disturbance(plant), duration=plant['duration'],
-            control_period=plant['control_period'], plant_step=plant['integration_step'],
+            plant=plant_config(plant), trajectory=trajectory(generator),
             controller_robot=robot_parameters(dynamic),
-            trajectory_start=generator['start_time'])
+            kinematic=kinematic_gains(kinematic), dynamic=dynamic_gains(dynamic),
+            mode=dynamic['mode'], duration=plant['duration'],
+            control_period=plant['control_period'], clock_period=plant['clock_period'],
+            preview_steps=generator['preview_steps'],
+            trajectory_start=generator['start_time'],
+            kinematic_timeout=kinematic['input_timeout'],
+            dynamic_timeout=dynamic['input_timeout'])
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

@@ -36,6 +36,51 @@ CONTROL_PERIOD = ParamSpec(
 #: delivered message here (docs/performance.md), which lock-step scenarios need.
 EXECUTORS = ('single_threaded', 'events')
 
+#: One name for one concept in every node: lock-step (the plant advances only once the
+#: cmd_vel answering its last odom has arrived; the controllers hold an input until its
+#: partner of the same instant is there).
+LOCK_STEP = ParamSpec(
+    'lock_step', False, 'lock-step: the plant advances one period only once the cmd_vel '
+    'stamped with its last odom has arrived, and the controllers answer each instant with '
+    'the inputs of that instant (held until they are there); false = real time',
+    read_only=True)
+
+CMD_VEL_STAMPED = ParamSpec(
+    'cmd_vel_stamped', True, 'cmd_vel is geometry_msgs/TwistStamped (what the Jazzy '
+    'diff_drive_controller takes; lock-step needs the stamp); false = plain Twist',
+    read_only=True)
+
+ODOM_FRAME_ID = ParamSpec('odom_frame_id', 'odom', 'odometry frame (parent of odom)',
+                          check=_nonempty, read_only=True)
+BASE_FRAME_ID = ParamSpec('base_frame_id', 'base_link', 'robot base frame (child of odom)',
+                          check=_nonempty, read_only=True)
+WHEEL_RADIUS_DOC = 'wheel radius [m]'
+WHEEL_SEPARATION_DOC = 'distance between the wheels [m]'
+LEFT_WHEEL_JOINT = ParamSpec('left_wheel_joint', 'left_wheel_joint',
+                             'left wheel joint in joint_states', check=_nonempty,
+                             read_only=True)
+RIGHT_WHEEL_JOINT = ParamSpec('right_wheel_joint', 'right_wheel_joint',
+                              'right wheel joint in joint_states', check=_nonempty,
+                              read_only=True)
+
+#: Old parameter names and what replaced them: a file that still uses one is refused with
+#: one line naming the new name.
+RENAMED = {
+    'track': 'wheel_separation',
+    'odom_frame': 'odom_frame_id',
+    'base_frame': 'base_frame_id',
+    'cmd_timeout': 'cmd_vel_timeout',
+    'pose_covariance': 'pose_covariance_diagonal',
+    'twist_covariance': 'twist_covariance_diagonal',
+    'velocity_window': 'velocity_rolling_window_size',
+    'reference_wait': 'lock_step',
+    'start_delay': 'wait_for_nodes',
+    'max_linear': 'linear.x.max_velocity (sim_plant) or stability_velocity_range '
+                  '(dynamic_controller)',
+    'max_angular': 'angular.z.max_velocity (sim_plant) or stability_velocity_range '
+                   '(dynamic_controller)',
+}
+
 EXECUTOR = ParamSpec(
     'executor', 'single_threaded', 'executor of the node process: rclpy standard or the '
     'experimental C++ events executor (cheaper per message)', choices=EXECUTORS,
@@ -93,11 +138,9 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
               min_value=0.0, max_value=100.0),
     ParamSpec('ly', 0.4, 'saturation of the y correction [m/s]; 0 = linear law',
               min_value=0.0, max_value=100.0),
-    ParamSpec('input_timeout', 0.5, 'odom or reference older than this stops the robot [s]',
-              min_value=1e-3, max_value=60.0),
-    ParamSpec('reference_wait', 0.0, 'hold an odom newer than the last reference for at most '
-              'this wall time, waiting for its reference (lock-step); 0 = never wait [s]',
-              min_value=0.0, max_value=10.0, read_only=True),
+    ParamSpec('input_timeout', 0.5, 'odom or reference older than this (node clock) stops '
+              'the robot [s]', min_value=1e-3, max_value=60.0),
+    LOCK_STEP,
 ]
 
 DYNAMIC_CONTROLLER: List[ParamSpec] = [
@@ -118,14 +161,12 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
               length=2, min_value=0.0),
     ParamSpec('filter_frequency', 20.0, 'command filter natural frequency [rad/s]',
               min_value=1e-3, max_value=1e4),
-    ParamSpec('max_linear', 0.75, 'linear speed range checked for stability [m/s]',
+    ParamSpec('stability_velocity_range', [0.75, 1.745], 'speeds |u| [m/s] and |w| [rad/s] '
+              'over which the start-up gain/rate check evaluates the sampled loop', length=2,
               min_value=1e-3),
-    ParamSpec('max_angular', 1.745, 'angular speed range checked for stability [rad/s]',
-              min_value=1e-3),
-    ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this sends zero '
-              '[s]', min_value=1e-3, max_value=60.0),
-    ParamSpec('cmd_vel_stamped', False, 'publish geometry_msgs/TwistStamped on cmd_vel',
-              read_only=True),
+    ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this (node clock) '
+              'sends zero [s]', min_value=1e-3, max_value=60.0),
+    CMD_VEL_STAMPED,
 ]
 
 SIM_PLANT: List[ParamSpec] = [
@@ -157,32 +198,32 @@ SIM_PLANT: List[ParamSpec] = [
               min_value=1e-6, max_value=0.001, read_only=True),
     ParamSpec('duration', 0.0, 'scenario length [s]; the plant stops the run after it; 0 = '
               'run forever', min_value=0.0, read_only=True),
-    ParamSpec('lock_step', True, 'advance one period only once the answering cmd_vel arrived',
-              read_only=True),
+    LOCK_STEP,
     ParamSpec('publish_clock', True, 'own time: publish /clock (others use_sim_time)',
               read_only=True),
-    ParamSpec('start_delay', 1.0, 'lock-step: wait this long once the controllers are '
-              'connected before time starts, so every endpoint (recorders, viewers) is '
-              'discovered [s, wall clock]', min_value=0.0, max_value=600.0, read_only=True),
-    ParamSpec('lock_step_timeout', 2.0, 'wait at most this for cmd_vel in lock-step '
-              '[s, wall clock]', min_value=1e-3, max_value=600.0),
-    ParamSpec('cmd_timeout', 0.5, 'hold the last cmd_vel at most this long, then brake [s]',
-              min_value=1e-3, max_value=60.0),
+    ParamSpec('wait_for_nodes', [], 'lock-step starts once the controllers are connected '
+              'and each node named here (e.g. _recorder_tap, the recorder node that subscribes) '
+              'subscribes to odom, so it sees the run from t = 0', kind='string_array',
+              read_only=True),
+    ParamSpec('lock_step_timeout', 2.0, 'lock-step: advance anyway when the cmd_vel answering '
+              'an odom has not come within this (each expiry is reported) [s, wall clock]',
+              min_value=1e-3, max_value=600.0),
+    ParamSpec('cmd_vel_timeout', 0.5, 'the last cmd_vel acts at most this long, then the robot '
+              'brakes [s]', min_value=1e-3, max_value=60.0),
     ParamSpec('encoder_ticks', 0, 'encoder pulses per wheel turn for quantized odometry; 0 = '
               'ideal', min_value=0, max_value=10 ** 7, read_only=True),
-    ParamSpec('wheel_radius', 0.0975, 'wheel radius [m]', min_value=1e-4, read_only=True),
-    ParamSpec('track', 0.33, 'distance between the wheels [m]', min_value=1e-4, read_only=True),
+    ParamSpec('wheel_radius', 0.0975, WHEEL_RADIUS_DOC, min_value=1e-4, read_only=True),
+    ParamSpec('wheel_separation', 0.33, WHEEL_SEPARATION_DOC, min_value=1e-4, read_only=True),
     ParamSpec('velocity_noise', [0.0, 0.0], 'std. dev. of measured (u [m/s], w [rad/s]) noise',
               length=2, min_value=0.0, read_only=True),
     ParamSpec('command_latency', 0.0, 'delay before a command acts [s]', min_value=0.0,
               max_value=1.0, read_only=True),
-    ParamSpec('max_linear', 0.0, 'actuator limit on u_ref [m/s]; 0 = none', min_value=0.0,
-              read_only=True),
-    ParamSpec('max_angular', 0.0, 'actuator limit on w_ref [rad/s]; 0 = none', min_value=0.0,
-              read_only=True),
+    ParamSpec('linear.x.max_velocity', 0.0, 'actuator limit on u_ref [m/s]; 0 = none',
+              min_value=0.0, read_only=True),
+    ParamSpec('angular.z.max_velocity', 0.0, 'actuator limit on w_ref [rad/s]; 0 = none',
+              min_value=0.0, read_only=True),
     ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
-    ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
-              read_only=True),
+    CMD_VEL_STAMPED,
     ParamSpec('clock_period', 0.0, 'publish /clock every this much simulated time [s], like '
               "a simulator's clock rate; node clocks advance in these steps, so keep it well "
               "below the controllers' input_timeout; 0 = every control period",
@@ -196,8 +237,10 @@ SIM_PLANT: List[ParamSpec] = [
               '[s]; 0 = never', min_value=0.0),
     ParamSpec('stats_file', '', 'write lock-step timing statistics (JSON) here at the end',
               read_only=True),
-    ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
-    ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
+    ODOM_FRAME_ID,
+    BASE_FRAME_ID,
+    LEFT_WHEEL_JOINT,
+    RIGHT_WHEEL_JOINT,
 ]
 
 ARDUINO_BRIDGE: List[ParamSpec] = [
@@ -210,9 +253,9 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
               '57600 rosarduino)', min_value=0, max_value=10 ** 7, read_only=True),
     ParamSpec('protocol', 'wmr', 'serial protocol: ours or ROSArduinoBridge compatibility',
               choices=('wmr', 'rosarduino'), read_only=True),
-    ParamSpec('wheel_radius', 0.035, 'wheel radius [m]', min_value=1e-4, max_value=10.0,
+    ParamSpec('wheel_radius', 0.035, WHEEL_RADIUS_DOC, min_value=1e-4, max_value=10.0,
               read_only=True),
-    ParamSpec('track', 0.20, 'distance between the wheels [m]', min_value=1e-4,
+    ParamSpec('wheel_separation', 0.20, WHEEL_SEPARATION_DOC, min_value=1e-4,
               max_value=100.0, read_only=True),
     ParamSpec('ticks_per_turn', 600, 'encoder pulses per wheel turn (per channel)',
               min_value=1, max_value=10 ** 7, read_only=True),
@@ -220,22 +263,22 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
               min_value=1, max_value=4, read_only=True),
     ParamSpec('sample_rate', 50.0, 'encoder reports (wmr) or polls (rosarduino) per second '
               '[Hz]', min_value=1.0, max_value=200.0, read_only=True),
-    ParamSpec('velocity_window', 1, 'encoder intervals averaged for the odom velocities '
+    ParamSpec('velocity_rolling_window_size', 1, 'encoder intervals averaged for the odom '
+              'velocities '
               '(quantization noise against delay)', min_value=1, max_value=100, read_only=True),
     ParamSpec('cmd_vel_timeout', 0.5, 'wheel targets go to zero when no cmd_vel arrives for '
               'this long [s]', min_value=0.01, max_value=10.0, read_only=True),
-    ParamSpec('cmd_vel_stamped', False, 'cmd_vel carries geometry_msgs/TwistStamped',
-              read_only=True),
-    ParamSpec('pose_covariance', [1e-4, 1e-4, 1e-3], 'odom pose variances (x [m^2], '
-              'y [m^2], yaw [rad^2])', length=3, min_value=0.0),
-    ParamSpec('twist_covariance', [1e-3, 1e-2], 'odom twist variances (u [m^2/s^2], '
-              'w [rad^2/s^2])', length=2, min_value=0.0),
-    ParamSpec('odom_frame', 'odom', 'odometry frame', check=_nonempty, read_only=True),
-    ParamSpec('base_frame', 'base_link', 'robot base frame', check=_nonempty, read_only=True),
-    ParamSpec('left_wheel_joint', 'left_wheel_joint', 'left wheel joint in joint_states',
-              check=_nonempty, read_only=True),
-    ParamSpec('right_wheel_joint', 'right_wheel_joint', 'right wheel joint in joint_states',
-              check=_nonempty, read_only=True),
+    CMD_VEL_STAMPED,
+    ParamSpec('pose_covariance_diagonal', [1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-3], 'odom pose '
+              'variances (x, y, z [m^2], roll, pitch, yaw [rad^2]), as diff_drive_controller',
+              length=6, min_value=0.0),
+    ParamSpec('twist_covariance_diagonal', [1e-3, 1e6, 1e6, 1e6, 1e6, 1e-2], 'odom twist '
+              'variances (vx, vy, vz [m^2/s^2], wx, wy, wz [rad^2/s^2]), as '
+              'diff_drive_controller', length=6, min_value=0.0),
+    ODOM_FRAME_ID,
+    BASE_FRAME_ID,
+    LEFT_WHEEL_JOINT,
+    RIGHT_WHEEL_JOINT,
     ParamSpec('initial_x', 0.0, 'axle-centre x at start-up [m]', read_only=True),
     ParamSpec('initial_y', 0.0, 'axle-centre y at start-up [m]', read_only=True),
     ParamSpec('initial_yaw', 0.0, 'heading at start-up [rad]', read_only=True),

@@ -6,7 +6,7 @@ the core, and build new messages here.
 """
 
 import math
-from typing import Sequence, Tuple
+from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import (
@@ -20,15 +20,10 @@ from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.trajectory import TrajectorySample
 # The readers work on any message object; the nodes take them from here with the builders.
 from wmr_backstepping.messages.fields import (  # noqa: F401
-    quaternion_to_yaw, reference_samples, to_seconds)
+    nanoseconds_to_seconds, quaternion_to_yaw, reference_samples, split_seconds, to_seconds)
 
 #: Joint name of the controlled point in ``reference``.
 REFERENCE_JOINT = 'h'
-
-
-def _split(seconds: float) -> Tuple[int, int]:
-    """Return (sec, nanosec) of a time rounded to the nanosecond, nanosec in [0, 1e9)."""
-    return divmod(int(round(seconds * 1e9)), 1_000_000_000)
 
 
 def from_seconds(seconds: float) -> Time:
@@ -38,7 +33,7 @@ def from_seconds(seconds: float) -> Time:
     :param seconds: time [s], >= 0
     :returns: ``builtin_interfaces/Time``
     """
-    sec, nanosec = _split(seconds)
+    sec, nanosec = split_seconds(seconds)
     return Time(sec=sec, nanosec=nanosec)
 
 
@@ -49,7 +44,7 @@ def duration(seconds: float) -> Duration:
     :param seconds: [s], may be negative
     :returns: ``builtin_interfaces/Duration``
     """
-    sec, nanosec = _split(seconds)
+    sec, nanosec = split_seconds(seconds)
     return Duration(sec=sec, nanosec=nanosec)
 
 
@@ -63,41 +58,46 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
 
 
-def odometry_message(stamp: Time, state: RobotState, odom_frame: str, base_frame: str,
-                     pose_variance: Sequence[float] = (1e-6, 1e-6, 1e-6),
-                     twist_variance: Sequence[float] = (1e-6, 1e-6)) -> Odometry:
+#: Odometry covariance diagonals (x, y, z, roll, pitch, yaw): the unobserved planar
+#: components get a large variance, as diff_drive_controller does.
+POSE_COVARIANCE_DIAGONAL = (1e-6, 1e-6, 1e6, 1e6, 1e6, 1e-6)
+TWIST_COVARIANCE_DIAGONAL = (1e-6, 1e6, 1e6, 1e6, 1e6, 1e-6)
+
+
+def _diagonal(values: Sequence[float]) -> List[float]:
+    """Return a row-major 6 x 6 covariance with ``values`` on its diagonal."""
+    matrix = [0.0] * 36
+    for index, value in enumerate(values):
+        matrix[7 * index] = float(value)
+    return matrix
+
+
+def odometry_message(stamp: Time, state: RobotState, odom_frame_id: str, base_frame_id: str,
+                     pose_covariance_diagonal: Sequence[float] = POSE_COVARIANCE_DIAGONAL,
+                     twist_covariance_diagonal: Sequence[float] = TWIST_COVARIANCE_DIAGONAL
+                     ) -> Odometry:
     """
     Build ``odom``: pose of the axle centre in ``odom``, twist in ``base_link``.
 
     :param stamp: measurement time
     :param state: the measured state
-    :param odom_frame: parent frame
-    :param base_frame: child frame
-    :param pose_variance: diagonal variances of x [m^2], y [m^2], yaw [rad^2]
-    :param twist_variance: diagonal variances of u [m^2/s^2], w [rad^2/s^2]
+    :param odom_frame_id: parent frame
+    :param base_frame_id: child frame
+    :param pose_covariance_diagonal: variances of x, y, z [m^2], roll, pitch, yaw [rad^2]
+    :param twist_covariance_diagonal: variances of vx, vy, vz [m^2/s^2], wx, wy, wz
+        [rad^2/s^2]
     :returns: the message
     """
     msg = Odometry()
-    msg.header = Header(stamp=stamp, frame_id=odom_frame)
-    msg.child_frame_id = base_frame
+    msg.header = Header(stamp=stamp, frame_id=odom_frame_id)
+    msg.child_frame_id = base_frame_id
     msg.pose.pose.position.x = state.x
     msg.pose.pose.position.y = state.y
     msg.pose.pose.orientation = yaw_to_quaternion(state.yaw)
     msg.twist.twist.linear.x = state.u
     msg.twist.twist.angular.z = state.w
-    # Unobserved planar components get a large variance, as diff_drive_controller does.
-    large = 1e6
-    pose_cov = [0.0] * 36
-    for index, value in zip((0, 7, 14, 21, 28, 35),
-                            (pose_variance[0], pose_variance[1], large, large, large,
-                             pose_variance[2])):
-        pose_cov[index] = value
-    twist_cov = [0.0] * 36
-    for index, value in zip((0, 7, 14, 21, 28, 35),
-                            (twist_variance[0], large, large, large, large, twist_variance[1])):
-        twist_cov[index] = value
-    msg.pose.covariance = pose_cov
-    msg.twist.covariance = twist_cov
+    msg.pose.covariance = _diagonal(pose_covariance_diagonal)
+    msg.twist.covariance = _diagonal(twist_covariance_diagonal)
     return msg
 
 
@@ -113,7 +113,7 @@ def odometry_state(msg: Odometry) -> RobotState:
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z)
 
 
-def _trajectory_point(sample: TrajectorySample) -> MultiDOFJointTrajectoryPoint:
+def _trajectory_point(offset: float, sample: TrajectorySample) -> MultiDOFJointTrajectoryPoint:
     point = MultiDOFJointTrajectoryPoint()
     transform = Transform()
     transform.translation.x, transform.translation.y = sample.position
@@ -125,28 +125,27 @@ def _trajectory_point(sample: TrajectorySample) -> MultiDOFJointTrajectoryPoint:
     point.transforms = [transform]
     point.velocities = [velocity]
     point.accelerations = [acceleration]
-    point.time_from_start = duration(sample.t)
+    point.time_from_start = duration(offset)
     return point
 
 
-def reference_message(stamp: Time, frame_id: str, sample: TrajectorySample,
-                      preview: Sequence[TrajectorySample] = ()) -> MultiDOFJointTrajectory:
+def reference_message(frame_id: str,
+                      points: Sequence[Tuple[float, TrajectorySample]]) -> MultiDOFJointTrajectory:
     """
-    Build ``reference``: the point of the stamp (h_d, h_d', h_d''), then preview points.
+    Build ``reference``: h_d, h_d', h_d'' at the stamp, then the preview points.
 
-    Point ``i`` is the reference at ``stamp + (t_i - t_0)``, with ``t`` the trajectory
-    time in ``time_from_start``.
+    The stamp is the first point's instant; each point's ``time_from_start`` is its offset
+    from the stamp (the message's convention).
 
-    :param stamp: time of the first sample
     :param frame_id: frame of the reference
-    :param sample: the trajectory sample at ``stamp``
-    :param preview: later samples (e.g. the next control instants)
+    :param points: [(instant [s], sample)], the first at the stamp
     :returns: the message
     """
+    stamp = points[0][0]
     msg = MultiDOFJointTrajectory()
-    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg.header = Header(stamp=from_seconds(stamp), frame_id=frame_id)
     msg.joint_names = [REFERENCE_JOINT]
-    msg.points = [_trajectory_point(item) for item in (sample, *preview)]
+    msg.points = [_trajectory_point(time - stamp, sample) for time, sample in points]
     return msg
 
 
@@ -155,7 +154,7 @@ def reference_sample(msg: MultiDOFJointTrajectory) -> Tuple[float, TrajectorySam
     Read the first point of ``reference`` (the reference at the stamp).
 
     :param msg: the message
-    :returns: (stamp [s], sample) where ``sample.t`` is the trajectory time
+    :returns: (stamp [s], sample)
     :raises ValueError: the message has no point or transform
     """
     return reference_samples(msg)[0]

@@ -12,6 +12,38 @@ from typing import Any, List, Tuple
 from wmr_backstepping.core.trajectory import TrajectorySample
 
 
+def split_seconds(seconds: float) -> Tuple[int, int]:
+    """
+    Split a time into the (sec, nanosec) fields of a message, rounded to the nanosecond.
+
+    :param seconds: time [s]
+    :returns: (sec, nanosec) with nanosec in [0, 1e9)
+    """
+    return divmod(int(round(seconds * 1e9)), 1_000_000_000)
+
+
+def stamp_seconds(seconds: float) -> float:
+    """
+    Return a time as a node reads it back from a message stamp.
+
+    :param seconds: time [s]
+    :returns: ``sec + nanosec * 1e-9`` of its stamp (what :func:`to_seconds` gives)
+    """
+    sec, nanosec = split_seconds(seconds)
+    return sec + nanosec * 1e-9
+
+
+def nanoseconds_to_seconds(nanoseconds: int) -> float:
+    """
+    Convert a clock reading in nanoseconds to seconds, as :func:`to_seconds` reads a stamp.
+
+    :param nanoseconds: time [ns]
+    :returns: time [s]
+    """
+    sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
+    return sec + nanosec * 1e-9
+
+
 def to_seconds(stamp: Any) -> float:
     """
     Convert a message time (or duration) to seconds.
@@ -32,7 +64,7 @@ def quaternion_to_yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def _point_sample(point: Any) -> TrajectorySample:
+def _point_sample(stamp: float, point: Any) -> TrajectorySample:
     if not point.transforms:
         raise ValueError('reference point holds no transform')
     position = (point.transforms[0].translation.x, point.transforms[0].translation.y)
@@ -40,22 +72,24 @@ def _point_sample(point: Any) -> TrajectorySample:
         if len(point.velocities) else (0.0, 0.0)
     acceleration = (point.accelerations[0].linear.x, point.accelerations[0].linear.y) \
         if len(point.accelerations) else (0.0, 0.0)
-    return TrajectorySample(to_seconds(point.time_from_start), position, velocity, acceleration)
+    return TrajectorySample(stamp + to_seconds(point.time_from_start), position, velocity,
+                            acceleration)
 
 
 def reference_samples(msg: Any) -> List[Tuple[float, TrajectorySample]]:
     """
     Read every point of ``reference`` with the instant it is for.
 
-    Point ``i`` is the reference at ``stamp + (t_i - t_0)``, with ``t`` the trajectory time
-    in ``time_from_start``: the points after the first preview the next instants.
+    Point ``i`` is the reference at ``stamp + time_from_start_i`` (the message's convention:
+    ``time_from_start`` is the offset from ``header.stamp``); the points after the first
+    preview the next instants.
 
     :param msg: ``trajectory_msgs/MultiDOFJointTrajectory``
-    :returns: [(time [s], sample)], in the message's order
+    :returns: [(time [s], sample)] in the message's order; each sample's ``t`` is its time
     :raises ValueError: the message has no point, or a point has no transform
     """
     if not len(msg.points):
         raise ValueError('reference holds no point')
     stamp = to_seconds(msg.header.stamp)
-    samples = [_point_sample(point) for point in msg.points]
-    return [(stamp + sample.t - samples[0].t, sample) for sample in samples]
+    samples = [_point_sample(stamp, point) for point in msg.points]
+    return [(sample.t, sample) for sample in samples]

@@ -55,9 +55,9 @@ def kinematics(values: Dict[str, Any]) -> DiffDriveKinematics:
 
     :param values: parameter values
     :returns: the kinematics
-    :raises ValueError: on a bad radius, track, ticks or quadrature factor
+    :raises ValueError: on a bad radius, wheel separation, ticks or quadrature factor
     """
-    return DiffDriveKinematics(values['wheel_radius'], values['track'],
+    return DiffDriveKinematics(values['wheel_radius'], values['wheel_separation'],
                                values['ticks_per_turn'], values['quadrature_factor'])
 
 
@@ -144,7 +144,7 @@ class ArduinoBridge(Node):
         self.params = declare_parameters(self, ARDUINO_BRIDGE, builds(kinematics, make_link))
         values = self.params.as_dict()
         self.kinematics = kinematics(values)
-        self.odometry = DiffDriveOdometry(self.kinematics, values['velocity_window'])
+        self.odometry = DiffDriveOdometry(self.kinematics, values['velocity_rolling_window_size'])
         self.odometry.reset_pose(values['initial_x'], values['initial_y'],
                                  values['initial_yaw'])
         self.stamps = StampMapper()
@@ -170,7 +170,8 @@ class ArduinoBridge(Node):
         self.create_timer(0.05, self._watch, clock=self._steady)
         self.link = make_link(values, self._on_sample, self._on_state)
         self.link.start()
-        self.get_logger().info('{} link on {} (wheel radius {:g} m, track {:g} m, {} counts/turn)'
+        self.get_logger().info('{} link on {} (wheel radius {:g} m, wheel separation {:g} m, '
+                               '{} counts/turn)'
                                .format(values['protocol'], values['port'],
                                        self.kinematics.wheel_radius, self.kinematics.track,
                                        self.kinematics.counts_per_turn))
@@ -225,8 +226,8 @@ class ArduinoBridge(Node):
         odo = self.odometry
         state = RobotState(odo.x, odo.y, odo.yaw, odo.linear, odo.angular)
         self.odom_pub.publish(odometry_message(
-            stamp, state, self.params['odom_frame'], self.params['base_frame'],
-            self.params['pose_covariance'], self.params['twist_covariance']))
+            stamp, state, self.params['odom_frame_id'], self.params['base_frame_id'],
+            self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal']))
         self.joint_pub.publish(joint_state(
             stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
             [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))

@@ -14,13 +14,13 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
-from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from wmr_backstepping.config.parameters import ConfigError, ParamSpec, ros_kind
-from wmr_backstepping.messages.fields import to_seconds
+from wmr_backstepping.config.parameters import ConfigError, ParamSpec, refuse_renamed
+from wmr_backstepping.config.specs import RENAMED
+from wmr_backstepping.messages.fields import nanoseconds_to_seconds
 
 #: Exit status of a node refused at start-up (bad parameter or parameter file).
 EXIT_CONFIG_ERROR = 2
@@ -45,7 +45,7 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     :param spec: the parameter
     :returns: its descriptor, with range and read-only flag
     """
-    ros_type = _ROS_TYPES[ros_kind(spec.default)]
+    ros_type = _ROS_TYPES[spec.ros_type]
     constraints = 'one of: ' + ', '.join(spec.choices) if spec.choices else ''
     result = ParameterDescriptor(
         name=spec.name, type=ros_type, description=spec.description,
@@ -115,13 +115,14 @@ def declare_parameters(
     :raises ConfigError: a start-up value is refused (message names the parameter)
     """
     specs = {spec.name: spec for spec in specs}
+    # A file or command line still using an old name would silently configure nothing.
+    refuse_renamed(set(_overrides(node)) - set(specs), RENAMED)
     values = {}
     for spec in specs.values():
         try:
-            declared = node.declare_parameter(spec.name, spec.default, descriptor(spec))
+            value = _declare(node, spec)
         except Exception as exc:  # wrong type or value in a parameter file
             raise ConfigError('parameter {!r}: {}'.format(spec.name, _one_line(exc))) from None
-        value = _to_python(declared.value)
         reason = spec.validate(value)
         if reason is not None:
             raise ConfigError('parameter {!r} {}'.format(spec.name, reason))
@@ -159,6 +160,25 @@ def declare_parameters(
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
     return params
+
+
+def _overrides(node: Node) -> List[str]:
+    """Return the parameter names given to a node (parameter files, command line)."""
+    # rclpy keeps them here until declared; it has no public accessor in Jazzy.
+    return list(getattr(node, '_parameter_overrides', {}))
+
+
+def _declare(node: Node, spec: ParamSpec) -> Any:
+    """Declare one parameter and return its value as plain Python."""
+    if spec.default == [] and spec.kind is not None:
+        # An empty array says no type: declare it typed, then give it its empty default.
+        ros_type = Parameter.Type[spec.kind.upper()]
+        declared = node.declare_parameter(spec.name, ros_type, descriptor(spec))
+        if declared.type_ == Parameter.Type.NOT_SET:
+            node.set_parameters([Parameter(spec.name, ros_type, [])])
+            return []
+        return _to_python(declared.value)
+    return _to_python(node.declare_parameter(spec.name, spec.default, descriptor(spec)).value)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -271,6 +291,16 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     return status
 
 
+def node_seconds(node: Node) -> float:
+    """
+    Return the node clock's time as stamps read it.
+
+    :param node: the node
+    :returns: time [s] (sim time under ``use_sim_time``)
+    """
+    return nanoseconds_to_seconds(node.get_clock().now().nanoseconds)
+
+
 def builds(*builders: Callable[[Dict[str, Any]], Any]
            ) -> Callable[[Dict[str, Any]], Optional[str]]:
     """
@@ -314,7 +344,7 @@ class InputWatchdog:
         self.stopped = stopped
 
     def _now(self) -> float:
-        return self._node.get_clock().now().nanoseconds * 1e-9
+        return node_seconds(self._node)
 
     def seen(self, name: str) -> None:
         """
@@ -355,59 +385,3 @@ class InputWatchdog:
         if self.stopped:
             self._node.get_logger().info(self._resume_text)
             self.stopped = False
-
-
-class HeldInput:
-    """
-    One stamped input held until the other input of its instant has arrived.
-
-    Callbacks do not run in arrival order, so a controller that gets an input stamped
-    later than its partner input holds it (lock-step determinism) instead of pairing it
-    with the partner's previous instant; a 10 ms steady-clock timer lets it go after at
-    most ``wait()`` of wall time.
-
-    :param node: the controller node (the timer is created on it)
-    :param wait: the longest hold [s, wall clock], read at every check
-    :param on_timeout: called with the held message when the wait ran out
-    """
-
-    def __init__(self, node: Node, wait: Callable[[], float],
-                 on_timeout: Callable[[Any], None]) -> None:
-        self._wait = wait
-        self._on_timeout = on_timeout
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._message: Any = None
-        self._since = 0.0
-        node.create_timer(0.01, self._check, clock=self._steady)
-
-    def _now(self) -> float:
-        return self._steady.now().nanoseconds * 1e-9
-
-    def hold(self, message: Any) -> Any:
-        """
-        Hold a message (its ``header.stamp`` is its instant).
-
-        :param message: the input to hold
-        :returns: the message held until now, or None
-        """
-        previous = self._message
-        self._message, self._since = message, self._now()
-        return previous
-
-    def take_reached(self, latest: float) -> Any:
-        """
-        Give back the held message once the partner input has reached its instant.
-
-        :param latest: instant of the partner's newest sample [s]
-        :returns: the held message, now released, or None
-        """
-        message = self._message
-        if message is None or latest < to_seconds(message.header.stamp) - 1e-9:
-            return None
-        self._message = None
-        return message
-
-    def _check(self) -> None:
-        if self._message is not None and self._now() - self._since > self._wait():
-            message, self._message = self._message, None
-            self._on_timeout(message)

@@ -2,7 +2,8 @@
 ``trajectory_generator``: publishes the reference h_d, h_d', h_d'' and the whole path.
 
 Publishes ``reference`` (trajectory_msgs/MultiDOFJointTrajectory: the point of the stamp,
-then ``preview_steps`` points one control period apart) every ``control_period`` of the
+then ``preview_steps`` points one control period apart, each point's ``time_from_start``
+its offset from the stamp) every ``control_period`` of the
 node clock (sim time works; with a sim clock coarser than that, once per clock value, so
 ``preview_steps`` should cover a clock step) and ``reference_path``
 (nav_msgs/Path, transient local) once. The reference time is clock time minus
@@ -24,8 +25,9 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
 from wmr_backstepping.messages.conversions import (
-    from_seconds, path_message, reference_message)
+    from_seconds, nanoseconds_to_seconds, path_message, reference_message)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.runtime.reference import reference_points
 
 #: How often new reference subscribers are looked for before the first tick [s, wall].
 GREET_PERIOD = 0.1
@@ -92,19 +94,16 @@ class TrajectoryGenerator(Node):
 
     def _publish(self, nanoseconds: int) -> None:
         """Publish the reference of a clock time (and, the first time, the path)."""
-        now = nanoseconds * 1e-9
+        now = nanoseconds_to_seconds(nanoseconds)
         if not self._path_sent:
             samples = self.trajectory.path(0.0, self._path_span(),
                                            self.params['path_samples'])
             self.path_pub.publish(path_message(from_seconds(now), self.params['frame_id'],
                                                samples))
             self._path_sent = True
-        t = now - self.params['start_time']
-        period = self.params['control_period']
-        preview = [self.trajectory.sample(t + i * period)
-                   for i in range(1, self.params['preview_steps'] + 1)]
-        self.reference_pub.publish(reference_message(
-            from_seconds(now), self.params['frame_id'], self.trajectory.sample(t), preview))
+        self.reference_pub.publish(reference_message(self.params['frame_id'], reference_points(
+            self.trajectory, nanoseconds, self.params['start_time'],
+            self.params['control_period'], self.params['preview_steps'])))
 
 
 #: The node class, for running several nodes in one process.

@@ -15,7 +15,7 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary
-from wmr_backstepping.core.simulator import simulate
+from wmr_backstepping.runtime.simulator import simulate
 
 
 def format_summary(summary: dict) -> str:

@@ -1,0 +1,92 @@
+"""
+The lock-step graph is the pure simulator, bit for bit, under any CPU load.
+
+The four nodes run in separate processes over DDS while two busy processes load both
+cores; an observer in this process records every ``odom``. The plant starts once the
+observer subscribes (``wait_for_nodes``), so the recording starts at t = 0, and the
+recorded odometry must equal ``simulate``'s measured odometry of the same scenario file to
+1e-9 m at every instant of the whole run.
+"""
+
+from contextlib import contextmanager
+from pathlib import Path
+import subprocess
+import sys
+import threading
+
+from graph_helpers import assert_gone, domain_id, environment, kill_tree, Observer, started_pids
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile
+
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.scenario import load_scenario
+from wmr_backstepping.messages.conversions import odometry_state, to_seconds
+from wmr_backstepping.runtime.simulator import simulate
+
+SCENARIOS = Path(__file__).parent / 'data' / 'scenarios'
+OBSERVER = 'lock_step_observer'
+
+
+@contextmanager
+def cpu_hog(count: int = 2):
+    """Keep ``count`` processes spinning on the CPU (both cores of this machine)."""
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(count)]
+    try:
+        yield
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
+def run_graph(params_file: str, duration: float, offset: int):
+    """Run the graph with an observer of odom; return the received (t, x, y, yaw) rows."""
+    domain = domain_id(offset)
+    observer = Observer(domain, OBSERVER)
+    rows, lock = [], threading.Lock()
+
+    def on_odom(msg) -> None:
+        state = odometry_state(msg)
+        with lock:
+            rows.append((to_seconds(msg.header.stamp), state.x, state.y, state.yaw, state.u))
+
+    observer.node.create_subscription(Odometry, 'odom', on_odom, QoSProfile(depth=100000))
+    argv = [sys.executable, '-m', 'wmr_backstepping.tools.launcher', 'sim', '--params',
+            params_file, '--duration', str(duration),
+            '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER)]
+    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=duration * 10 + 120)
+    finally:
+        kill_tree(process)
+        observer.close()
+    assert process.returncode == 0, output[-3000:]
+    assert 'scenario complete' in output and ' 0 lock-step timeouts' in output, output[-3000:]
+    assert_gone(started_pids(output))
+    with lock:
+        return np.array(sorted(rows)), output
+
+
+@pytest.mark.parametrize('name,duration', [('paper_circle.yaml', 60.0),
+                                           ('sensors_circle.yaml', 30.0)])
+def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog(name, duration):
+    params = SCENARIOS / name if (SCENARIOS / name).exists() else find_config(name)
+    scenario = load_scenario(params)
+    scenario.duration = duration
+    expected = simulate(scenario)
+    with cpu_hog():
+        rows, output = run_graph(str(params), duration, offset=20 + len(name))
+    steps = int(round(duration / scenario.control_period))
+    assert len(rows) == steps, 'odom messages received: {} of {}'.format(len(rows), steps)
+    assert rows[0, 0] == 0.0  # from t = 0
+    np.testing.assert_allclose(rows[:, 0], expected['t'][:steps], rtol=0, atol=1e-9)
+    distance = np.hypot(rows[:, 1] - expected['odom_x'][:steps],
+                        rows[:, 2] - expected['odom_y'][:steps])
+    assert distance.max() < 1e-9, 'largest difference {:.3g} m at t = {:.3f} s'.format(
+        distance.max(), rows[np.argmax(distance), 0])
+    heading = rows[:, 3] - expected['odom_yaw'][:steps]  # odom's quaternion wraps the yaw
+    assert np.abs(np.arctan2(np.sin(heading), np.cos(heading))).max() < 1e-9
+    assert np.abs(rows[:, 4] - expected['odom_u'][:steps]).max() < 1e-9

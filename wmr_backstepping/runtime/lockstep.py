@@ -1,0 +1,89 @@
+"""
+The plant's side of the lock-step handshake, matched on stamps.
+
+The plant publishes ``odom`` stamped ``t`` and advances only once the ``cmd_vel`` stamped
+``t`` has arrived: a command of another instant (a late answer to an earlier one) never
+moves it. The plant alone has a timeout, on the wall clock: when the answer does not come
+within it, the plant advances with the command it holds, and every such expiry is counted
+and reported.
+"""
+
+from typing import List, Optional
+
+#: Stamps are compared in integer nanoseconds.
+_NS = 1e9
+
+
+class LockStep:
+    """
+    Which instant the plant waits for, and the timing of the answers.
+
+    :param timeout: wall time the plant waits for an answer before it advances [s]
+    """
+
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+        self._awaited: Optional[int] = None  # stamp [ns] of the odom awaiting its cmd_vel
+        self._sent_wall = 0.0
+        self.latencies: List[float] = []  # odom -> answering cmd_vel [s, wall]
+        self.expiries: List[float] = []  # instants whose answer did not come in time [s]
+        self.stale = 0  # commands of other instants (ignored)
+
+    @property
+    def waiting(self) -> bool:
+        """Return whether an answer is awaited."""
+        return self._awaited is not None
+
+    def sent(self, stamp: float, wall: float) -> None:
+        """
+        Record that the odometry of ``stamp`` went out.
+
+        :param stamp: its stamp [s]
+        :param wall: wall time of the publication [s]
+        """
+        self._awaited = int(round(stamp * _NS))
+        self._sent_wall = wall
+
+    def answers(self, stamp: float, wall: float) -> bool:
+        """
+        Tell whether a command answers the awaited odometry (and record its latency).
+
+        :param stamp: the command's stamp [s]
+        :param wall: wall time of its arrival [s]
+        :returns: True for the awaited instant's command: the plant advances
+        """
+        if self._awaited is None or int(round(stamp * _NS)) != self._awaited:
+            self.stale += 1
+            return False
+        self._awaited = None
+        self.latencies.append(wall - self._sent_wall)
+        return True
+
+    def expired(self, wall: float) -> Optional[float]:
+        """
+        Tell whether the awaited answer is overdue.
+
+        :param wall: the wall time now [s]
+        :returns: the awaited instant [s] when it has waited longer than the timeout (then
+            it is no longer awaited: the plant advances), else None
+        """
+        if self._awaited is None or wall - self._sent_wall <= self.timeout:
+            return None
+        instant = self._awaited / _NS
+        self._awaited = None
+        self.expiries.append(instant)
+        return instant
+
+
+def crossed(step: int, period: float, every: float) -> bool:
+    """
+    Tell whether control instant ``step`` is the first at or past a multiple of ``every``.
+
+    :param step: control instant (index)
+    :param period: control period [s]
+    :param every: publication period [s]; <= 0 means every instant
+    :returns: True at instant 0, at every instant when ``every`` <= 0, else once a period
+    """
+    if every <= 0.0 or step == 0:
+        return True
+    return int(step * period / every + 1e-9) > int((step - 1) * period / every + 1e-9)

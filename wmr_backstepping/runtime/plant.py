@@ -1,0 +1,211 @@
+"""
+The simulated robot: the model with its actuators and sensors, stepped by its caller.
+
+One implementation serves the pure simulator and ``sim_plant``: the model of
+:mod:`wmr_backstepping.core.model` integrated with RK4 at ``integration_step`` or finer,
+the external load, actuator limits, a command latency, a brake when commands stop, and the
+measurement path (encoder quantization through the wheel odometry, velocity noise from a
+seeded generator). Time is the plant's own: it starts at 0 and moves by the ``dt`` given to
+:meth:`Plant.advance`.
+"""
+
+from collections import deque
+from dataclasses import dataclass, field
+import math
+from typing import Deque, Optional, Tuple
+
+import numpy as np
+
+from wmr_backstepping.core.disturbance import Disturbance
+from wmr_backstepping.core.model import rk4_step, RobotParameters, RobotState
+from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
+
+Command = Tuple[float, float]
+
+#: Commands that become due within this of an integration instant act from it [s].
+_DUE = 1e-12
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """
+    What the simulated robot is.
+
+    :param robot: true model parameters, mass and inertia
+    :param initial_state: state at t = 0 (axle-centre pose, velocities)
+    :param disturbance: external load as a function of time and state
+    :param integration_step: largest RK4 step [s]
+    :param command_latency: delay between a command's arrival and its action [s]
+    :param max_linear: actuator limit on u_ref [m/s]; 0 = none
+    :param max_angular: actuator limit on w_ref [rad/s]; 0 = none
+    :param cmd_vel_timeout: the last command acts at most this long, then the robot brakes
+        (commands zero) [s]
+    :param encoder_ticks: encoder pulses per wheel turn of the quantized odometry; 0 = the
+        true state is measured
+    :param wheel_radius: [m]
+    :param wheel_separation: distance between the wheels [m]
+    :param velocity_noise: standard deviations of the measured u [m/s] and w [rad/s]
+    :param seed: seed of the noise generator
+    """
+
+    robot: RobotParameters
+    initial_state: RobotState = field(default_factory=RobotState)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    integration_step: float = 0.001
+    command_latency: float = 0.0
+    max_linear: float = 0.0
+    max_angular: float = 0.0
+    cmd_vel_timeout: float = 0.5
+    encoder_ticks: int = 0
+    wheel_radius: float = 0.0975
+    wheel_separation: float = 0.33
+    velocity_noise: Tuple[float, float] = (0.0, 0.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """
+    What the sensors report at one instant.
+
+    :param time: the instant [s]
+    :param state: the measured state (what ``odom`` carries)
+    :param wheel_angles: reported wheel angles (left, right) [rad]
+    :param wheel_speeds: wheel speeds of the measured body velocities [rad/s]
+    :param load: the true external force [N] and torque [N m] (ground truth)
+    """
+
+    time: float
+    state: RobotState
+    wheel_angles: Tuple[float, float]
+    wheel_speeds: Tuple[float, float]
+    load: Tuple[float, float]
+
+
+class Plant:
+    """
+    The simulated robot.
+
+    :param config: what it is
+    """
+
+    def __init__(self, config: PlantConfig) -> None:
+        self.config = config
+        self.state = config.initial_state
+        self._time_ns = 0  # plant time in integer nanoseconds: no drift over long runs
+        self.kinematics = DiffDriveKinematics(config.wheel_radius, config.wheel_separation,
+                                              max(1, config.encoder_ticks), 1)
+        self._wheels = [0.0, 0.0]  # true wheel angles [rad]
+        self._encoder: Optional[DiffDriveOdometry] = None
+        if config.encoder_ticks > 0:
+            self._encoder = DiffDriveOdometry(self.kinematics)
+            self._encoder.reset_pose(self.state.x, self.state.y, self.state.yaw)
+        self._rng = np.random.default_rng(config.seed)
+        self._pending: Deque[Tuple[float, Command]] = deque()  # (due time, command)
+        self._command: Command = (0.0, 0.0)
+        self._command_since: Optional[float] = None  # when the acting command took effect
+        self.braking = False
+
+    @property
+    def time(self) -> float:
+        """Return the plant's time [s]."""
+        return self._time_ns / 1e9
+
+    # -- commands -------------------------------------------------------------------------
+
+    def limit(self, command: Command) -> Command:
+        """
+        Clamp a command to the actuator limits.
+
+        :param command: (u_ref [m/s], w_ref [rad/s])
+        :returns: the command the actuators can follow
+        """
+        limits = (self.config.max_linear, self.config.max_angular)
+        return tuple(max(-lim, min(lim, c)) if lim > 0.0 else c
+                     for c, lim in zip(command, limits))
+
+    def command(self, command: Command) -> Optional[Command]:
+        """
+        Take a command now; it acts ``command_latency`` later.
+
+        :param command: (u_ref [m/s], w_ref [rad/s])
+        :returns: the command as it will act (clamped), or None when it is refused because
+            it is not finite
+        """
+        if not all(math.isfinite(value) for value in command):
+            return None
+        limited = self.limit((float(command[0]), float(command[1])))
+        self._pending.append((self.time + self.config.command_latency, limited))
+        return limited
+
+    def _acting(self, t: float) -> Command:
+        """Return the command acting from ``t`` on (taking due commands, braking)."""
+        while self._pending and self._pending[0][0] <= t + _DUE:
+            _, self._command = self._pending.popleft()
+            self._command_since = t
+        if self._command_since is None:
+            return (0.0, 0.0)
+        self.braking = t - self._command_since > self.config.cmd_vel_timeout
+        return (0.0, 0.0) if self.braking else self._command
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def advance(self, dt: float) -> None:
+        """
+        Integrate the model over ``dt``.
+
+        :param dt: time step [s], > 0
+        """
+        substeps = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
+        h = dt / substeps
+        r = self.kinematics.wheel_radius
+        separation = self.kinematics.track
+        t0 = self.time
+        for i in range(substeps):
+            t = t0 + i * h
+            start = self.state
+            self.state = rk4_step(self.config.robot, start, self._acting(t), h, t,
+                                  self.config.disturbance)
+            # Wheel angles from the mean body velocities over the substep.
+            u = 0.5 * (start.u + self.state.u)
+            w = 0.5 * (start.w + self.state.w)
+            self._wheels[0] += h * (u - 0.5 * separation * w) / r
+            self._wheels[1] += h * (u + 0.5 * separation * w) / r
+        self._time_ns += int(round(dt * 1e9))
+
+    def measure(self) -> Measurement:
+        """
+        Read the sensors at the current time (each call draws new noise).
+
+        :returns: the measurement
+        """
+        wheels = (self._wheels[0], self._wheels[1])
+        measured = self.state
+        if self._encoder is not None:
+            per_rad = self.kinematics.counts_per_rad
+            wheels = tuple(math.floor(angle * per_rad) / per_rad for angle in wheels)
+            self._encoder.update(self.time, wheels[0], wheels[1])
+            encoder = self._encoder
+            measured = RobotState(encoder.x, encoder.y, encoder.yaw, encoder.linear,
+                                  encoder.angular)
+        noise = self.config.velocity_noise
+        if noise[0] > 0.0 or noise[1] > 0.0:
+            measured = RobotState(measured.x, measured.y, measured.yaw,
+                                  measured.u + self._rng.normal(0.0, noise[0]),
+                                  measured.w + self._rng.normal(0.0, noise[1]))
+        return Measurement(self.time, measured, wheels,
+                           self.kinematics.body_to_wheels(measured.u, measured.w),
+                           self.config.disturbance(self.time, self.state))
+
+    def step(self, command: Command, dt: float) -> Measurement:
+        """
+        Take a command, integrate over ``dt`` and measure.
+
+        :param command: (u_ref [m/s], w_ref [rad/s]); a non-finite one is refused and the
+            previous command goes on acting
+        :param dt: time step [s], > 0
+        :returns: the measurement at the end of the step
+        """
+        self.command(command)
+        self.advance(dt)
+        return self.measure()
