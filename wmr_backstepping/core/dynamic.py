@@ -4,7 +4,7 @@ Velocity-loop controllers: backstepping with force estimator and the baselines.
 All controllers take the velocity reference ``v_c`` of the kinematic loop and the measured
 velocity ``v`` once per sample and return the command ``tau = (u_ref, w_ref)`` to send.
 
-Backstepping with force estimator (DESIGN section 3), per channel-vector::
+Backstepping with force estimator (docs/derivation.md section 3), per channel-vector::
 
     e1     = v_c - v
     a_hat  = phi(v) + Th^-1 tau + d_hat

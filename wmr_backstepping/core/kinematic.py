@@ -1,5 +1,5 @@
 """
-Kinematic position controller of the point h ahead of the axle (DESIGN section 2).
+Kinematic position controller of the point h ahead of the axle (docs/derivation.md section 2).
 
 ::
 

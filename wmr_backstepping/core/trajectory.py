@@ -3,7 +3,7 @@ Reference trajectories for the point ``h`` ahead of the wheel axle.
 
 A trajectory gives the desired position ``h_d(t)`` [m] of the controlled point
 together with its analytic first and second time derivatives, which the
-kinematic controller uses as feed-forward (DESIGN.md section 2).  Everything
+kinematic controller uses as feed-forward (docs/derivation.md section 2).  Everything
 here is plain Python (numpy only while building a waypoint spline), so the
 module imports neither rclpy nor message packages and ``sample()`` is cheap
 enough to be called at several hundred hertz.

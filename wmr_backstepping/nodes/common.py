@@ -380,6 +380,17 @@ class InputWatchdog:
         else:
             logger.warning('stopped: {}'.format(reason), throttle_duration_sec=5.0)
 
+    def account(self, stopped_for: str) -> None:
+        """
+        Log what one published answer means: a stop with its reason, or running.
+
+        :param stopped_for: the reason the answer is a stop, empty when it controls
+        """
+        if stopped_for:
+            self.stop(stopped_for)
+        else:
+            self.resume()
+
     def resume(self) -> None:
         """Log the return of the inputs, once."""
         if self.stopped:

@@ -93,10 +93,7 @@ class DynamicControllerNode(Node):
 
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:
-            if answer.stopped:
-                self.watchdog.stop(answer.reason)
-            else:
-                self.watchdog.resume()
+            self.watchdog.account(answer.reason)
             stamp = from_seconds(answer.time)
             if self.params['cmd_vel_stamped']:
                 self.cmd_pub.publish(twist_stamped(stamp, self._frame, *answer.command))

@@ -67,10 +67,7 @@ class KinematicControllerNode(Node):
 
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:
-            if answer.stopped:
-                self.watchdog.stop(answer.reason)
-            else:
-                self.watchdog.resume()
+            self.watchdog.account(answer.reason)
             self.publisher.publish(twist_stamped(from_seconds(answer.time), self._frame,
                                                  *answer.command))
 

@@ -42,7 +42,7 @@ from wmr_backstepping.nodes.common import ConfigError, declare_parameters, Param
 
 NODE_NAME = 'recorder'
 
-#: The topic contract (DESIGN section 4); relative names resolve in the node namespace.
+#: The topic contract (docs/topics.md); relative names resolve in the node namespace.
 DEFAULT_TOPICS = (
     'reference', 'reference_path', 'velocity_reference', 'cmd_vel', 'odom',
     'force_estimate', 'disturbance', 'joint_states', 'diagnostics', '/clock')
