@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 
+from geometry_msgs.msg import TwistStamped
 from graph_helpers import assert_gone, domain_id, environment, kill_tree, Observer, started_pids
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -22,7 +23,7 @@ from rclpy.qos import QoSProfile
 
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario
-from wmr_backstepping.messages.conversions import odometry_state, to_seconds
+from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
 from wmr_backstepping.runtime.simulator import simulate
 
 SCENARIOS = Path(__file__).parent / 'data' / 'scenarios'
@@ -64,10 +65,18 @@ def run_graph(params_file: str, duration: float, offset: int):
         kill_tree(process)
         observer.close()
     assert process.returncode == 0, output[-3000:]
-    assert 'scenario complete' in output and ' 0 lock-step timeouts' in output, output[-3000:]
+    assert 'scenario complete' in output, output[-3000:]
     assert_gone(started_pids(output))
     with lock:
-        return np.array(sorted(rows)), output
+        table = np.array(sorted(rows))
+    # A message lost while the graph connects makes the plant send that odom again (the
+    # expiry is reported): the repeat is the very same measurement.
+    stamps, first = np.unique(table[:, 0], return_index=True)
+    repeated = np.setdiff1d(np.arange(len(table)), first)
+    for index in repeated:
+        original = first[np.searchsorted(stamps, table[index, 0])]
+        assert np.array_equal(table[index], table[original])
+    return table[first], output
 
 
 @pytest.mark.parametrize('name,duration', [('paper_circle.yaml', 60.0),
@@ -90,3 +99,41 @@ def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog(name, duratio
     heading = rows[:, 3] - expected['odom_yaw'][:steps]  # odom's quaternion wraps the yaw
     assert np.abs(np.arctan2(np.sin(heading), np.cos(heading))).max() < 1e-9
     assert np.abs(rows[:, 4] - expected['odom_u'][:steps]).max() < 1e-9
+
+
+def test_a_lost_answer_makes_the_plant_send_the_same_odom_again(tmp_path):
+    # The observer plays both controllers and ignores the first odom, as a message lost
+    # while the graph connects: the plant reports the expiry, sends the very same odom
+    # again, and advances only on the cmd_vel stamped with it.
+    domain = domain_id(30)
+    observer = Observer(domain, OBSERVER)
+    node = observer.node
+    odoms, lock = [], threading.Lock()
+    cmd_pub = node.create_publisher(TwistStamped, 'cmd_vel', 10)
+
+    def on_odom(msg) -> None:
+        with lock:
+            odoms.append(msg)
+            if len(odoms) > 1:  # answer every odom but the first
+                cmd_pub.publish(twist_stamped(msg.header.stamp, 'base_link', 0.1, 0.0))
+
+    node.create_subscription(Odometry, 'odom', on_odom, QoSProfile(depth=1000))
+    params = tmp_path / 'plant.yaml'
+    params.write_text('sim_plant:\n  ros__parameters:\n    lock_step: true\n'
+                      '    lock_step_timeout: 0.5\n    duration: 0.05\n'
+                      '    wait_for_nodes: [{}]\n'.format(OBSERVER))
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'wmr_backstepping.nodes.sim_plant', '--ros-args',
+         '--params-file', str(params)], env=environment(domain), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=60)
+    finally:
+        kill_tree(process)
+        observer.close()
+    assert process.returncode == 0, output
+    assert 'no cmd_vel stamped 0.000 s within 0.5 s: sending that odom again' in output
+    assert 'scenario complete' in output and '1 lock-step timeouts' in output
+    stamps = [to_seconds(msg.header.stamp) for msg in odoms]
+    assert stamps == pytest.approx([0.0, 0.0] + [0.005 * k for k in range(1, 10)], abs=1e-9)
+    assert odoms[0] == odoms[1]  # the very same measurement, not a new one

@@ -156,8 +156,10 @@ def test_lock_step_advances_only_on_the_answer_of_the_awaited_instant():
     handshake.sent(0.01, wall=11.0)
     assert handshake.expired(wall=12.5) is None
     assert handshake.expired(wall=13.5) == pytest.approx(0.01)
-    assert handshake.expiries == [pytest.approx(0.01)] and not handshake.waiting
-    assert not handshake.answers(0.01, wall=13.6)  # too late: the plant has moved on
+    assert handshake.expiries == [pytest.approx(0.01)] and handshake.waiting  # sent again
+    assert handshake.expired(wall=14.0) is None  # the wait starts anew
+    assert handshake.answers(0.01, wall=14.1)
+    assert handshake.latencies[-1] == pytest.approx(0.6)  # from the repeated odom
 
 
 @pytest.mark.parametrize('every,expected', [
@@ -167,3 +169,17 @@ def test_lock_step_advances_only_on_the_answer_of_the_awaited_instant():
 ])
 def test_crossed_marks_the_first_instant_past_each_multiple(every, expected):
     assert [k for k in range(9) if crossed(k, 0.005, every)] == expected
+
+
+def test_velocity_stage_answers_an_instant_sent_again_with_the_same_answer():
+    stage = _velocity_stage()
+    stage.add_odom(0.0, (0.0, 0.0))
+    (first,) = stage.add_velocity_reference(0.0, (0.3, 0.1))
+    stage.add_odom(0.005, (0.01, 0.0))
+    (second,) = stage.add_velocity_reference(0.005, (0.3, 0.1))
+    tau = stage.controller.tau
+    # The plant sent odom 0.005 again (its cmd_vel was lost): the same answer, no new step.
+    stage.add_odom(0.005, (0.01, 0.0))
+    (again,) = stage.add_velocity_reference(0.005, (0.3, 0.1))
+    assert again == second and stage.controller.tau == tau
+    assert stage.add_velocity_reference(0.0, (0.3, 0.1)) == []  # an older instant: dropped

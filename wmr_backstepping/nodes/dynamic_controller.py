@@ -51,11 +51,12 @@ class DynamicControllerNode(Node):
         self.params = declare_parameters(self, DYNAMIC_CONTROLLER, builds(check_stability),
                                          self._on_change)
         values = self.params.as_dict()
+        # Inputs before outputs: a lock-step plant starts once it sees cmd_vel's publisher.
+        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+        self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
         stamped = values['cmd_vel_stamped']
         self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
-        self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
                                       'inputs present: controlling', stopped=False)

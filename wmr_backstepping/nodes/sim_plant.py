@@ -90,6 +90,7 @@ class SimPlant(Node):
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.started_wall: Optional[float] = None
+        self._odom: Optional[Odometry] = None  # the last odom sent
         self.finished = False
         self._braking = False
         if self.lock_step is not None:
@@ -157,10 +158,10 @@ class SimPlant(Node):
         """Publish what the sensors report now: odom, /clock, disturbance, joint_states."""
         stamp = self._stamp()
         measurement = self.plant.measure()
-        # odom first: it is what the controllers answer.
-        self.odom_pub.publish(odometry_message(stamp, measurement.state,
-                                               self.params['odom_frame_id'],
-                                               self.params['base_frame_id']))
+        # odom first: it is what the controllers answer (kept: sent again on an expiry).
+        self._odom = odometry_message(stamp, measurement.state, self.params['odom_frame_id'],
+                                      self.params['base_frame_id'])
+        self.odom_pub.publish(self._odom)
         if self.lock_step is not None:
             self.lock_step.sent(to_seconds(stamp), self._wall())
         self._publish_clock(self.step_index)
@@ -248,10 +249,14 @@ class SimPlant(Node):
         instant = self.lock_step.expired(self._wall())
         if instant is not None:
             self.get_logger().warning(
-                'no cmd_vel stamped {:.3f} s within {:g} s: advancing with the command held '
-                '({} expiries so far)'.format(instant, self.lock_step.timeout,
-                                              len(self.lock_step.expiries)))
-            self.advance()
+                'no cmd_vel stamped {:.3f} s within {:g} s: sending that odom again ({} '
+                'expiries so far)'.format(instant, self.lock_step.timeout,
+                                          len(self.lock_step.expiries)))
+            if self.clock_pub is not None and self.clock_step >= 0:
+                # The clock too: a node that missed it has no reference for this instant.
+                self.clock_pub.publish(ClockMsg(clock=from_seconds(
+                    self.clock_step * self.period)))
+            self.odom_pub.publish(self._odom)
 
     def _real_time_tick(self) -> None:
         if self.started_wall is None:

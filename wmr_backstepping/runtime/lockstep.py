@@ -4,8 +4,10 @@ The plant's side of the lock-step handshake, matched on stamps.
 The plant publishes ``odom`` stamped ``t`` and advances only once the ``cmd_vel`` stamped
 ``t`` has arrived: a command of another instant (a late answer to an earlier one) never
 moves it. The plant alone has a timeout, on the wall clock: when the answer does not come
-within it, the plant advances with the command it holds, and every such expiry is counted
-and reported.
+within it (a message lost while the graph is still connecting), the plant sends the same
+``odom`` (and ``/clock``) again and waits anew; every expiry is counted and reported. The
+controllers answer a repeated instant with the same answer, so a lost message changes
+nothing but the wall time.
 """
 
 from typing import List, Optional
@@ -64,13 +66,13 @@ class LockStep:
         Tell whether the awaited answer is overdue.
 
         :param wall: the wall time now [s]
-        :returns: the awaited instant [s] when it has waited longer than the timeout (then
-            it is no longer awaited: the plant advances), else None
+        :returns: the awaited instant [s] when it has waited longer than the timeout (the
+            wait starts anew from ``wall``: the plant sends the odometry again), else None
         """
         if self._awaited is None or wall - self._sent_wall <= self.timeout:
             return None
         instant = self._awaited / _NS
-        self._awaited = None
+        self._sent_wall = wall
         self.expiries.append(instant)
         return instant
 

@@ -16,7 +16,7 @@ from typing import Callable, List, Optional, Sequence, Tuple
 from wmr_backstepping.core.dynamic import VelocityController
 from wmr_backstepping.core.kinematic import KinematicController, KinematicGains
 from wmr_backstepping.core.model import RobotParameters, RobotState
-from wmr_backstepping.runtime.pairing import Held, StampedSeries
+from wmr_backstepping.runtime.pairing import Held, SAME_INSTANT, StampedSeries
 from wmr_backstepping.runtime.reference import ReferenceBuffer, ReferencePoint
 
 Vector2 = Tuple[float, float]
@@ -140,6 +140,7 @@ class VelocityStage:
         self._odoms: StampedSeries[Vector2] = StampedSeries(ODOM_HISTORY)
         self._held: Held[Vector2] = Held()
         self._last: Optional[float] = None
+        self._last_answer: Optional[Answer] = None
 
     def add_odom(self, time: float, velocity: Vector2) -> List[Answer]:
         """
@@ -183,7 +184,8 @@ class VelocityStage:
         :returns: the stop
         """
         self._last = None
-        return Answer(time, (0.0, 0.0), reason, self.force())
+        self._last_answer = Answer(time, (0.0, 0.0), reason, self.force())
+        return self._last_answer
 
     def force(self) -> Vector2:
         """Return the current force estimate (force [N], torque [N m])."""
@@ -205,8 +207,11 @@ class VelocityStage:
             self.controller.reset(d_hat=self.controller.d_hat)  # the load likely persists
         else:
             dt = time - self._last
+            if abs(dt) <= SAME_INSTANT and self._last_answer is not None:
+                return self._last_answer  # an instant sent again: the same answer
             if dt <= 0.0:
-                return None  # duplicate or reordered sample
+                return None  # reordered sample
         self._last = time
         command = self.controller.step(v_c, odom[1], dt)
-        return Answer(time, command, '', self.force())
+        self._last_answer = Answer(time, command, '', self.force())
+        return self._last_answer
