@@ -43,7 +43,7 @@ def cpu_hog(count: int = 2):
 
 
 def run_graph(params_file: str, duration: float, offset: int):
-    """Run the graph with an observer of odom; return the received (t, x, y, yaw) rows."""
+    """Run the graph (5 ms period) with an observer of odom; return the (t, x, y, yaw, u)."""
     domain = domain_id(offset)
     observer = Observer(domain, OBSERVER)
     rows, lock = [], threading.Lock()
@@ -59,8 +59,11 @@ def run_graph(params_file: str, duration: float, offset: int):
             '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER)]
     process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    steps = int(round(duration / 0.005))
     try:
         output, _ = process.communicate(timeout=duration * 10 + 120)
+        # Under load this process takes what the middleware queued after the graph ended.
+        observer.wait_for(lambda: len({row[0] for row in rows}) >= steps, 20.0)
     finally:
         kill_tree(process)
         observer.close()
@@ -89,7 +92,9 @@ def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog(name, duratio
     with cpu_hog():
         rows, output = run_graph(str(params), duration, offset=20 + len(name))
     steps = int(round(duration / scenario.control_period))
-    assert len(rows) == steps, 'odom messages received: {} of {}'.format(len(rows), steps)
+    missing = sorted(set(np.round(expected['t'][:steps], 3)) - set(np.round(rows[:, 0], 3)))
+    assert len(rows) == steps, 'odom messages received: {} of {}, missing t = {}'.format(
+        len(rows), steps, missing[:10])
     assert rows[0, 0] == 0.0  # from t = 0
     np.testing.assert_allclose(rows[:, 0], expected['t'][:steps], rtol=0, atol=1e-9)
     distance = np.hypot(rows[:, 1] - expected['odom_x'][:steps],
@@ -103,8 +108,9 @@ def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog(name, duratio
 
 def test_a_lost_answer_makes_the_plant_send_the_same_odom_again(tmp_path):
     # The observer plays both controllers and ignores the first odom, as a message lost
-    # while the graph connects: the plant reports the expiry, sends the very same odom
-    # again, and advances only on the cmd_vel stamped with it.
+    # while the graph connects, and later the first copy of odom 0.01: the plant reports
+    # each expiry, sends the very same odom again (soon at start-up, after
+    # lock_step_timeout later on), and advances only on the cmd_vel stamped with it.
     domain = domain_id(30)
     observer = Observer(domain, OBSERVER)
     node = observer.node
@@ -114,7 +120,7 @@ def test_a_lost_answer_makes_the_plant_send_the_same_odom_again(tmp_path):
     def on_odom(msg) -> None:
         with lock:
             odoms.append(msg)
-            if len(odoms) > 1:  # answer every odom but the first
+            if len(odoms) not in (1, 4):  # lose the answers to the 1st and 4th messages
                 cmd_pub.publish(twist_stamped(msg.header.stamp, 'base_link', 0.1, 0.0))
 
     node.create_subscription(Odometry, 'odom', on_odom, QoSProfile(depth=1000))
@@ -132,8 +138,12 @@ def test_a_lost_answer_makes_the_plant_send_the_same_odom_again(tmp_path):
         kill_tree(process)
         observer.close()
     assert process.returncode == 0, output
-    assert 'no cmd_vel stamped 0.000 s within 0.5 s: sending that odom again' in output
-    assert 'scenario complete' in output and '1 lock-step timeouts' in output
+    assert 'no cmd_vel stamped 0.000 s within 0.1 s (graph still connecting): sending that ' \
+        'odom again' in output
+    assert 'no cmd_vel stamped 0.010 s within 0.5 s: sending that odom again' in output
+    assert 'scenario complete' in output and '2 lock-step timeouts' in output
     stamps = [to_seconds(msg.header.stamp) for msg in odoms]
-    assert stamps == pytest.approx([0.0, 0.0] + [0.005 * k for k in range(1, 10)], abs=1e-9)
-    assert odoms[0] == odoms[1]  # the very same measurement, not a new one
+    assert stamps == pytest.approx([0.0, 0.0, 0.005, 0.01, 0.01] +
+                                   [0.005 * k for k in range(3, 10)], abs=1e-9)
+    # The very same measurements, not new ones.
+    assert odoms[0] == odoms[1] and odoms[3] == odoms[4]

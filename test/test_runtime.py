@@ -146,17 +146,20 @@ def test_velocity_stage_stops_without_odom_and_on_the_watchdog_veto():
 
 
 def test_lock_step_advances_only_on_the_answer_of_the_awaited_instant():
-    handshake = LockStep(timeout=2.0)
+    handshake = LockStep(timeout=2.0, first_timeout=0.1)
+    handshake.sent(0.0, wall=9.0)
+    assert handshake.expired(wall=9.2) == 0.0  # before a first answer: retried soon
+    assert handshake.answers(0.0, wall=9.25)
     handshake.sent(0.005, wall=10.0)
     assert handshake.waiting
     assert not handshake.answers(0.0, wall=10.001)  # a late answer to the previous odom
     assert handshake.answers(0.005, wall=10.002)
     assert not handshake.waiting and handshake.stale == 1
-    assert handshake.latencies == [pytest.approx(0.002)]
+    assert handshake.latencies[-1] == pytest.approx(0.002)
     handshake.sent(0.01, wall=11.0)
     assert handshake.expired(wall=12.5) is None
     assert handshake.expired(wall=13.5) == pytest.approx(0.01)
-    assert handshake.expiries == [pytest.approx(0.01)] and handshake.waiting  # sent again
+    assert handshake.expiries[-1] == pytest.approx(0.01) and handshake.waiting  # sent again
     assert handshake.expired(wall=14.0) is None  # the wait starts anew
     assert handshake.answers(0.01, wall=14.1)
     assert handshake.latencies[-1] == pytest.approx(0.6)  # from the repeated odom

@@ -89,15 +89,32 @@ def odometry_message(stamp: Time, state: RobotState, odom_frame_id: str, base_fr
     :returns: the message
     """
     msg = Odometry()
-    msg.header = Header(stamp=stamp, frame_id=odom_frame_id)
+    msg.header.frame_id = odom_frame_id
     msg.child_frame_id = base_frame_id
-    msg.pose.pose.position.x = state.x
-    msg.pose.pose.position.y = state.y
-    msg.pose.pose.orientation = yaw_to_quaternion(state.yaw)
-    msg.twist.twist.linear.x = state.u
-    msg.twist.twist.angular.z = state.w
     msg.pose.covariance = _diagonal(pose_covariance_diagonal)
     msg.twist.covariance = _diagonal(twist_covariance_diagonal)
+    return fill_odometry(msg, stamp, state)
+
+
+def fill_odometry(msg: Odometry, stamp: Time, state: RobotState) -> Odometry:
+    """
+    Set the stamp, pose and twist of ``odom`` in place (frames and covariances stay).
+
+    :param msg: the message to fill
+    :param stamp: measurement time
+    :param state: the measured state
+    :returns: ``msg``
+    """
+    msg.header.stamp = stamp
+    pose = msg.pose.pose
+    pose.position.x = state.x
+    pose.position.y = state.y
+    half = 0.5 * state.yaw
+    pose.orientation.z = math.sin(half)
+    pose.orientation.w = math.cos(half)
+    velocity = msg.twist.twist
+    velocity.linear.x = state.u
+    velocity.angular.z = state.w
     return msg
 
 
@@ -182,6 +199,26 @@ def path_message(stamp: Time, frame_id: str, samples: Sequence[TrajectorySample]
     return msg
 
 
+def _set_stamp(header: Header, seconds: float, frame_id: str) -> None:
+    """Set a header in place: the stamp of a time, and the frame."""
+    header.stamp.sec, header.stamp.nanosec = split_seconds(seconds)
+    header.frame_id = frame_id
+
+
+def fill_twist(msg: Twist, linear: float, angular: float) -> Twist:
+    """
+    Set a planar twist in place (nodes refill one message per publisher: no allocation).
+
+    :param msg: the message to fill
+    :param linear: [m/s]
+    :param angular: [rad/s]
+    :returns: ``msg``
+    """
+    msg.linear.x = float(linear)
+    msg.angular.z = float(angular)
+    return msg
+
+
 def twist(linear: float, angular: float) -> Twist:
     """
     Build a planar twist.
@@ -190,10 +227,7 @@ def twist(linear: float, angular: float) -> Twist:
     :param angular: [rad/s]
     :returns: the message
     """
-    msg = Twist()
-    msg.linear.x = float(linear)
-    msg.angular.z = float(angular)
-    return msg
+    return fill_twist(Twist(), linear, angular)
 
 
 def command_velocities(msg) -> Tuple[float, float]:
@@ -226,6 +260,41 @@ def joint_state(stamp: Time, names: Sequence[str], positions: Sequence[float],
     return msg
 
 
+def fill_twist_stamped(msg: TwistStamped, seconds: float, frame_id: str, linear: float,
+                       angular: float) -> TwistStamped:
+    """
+    Set a stamped planar twist in place.
+
+    :param msg: the message to fill
+    :param seconds: its stamp [s]
+    :param frame_id: frame
+    :param linear: [m/s]
+    :param angular: [rad/s]
+    :returns: ``msg``
+    """
+    _set_stamp(msg.header, seconds, frame_id)
+    fill_twist(msg.twist, linear, angular)
+    return msg
+
+
+def fill_wrench_stamped(msg: WrenchStamped, seconds: float, frame_id: str, force: float,
+                        torque: float) -> WrenchStamped:
+    """
+    Set a wrench with a force along x and a torque about z in place.
+
+    :param msg: the message to fill
+    :param seconds: its stamp [s]
+    :param frame_id: frame
+    :param force: [N]
+    :param torque: [N m]
+    :returns: ``msg``
+    """
+    _set_stamp(msg.header, seconds, frame_id)
+    msg.wrench.force.x = float(force)
+    msg.wrench.torque.z = float(torque)
+    return msg
+
+
 def twist_stamped(stamp: Time, frame_id: str, linear: float, angular: float) -> TwistStamped:
     """
     Build a stamped planar twist.
@@ -236,8 +305,9 @@ def twist_stamped(stamp: Time, frame_id: str, linear: float, angular: float) -> 
     :param angular: [rad/s]
     :returns: the message
     """
-    return TwistStamped(header=Header(stamp=stamp, frame_id=frame_id),
-                        twist=twist(linear, angular))
+    msg = TwistStamped(header=Header(stamp=stamp, frame_id=frame_id))
+    fill_twist(msg.twist, linear, angular)
+    return msg
 
 
 def wrench_stamped(stamp: Time, frame_id: str, force: float, torque: float) -> WrenchStamped:
@@ -250,8 +320,7 @@ def wrench_stamped(stamp: Time, frame_id: str, force: float, torque: float) -> W
     :param torque: [N m]
     :returns: the message
     """
-    msg = WrenchStamped()
-    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg = WrenchStamped(header=Header(stamp=stamp, frame_id=frame_id))
     msg.wrench.force.x = float(force)
     msg.wrench.torque.z = float(torque)
     return msg

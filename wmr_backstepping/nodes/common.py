@@ -324,47 +324,55 @@ class InputWatchdog:
     """
     Safety-stop bookkeeping of a controller: input ages and the stop/resume log.
 
-    Ages are measured on the node clock (wall time on a robot, sim time in lock-step, where
-    a paused plant is not a fault). The running <-> stopped transitions are logged once
-    each; repeated stops while stopped are throttled.
+    An input's age is the node clock (wall time on a robot, sim time in lock-step, where a
+    paused plant is not a fault) minus the stamp of its newest message: the hot path reads
+    no clock. :meth:`check`, run by the controller's watchdog timer, sets
+    :attr:`stale_reason`, which a fresh input clears. The running <-> stopped transitions
+    are logged once each; repeated stops while stopped are throttled.
 
     :param node: the controller node
     :param inputs: names of the watched inputs
     :param stop_text: log prefix of a stop, e.g. 'sending zero'
     :param resume_text: log line of a resume
     :param stopped: initial state
+    :param timeout: largest age of an input [s]
     """
 
     def __init__(self, node: Node, inputs: Sequence[str], stop_text: str, resume_text: str,
-                 stopped: bool) -> None:
+                 stopped: bool, timeout: float) -> None:
         self._node = node
         self._last: Dict[str, Optional[float]] = dict.fromkeys(inputs)
         self._stop_text = stop_text
         self._resume_text = resume_text
         self.stopped = stopped
+        self.timeout = timeout
+        self.stale_reason: Optional[str] = None
 
-    def _now(self) -> float:
-        return node_seconds(self._node)
-
-    def seen(self, name: str) -> None:
+    def seen(self, name: str, stamp: float) -> None:
         """
-        Record the arrival of an input.
+        Record a message of an input.
 
         :param name: the input
+        :param stamp: its stamp [s]
         """
-        self._last[name] = self._now()
+        self._last[name] = stamp
+        if self.stale_reason is not None:
+            self.stale_reason = self._stale(stamp)
 
-    def stale(self, timeout: float) -> Optional[str]:
+    def check(self, now: float) -> Optional[str]:
         """
-        Name the first input that arrived once and is now older than ``timeout``.
+        Name the first input that arrived once and is now older than the timeout.
 
-        :param timeout: largest age [s]
-        :returns: the reason to stop, or None
+        :param now: the node clock [s]
+        :returns: the reason to stop (also kept in :attr:`stale_reason`), or None
         """
-        now = self._now()
+        self.stale_reason = self._stale(now)
+        return self.stale_reason
+
+    def _stale(self, now: float) -> Optional[str]:
         for name, last in self._last.items():
-            if last is not None and now - last > timeout:
-                return '{} stale for more than {:.2f} s'.format(name, timeout)
+            if last is not None and now - last > self.timeout:
+                return '{} stale for more than {:.2f} s'.format(name, self.timeout)
         return None
 
     def stop(self, reason: str) -> None:

@@ -16,6 +16,7 @@ from typing import Any, Dict, Iterable, List, Optional
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from wmr_backstepping.config import scenario
@@ -23,7 +24,7 @@ from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
 from wmr_backstepping.core.dynamic import make_controller
 from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.messages.conversions import (
-    from_seconds, to_seconds, twist, twist_stamped, wrench_stamped)
+    fill_twist, fill_twist_stamped, fill_wrench_stamped, to_seconds)
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, InputWatchdog, node_seconds, run_node)
 from wmr_backstepping.runtime.stages import Answer, VelocityStage
@@ -58,13 +59,18 @@ class DynamicControllerNode(Node):
         self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
         self._frame = 'base_link'
-        self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
-                                      'inputs present: controlling', stopped=False)
         timeout = values['input_timeout']
+        self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
+                                      'inputs present: controlling', stopped=False,
+                                      timeout=timeout)
         self.stage = VelocityStage(self._build(), scenario.robot_parameters(values),
                                    values['control_period'], timeout,
-                                   veto=lambda: self.watchdog.stale(self.stage.input_timeout))
-        self.create_timer(timeout / 4.0, self._watchdog)
+                                   veto=lambda: self.watchdog.stale_reason)
+        # On the steady clock: a sim-clock timer costs work at every /clock value.
+        self.create_timer(timeout / 4.0, self._watchdog,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._command = TwistStamped() if stamped else Twist()  # refilled for every answer
+        self._force = WrenchStamped()
         self.get_logger().info('mode {}, control period {:g} s'.format(
             values['mode'], values['control_period']))
 
@@ -76,36 +82,40 @@ class DynamicControllerNode(Node):
     def _on_change(self, changed) -> None:
         previous = self.stage.controller
         self.stage.controller = self._build()
-        self.stage.input_timeout = self.params['input_timeout']
+        self.stage.input_timeout = self.watchdog.timeout = self.params['input_timeout']
         if 'mode' not in changed:  # new gains: keep the controller's states
             self.stage.controller.reset(previous.tau, previous.d_hat)
         self.get_logger().info('parameters changed: {}'.format(', '.join(sorted(changed))))
 
     def _on_odom(self, msg: Odometry) -> None:
-        self.watchdog.seen('odom')
+        stamp = to_seconds(msg.header.stamp)
+        self.watchdog.seen('odom', stamp)
         self._frame = msg.child_frame_id or 'base_link'
-        velocity = (msg.twist.twist.linear.x, msg.twist.twist.angular.z)
-        self._publish(self.stage.add_odom(to_seconds(msg.header.stamp), velocity))
+        twist_in = msg.twist.twist
+        self._publish(self.stage.add_odom(stamp, (twist_in.linear.x, twist_in.angular.z)))
 
     def _on_reference(self, msg: TwistStamped) -> None:
-        self.watchdog.seen('velocity_reference')
+        stamp = to_seconds(msg.header.stamp)
+        self.watchdog.seen('velocity_reference', stamp)
         v_c = (msg.twist.linear.x, msg.twist.angular.z)
-        self._publish(self.stage.add_velocity_reference(to_seconds(msg.header.stamp), v_c))
+        self._publish(self.stage.add_velocity_reference(stamp, v_c))
 
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:
-            self.watchdog.account(answer.reason)
-            stamp = from_seconds(answer.time)
-            if self.params['cmd_vel_stamped']:
-                self.cmd_pub.publish(twist_stamped(stamp, self._frame, *answer.command))
+            # The command first: the plant waits for it; the rest is off the path.
+            if isinstance(self._command, TwistStamped):
+                fill_twist_stamped(self._command, answer.time, self._frame, *answer.command)
             else:
-                self.cmd_pub.publish(twist(*answer.command))
-            self.force_pub.publish(wrench_stamped(stamp, self._frame, *answer.force))
+                fill_twist(self._command, *answer.command)
+            self.cmd_pub.publish(self._command)
+            self.force_pub.publish(fill_wrench_stamped(self._force, answer.time, self._frame,
+                                                       *answer.force))
+            self.watchdog.account(answer.reason)
 
     def _watchdog(self) -> None:
         now = node_seconds(self)
         self._publish(self.stage.expire(now))
-        reason = self.watchdog.stale(self.stage.input_timeout)
+        reason = self.watchdog.check(now)
         if reason is not None:
             self._publish([self.stage.stop(now, reason)])
 

@@ -15,6 +15,7 @@ from typing import Iterable, List, Optional
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -22,7 +23,7 @@ from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER
 from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.messages.conversions import (
-    from_seconds, odometry_state, reference_samples, to_seconds, twist_stamped)
+    fill_twist_stamped, odometry_state, reference_samples, to_seconds)
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, InputWatchdog, node_seconds, run_node)
 from wmr_backstepping.runtime.stages import Answer, PositionStage
@@ -43,13 +44,16 @@ class KinematicControllerNode(Node):
         self.create_subscription(Odometry, 'odom', self._on_odom, 10)
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
-                                      stopped=True)
-        self.create_timer(values['input_timeout'] / 4.0, self._watchdog)
+                                      stopped=True, timeout=values['input_timeout'])
+        # On the steady clock: a sim-clock timer costs work at every /clock value.
+        self.create_timer(values['input_timeout'] / 4.0, self._watchdog,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._message = TwistStamped()  # refilled for every answer
 
     def _on_change(self, changed) -> None:
         values = self.params.as_dict()
         self.stage.controller = KinematicController(scenario.kinematic_gains(values))
-        self.stage.input_timeout = values['input_timeout']
+        self.stage.input_timeout = self.watchdog.timeout = values['input_timeout']
 
     def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -61,20 +65,21 @@ class KinematicControllerNode(Node):
         self._publish(self.stage.add_reference(points))
 
     def _on_odom(self, msg: Odometry) -> None:
-        self.watchdog.seen('odom')
+        stamp = to_seconds(msg.header.stamp)
+        self.watchdog.seen('odom', stamp)
         self._frame = msg.child_frame_id or 'base_link'
-        self._publish(self.stage.add_odom(to_seconds(msg.header.stamp), odometry_state(msg)))
+        self._publish(self.stage.add_odom(stamp, odometry_state(msg)))
 
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:
+            self.publisher.publish(fill_twist_stamped(self._message, answer.time, self._frame,
+                                                      *answer.command))
             self.watchdog.account(answer.reason)
-            self.publisher.publish(twist_stamped(from_seconds(answer.time), self._frame,
-                                                 *answer.command))
 
     def _watchdog(self) -> None:
         now = node_seconds(self)
         self._publish(self.stage.expire(now))
-        reason = self.watchdog.stale(self.params['input_timeout'])
+        reason = self.watchdog.check(now)
         if reason is not None:
             self._publish([Answer(now, (0.0, 0.0), reason)])
 

@@ -13,6 +13,7 @@ it is reached.
 import json
 import math
 import sys
+import time
 from typing import Any, Dict, List, Optional
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
@@ -27,7 +28,7 @@ from sensor_msgs.msg import JointState
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.messages.conversions import (
-    command_velocities, from_seconds, joint_state, odometry_message, to_seconds,
+    command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
     wrench_stamped)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.runtime.lockstep import crossed, LockStep
@@ -90,7 +91,9 @@ class SimPlant(Node):
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.started_wall: Optional[float] = None
-        self._odom: Optional[Odometry] = None  # the last odom sent
+        # One odom message, refilled at every instant (the last one sent again on an expiry).
+        self._odom = odometry_message(from_seconds(0.0), self.plant.state,
+                                      values['odom_frame_id'], values['base_frame_id'])
         self.finished = False
         self._braking = False
         if self.lock_step is not None:
@@ -113,8 +116,9 @@ class SimPlant(Node):
             return from_seconds(self.sim_time)
         return self.get_clock().now().to_msg()
 
-    def _wall(self) -> float:
-        return self._steady.now().nanoseconds * 1e-9
+    @staticmethod
+    def _wall() -> float:
+        return time.monotonic()  # the steady clock, without an rclpy call per message
 
     def _crossed(self, every: float, step: Optional[int] = None) -> bool:
         return crossed(self.step_index if step is None else step, self.period, every)
@@ -159,9 +163,7 @@ class SimPlant(Node):
         stamp = self._stamp()
         measurement = self.plant.measure()
         # odom first: it is what the controllers answer (kept: sent again on an expiry).
-        self._odom = odometry_message(stamp, measurement.state, self.params['odom_frame_id'],
-                                      self.params['base_frame_id'])
-        self.odom_pub.publish(self._odom)
+        self.odom_pub.publish(fill_odometry(self._odom, stamp, measurement.state))
         if self.lock_step is not None:
             self.lock_step.sent(to_seconds(stamp), self._wall())
         self._publish_clock(self.step_index)
@@ -230,13 +232,14 @@ class SimPlant(Node):
 
     def _ready(self) -> bool:
         """Whether the controllers (and every node in ``wait_for_nodes``) are connected."""
-        if self.count_subscribers('odom') == 0 or self.count_publishers('cmd_vel') == 0:
+        subscribers = self.get_subscriptions_info_by_topic('odom')
+        if not subscribers or self.count_publishers('cmd_vel') == 0:
             return False
-        wanted = set(self.params['wait_for_nodes'])
-        if not wanted:
-            return True
-        present = {info.node_name for info in self.get_subscriptions_info_by_topic('odom')}
-        return wanted <= present
+        # Every odom reader the graph shows is matched by this writer: the first odom
+        # reaches them all.
+        if self.odom_pub.get_subscription_count() < len(subscribers):
+            return False
+        return set(self.params['wait_for_nodes']) <= {info.node_name for info in subscribers}
 
     def _lock_step_watch(self) -> None:
         if self.started_wall is None:
@@ -246,12 +249,16 @@ class SimPlant(Node):
             self.get_logger().info('controllers connected: starting lock-step')
             self._publish_or_finish()
             return
-        instant = self.lock_step.expired(self._wall())
+        handshake = self.lock_step
+        answered = handshake.answered
+        instant = handshake.expired(self._wall())
         if instant is not None:
             self.get_logger().warning(
-                'no cmd_vel stamped {:.3f} s within {:g} s: sending that odom again ({} '
-                'expiries so far)'.format(instant, self.lock_step.timeout,
-                                          len(self.lock_step.expiries)))
+                'no cmd_vel stamped {:.3f} s within {:g} s{}: sending that odom again ({} '
+                'expiries so far)'.format(
+                    instant, handshake.timeout if answered else handshake.first_timeout,
+                    '' if answered else ' (graph still connecting)',
+                    len(handshake.expiries)))
             if self.clock_pub is not None and self.clock_step >= 0:
                 # The clock too: a node that missed it has no reference for this instant.
                 self.clock_pub.publish(ClockMsg(clock=from_seconds(

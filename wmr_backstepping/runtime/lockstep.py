@@ -20,11 +20,16 @@ class LockStep:
     """
     Which instant the plant waits for, and the timing of the answers.
 
-    :param timeout: wall time the plant waits for an answer before it advances [s]
+    :param timeout: wall time the plant waits for an answer before it sends the odometry
+        again [s]
+    :param first_timeout: the same until the first answer has come (while the graph is
+        still connecting, a first message is often lost: retry sooner) [s]
     """
 
-    def __init__(self, timeout: float) -> None:
+    def __init__(self, timeout: float, first_timeout: float = 0.1) -> None:
         self.timeout = timeout
+        self.first_timeout = min(first_timeout, timeout)
+        self.answered = False  # an answer has come once
         self._awaited: Optional[int] = None  # stamp [ns] of the odom awaiting its cmd_vel
         self._sent_wall = 0.0
         self.latencies: List[float] = []  # odom -> answering cmd_vel [s, wall]
@@ -58,6 +63,7 @@ class LockStep:
             self.stale += 1
             return False
         self._awaited = None
+        self.answered = True
         self.latencies.append(wall - self._sent_wall)
         return True
 
@@ -69,7 +75,8 @@ class LockStep:
         :returns: the awaited instant [s] when it has waited longer than the timeout (the
             wait starts anew from ``wall``: the plant sends the odometry again), else None
         """
-        if self._awaited is None or wall - self._sent_wall <= self.timeout:
+        timeout = self.timeout if self.answered else self.first_timeout
+        if self._awaited is None or wall - self._sent_wall <= timeout:
             return None
         instant = self._awaited / _NS
         self._sent_wall = wall

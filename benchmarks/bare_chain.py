@@ -1,0 +1,448 @@
+"""
+The floor of the lock-step topic contract: the graph's four processes with no computation.
+
+``python benchmarks/bare_chain.py [--duration S] [--executor E]`` starts four bare rclpy
+processes with the graph's node names, topics, message types, QoS, rates and executor,
+and prints the same timing statistics as ``sim_plant`` (``stats_file``). One step:
+
+- ``sim_plant`` (wall clock) publishes ``odom`` stamped with its instant, then, on
+  the 20 ms grid, ``/clock`` (published for the next instant before it advances),
+  ``disturbance`` and ``joint_states``; it advances one 5 ms period when the ``cmd_vel``
+  carrying its last odom's stamp arrives (2 s wall-clock timeout, counted);
+- ``trajectory_generator`` (sim time) publishes a 5-point ``reference`` once per clock
+  value, from a timer of one control period on the node clock (as the graph does);
+- ``kinematic_controller`` (sim time) answers each ``odom`` with ``velocity_reference``
+  of the same stamp and takes ``reference``;
+- ``dynamic_controller`` (sim time) answers each ``velocity_reference``, paired with the
+  ``odom`` of the same stamp, with ``cmd_vel`` and ``force_estimate``.
+
+Messages are built once and only their stamps change: no model, no controller, no
+parameters beyond ``use_sim_time``. The real-time factor and the ``odom -> cmd_vel``
+latency are taken where ``sim_plant`` takes them. Each process is a separate Python
+process (``--role``) in its own session, all stopped (process group) at the end.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Dict, List, Optional
+
+#: Control period [ns] (``control_period`` 5 ms).
+PERIOD_NS = 5000000
+
+#: Steps per ``clock_period``, ``disturbance_period`` and ``joint_states_period`` (20 ms).
+EVERY = 4
+
+#: Points of a reference (the stamp's and ``preview_steps`` = 4 more).
+POINTS = 5
+
+#: Wall time the plant waits for an answer before it advances anyway (``lock_step_timeout``).
+TIMEOUT = 2.0
+
+#: Roles in start order, the plant (whose exit ends the run) last.
+ROLES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
+
+_NS = 1000000000
+
+
+def percentiles(samples: List[float]) -> Dict[str, float]:
+    """
+    Summarize latencies as ``sim_plant`` does.
+
+    :param samples: latencies [s]
+    :returns: p50, p99 and max [ms] and the count
+    """
+    import numpy as np
+
+    if not samples:
+        return {'count': 0}
+    data = np.array(samples) * 1e3
+    return {'count': len(samples), 'p50_ms': float(np.percentile(data, 50)),
+            'p99_ms': float(np.percentile(data, 99)), 'max_ms': float(data.max())}
+
+
+def _sim_time_overrides():
+    from rclpy.parameter import Parameter
+
+    return [Parameter('use_sim_time', Parameter.Type.BOOL, True)]
+
+
+def _stamped(message_type, frame_id: str):
+    message = message_type()
+    message.header.frame_id = frame_id
+    return message
+
+
+def make_plant(duration: float, stats_file: str):
+    """
+    Build the bare plant: the handshake, the publications on their grids, no model.
+
+    :param duration: simulated time after which it writes the statistics and shuts down [s]
+    :param stats_file: where the statistics go (JSON, the keys of ``sim_plant``'s)
+    :returns: the node
+    """
+    from geometry_msgs.msg import TwistStamped, WrenchStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.clock import Clock, ClockType
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from sensor_msgs.msg import JointState
+
+    class BarePlant(Node):
+        """The lock-step plant without a plant."""
+
+        def __init__(self) -> None:
+            super().__init__('sim_plant')
+            self.steps = int(round(duration * _NS / PERIOD_NS))
+            self.step = 0
+            self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, 10)
+            self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+            self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+            self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
+            self.clock_pub = self.create_publisher(
+                ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.odom = _stamped(Odometry, 'odom')
+            self.odom.child_frame_id = 'base_link'
+            self.joints = JointState(name=['left_wheel_joint', 'right_wheel_joint'],
+                                     position=[0.0, 0.0], velocity=[0.0, 0.0])
+            self.disturbance = _stamped(WrenchStamped, 'base_link')
+            self.clock = ClockMsg()
+            self.clock_step = -1
+            self.awaited: Optional[tuple] = None
+            self.sent_wall = 0.0
+            self.started_wall: Optional[float] = None
+            self.finished_wall: Optional[float] = None
+            self.latencies: List[float] = []
+            self.expiries: List[float] = []  # instants whose answer did not come [s]
+            self.stale = 0
+            self.create_timer(0.01, self._watch, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        def _on_cmd(self, msg) -> None:
+            wall = time.monotonic()
+            stamp = msg.header.stamp
+            if self.awaited is None or (stamp.sec, stamp.nanosec) != self.awaited:
+                self.stale += 1
+                return
+            self.awaited = None
+            self.latencies.append(wall - self.sent_wall)
+            self._advance()
+
+        def _advance(self) -> None:
+            if self.finished_wall is not None:
+                return
+            self._publish_clock(self.step + 1)
+            self.step += 1
+            if self.step >= self.steps:
+                self._finish()
+                return
+            self._publish_measurement()
+
+        def _publish_measurement(self) -> None:
+            sec, nanosec = divmod(self.step * PERIOD_NS, _NS)
+            stamp = self.odom.header.stamp
+            stamp.sec, stamp.nanosec = sec, nanosec
+            self.odom_pub.publish(self.odom)
+            self.awaited = (sec, nanosec)
+            self.sent_wall = time.monotonic()
+            self._publish_clock(self.step)
+            if self.step % EVERY == 0:
+                for message, publisher in ((self.disturbance, self.disturbance_pub),
+                                           (self.joints, self.joint_pub)):
+                    message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
+                    publisher.publish(message)
+
+        def _publish_clock(self, step: int) -> None:
+            if step > self.clock_step and step % EVERY == 0:
+                self.clock_step = step
+                self.clock.clock.sec, self.clock.clock.nanosec = divmod(step * PERIOD_NS, _NS)
+                self.clock_pub.publish(self.clock)
+
+        def _ready(self) -> bool:
+            # The graph's sim_plant with wait_for_nodes = both controllers (bench_graph.py).
+            if self.count_publishers('cmd_vel') == 0:
+                return False
+            present = {info.node_name for info in self.get_subscriptions_info_by_topic('odom')}
+            return {'kinematic_controller', 'dynamic_controller'} <= present
+
+        def _watch(self) -> None:
+            if self.finished_wall is not None:
+                return
+            if self.started_wall is None:
+                if self._ready():
+                    self.started_wall = time.monotonic()
+                    self._publish_measurement()
+                return
+            if self.awaited is not None and time.monotonic() - self.sent_wall > TIMEOUT:
+                self.expiries.append(self.awaited[0] + self.awaited[1] / _NS)
+                self.awaited = None
+                self._advance()
+
+        def _finish(self) -> None:
+            self.finished_wall = time.monotonic()
+            wall = self.finished_wall - self.started_wall
+            simulated = self.step * PERIOD_NS / _NS
+            stats = {'simulated_s': simulated, 'wall_s': wall,
+                     'real_time_factor': simulated / wall, 'steps': self.step,
+                     'lock_step_timeouts': len(self.expiries), 'timeout_instants': self.expiries,
+                     'stale_commands': self.stale,
+                     'odom_to_cmd_vel': percentiles(self.latencies)}
+            with open(stats_file, 'w', encoding='utf-8') as stream:
+                json.dump(stats, stream, indent=2)
+            self.context.try_shutdown()
+
+    return BarePlant()
+
+
+def make_trajectory():
+    """
+    Build the bare trajectory generator: a 5-point reference once per clock value.
+
+    :returns: the node
+    """
+    from geometry_msgs.msg import Transform, Twist
+    from rclpy.node import Node
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+    class BareTrajectory(Node):
+        """A fixed reference, restamped."""
+
+        def __init__(self) -> None:
+            super().__init__('trajectory_generator', parameter_overrides=_sim_time_overrides())
+            self.publisher = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
+            self.message = _stamped(MultiDOFJointTrajectory, 'odom')
+            self.message.joint_names = ['h']
+            for index in range(POINTS):
+                point = MultiDOFJointTrajectoryPoint(
+                    transforms=[Transform()], velocities=[Twist()], accelerations=[Twist()])
+                point.time_from_start.nanosec = index * PERIOD_NS
+                self.message.points.append(point)
+            self.last: Optional[int] = None
+            self.create_timer(PERIOD_NS / _NS, self._tick)
+
+        def _tick(self) -> None:
+            nanoseconds = self.get_clock().now().nanoseconds
+            if nanoseconds == self.last:  # the timer catching up after a 20 ms clock step
+                return
+            self.last = nanoseconds
+            stamp = self.message.header.stamp
+            stamp.sec, stamp.nanosec = divmod(nanoseconds, _NS)
+            self.publisher.publish(self.message)
+
+    return BareTrajectory()
+
+
+def make_kinematic():
+    """
+    Build the bare kinematic controller: each odom answered at once, same stamp.
+
+    :returns: the node
+    """
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    class BareKinematic(Node):
+        """Relay odom -> velocity_reference."""
+
+        def __init__(self) -> None:
+            super().__init__('kinematic_controller', parameter_overrides=_sim_time_overrides())
+            self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
+            self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference,
+                                     10)
+            self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+            self.answer = _stamped(TwistStamped, 'base_link')
+            self.reference = None
+
+        def _on_reference(self, msg) -> None:
+            self.reference = msg
+
+        def _on_odom(self, msg) -> None:
+            self.answer.header.stamp = msg.header.stamp
+            self.publisher.publish(self.answer)
+
+    return BareKinematic()
+
+
+def make_dynamic():
+    """
+    Build the bare dynamic controller: each velocity_reference paired with its odom.
+
+    :returns: the node
+    """
+    from geometry_msgs.msg import TwistStamped, WrenchStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+
+    class BareDynamic(Node):
+        """Relay (odom, velocity_reference) of one stamp -> cmd_vel, force_estimate."""
+
+        def __init__(self) -> None:
+            super().__init__('dynamic_controller', parameter_overrides=_sim_time_overrides())
+            self.cmd_pub = self.create_publisher(TwistStamped, 'cmd_vel', 10)
+            self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
+            self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+            self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference,
+                                     10)
+            self.cmd = _stamped(TwistStamped, 'base_link')
+            self.force = _stamped(WrenchStamped, 'base_link')
+            self.odoms = set()
+            self.references = set()
+
+        def _pair(self, stamp, mine: set, theirs: set) -> None:
+            key = (stamp.sec, stamp.nanosec)
+            if key not in theirs:
+                if len(mine) > 100:  # unanswered instants (a timeout): forget them
+                    mine.clear()
+                mine.add(key)
+                return
+            theirs.discard(key)
+            self.cmd.header.stamp = stamp
+            self.cmd_pub.publish(self.cmd)
+            self.force.header.stamp = stamp
+            self.force_pub.publish(self.force)
+
+        def _on_odom(self, msg) -> None:
+            self._pair(msg.header.stamp, self.odoms, self.references)
+
+        def _on_reference(self, msg) -> None:
+            self._pair(msg.header.stamp, self.references, self.odoms)
+
+    return BareDynamic()
+
+
+def serve(role: str, executor: str, duration: float, stats_file: str) -> int:
+    """
+    Run one process of the chain until its context shuts down.
+
+    :param role: one of :data:`ROLES`
+    :param executor: ``events`` (spun with ``spin_once`` as the nodes do) or
+        ``single_threaded``
+    :param duration: simulated time (the plant) [s]
+    :param stats_file: statistics file (the plant)
+    :returns: exit status
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    node = None
+    try:
+        if role == 'sim_plant':
+            node = make_plant(duration, stats_file)
+        else:
+            node = {'trajectory_generator': make_trajectory,
+                    'kinematic_controller': make_kinematic,
+                    'dynamic_controller': make_dynamic}[role]()
+        if executor == 'events':
+            from rclpy.experimental import EventsExecutor
+
+            spinner = EventsExecutor(context=node.context)
+            spinner.add_node(node)
+            try:
+                while node.context.ok():
+                    spinner.spin_once(timeout_sec=1.0)
+            finally:
+                spinner.shutdown()
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        if node is None or node.context.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def run(duration: float, executor: str = 'events', domain: Optional[int] = None,
+        timeout: Optional[float] = None, env: Optional[Dict[str, str]] = None) -> dict:
+    """
+    Run the bare chain once in four processes and return the plant's statistics.
+
+    :param duration: simulated time [s]
+    :param executor: executor of every process
+    :param domain: ROS_DOMAIN_ID of the processes (the environment's when None)
+    :param timeout: wall-time limit [s] (10 x ``duration`` + 60 when None)
+    :param env: environment of the processes (this process's when None)
+    :returns: the statistics (keys of ``sim_plant``'s ``stats_file``)
+    :raises RuntimeError: a process failed or the run took too long
+    """
+    from wmr_backstepping.tools.launcher import stop_all
+
+    env = dict(os.environ if env is None else env)
+    if domain is not None:
+        env['ROS_DOMAIN_ID'] = str(domain)
+    limit = duration * 10 + 60 if timeout is None else timeout
+    processes: Dict[str, subprocess.Popen] = {}
+    with tempfile.TemporaryDirectory(prefix='bare_chain_') as folder:
+        stats_file = os.path.join(folder, 'stats.json')
+        logs = {}
+        try:
+            for role in ROLES:
+                logs[role] = open(os.path.join(folder, role + '.log'), 'w+', encoding='utf-8')
+                processes[role] = subprocess.Popen(
+                    [sys.executable, os.path.abspath(__file__), '--role', role,
+                     '--executor', executor, '--duration', str(duration),
+                     '--stats', stats_file],
+                    env=env, stdout=subprocess.DEVNULL, stderr=logs[role],
+                    start_new_session=True)
+            deadline = time.monotonic() + limit
+            while processes['sim_plant'].poll() is None:
+                failed = [r for r, p in processes.items() if p.poll() not in (None, 0)]
+                if failed or time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+        finally:
+            stop_all(processes)
+            for stream in logs.values():
+                stream.flush()
+                stream.close()
+        if not os.path.exists(stats_file):
+            report = []
+            for role in ROLES:
+                with open(os.path.join(folder, role + '.log'), encoding='utf-8') as stream:
+                    tail = stream.read().strip().splitlines()[-3:]
+                report.append('{} (status {}): {}'.format(
+                    role, processes[role].returncode if role in processes else '-',
+                    ' / '.join(tail)))
+            raise RuntimeError('bare chain produced no statistics: ' + '; '.join(report))
+        with open(stats_file, encoding='utf-8') as stream:
+            return json.load(stream)
+
+
+def main() -> int:
+    """
+    Run the chain (or, with ``--role``, one of its processes).
+
+    :returns: exit status
+    """
+    parser = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
+    parser.add_argument('--duration', type=float, default=30.0, help='simulated seconds')
+    parser.add_argument('--executor', choices=('events', 'single_threaded'),
+                        default='events', help='executor of every process')
+    parser.add_argument('--role', choices=ROLES, help=argparse.SUPPRESS)
+    parser.add_argument('--stats', default='', help=argparse.SUPPRESS)
+    options = parser.parse_args()
+    if options.role:
+        return serve(options.role, options.executor, options.duration, options.stats)
+    stats = run(options.duration, options.executor)
+    latency = stats['odom_to_cmd_vel']
+    print('bare chain, {}: {:.1f} s simulated in {:.2f} s: real-time factor {:.2f}; odom -> '
+          'cmd_vel p50 {:.3f} ms, p99 {:.3f} ms, max {:.2f} ms ({} steps, {} timeouts)'.format(
+              options.executor, stats['simulated_s'], stats['wall_s'],
+              stats['real_time_factor'], latency['p50_ms'], latency['p99_ms'],
+              latency['max_ms'], latency['count'], stats['lock_step_timeouts']))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
