@@ -8,7 +8,8 @@ and prints the same timing statistics as ``sim_plant`` (``stats_file``). One ste
 - ``sim_plant`` (wall clock) publishes ``odom`` stamped with its instant, then, on
   the 20 ms grid, ``/clock`` (published for the next instant before it advances),
   ``disturbance`` and ``joint_states``; it advances one 5 ms period when the ``cmd_vel``
-  carrying its last odom's stamp arrives (2 s wall-clock timeout, counted);
+  carrying its last odom's stamp arrives (on a wall-clock timeout, 0.1 s until the first
+  answer, 2 s after, it sends the same odom again; counted);
 - ``trajectory_generator`` (sim time) publishes a 5-point ``reference`` once per clock
   value, from a timer of one control period on the node clock (as the graph does);
 - ``kinematic_controller`` (sim time) answers each ``odom`` with ``velocity_reference``
@@ -40,8 +41,12 @@ EVERY = 4
 #: Points of a reference (the stamp's and ``preview_steps`` = 4 more).
 POINTS = 5
 
-#: Wall time the plant waits for an answer before it advances anyway (``lock_step_timeout``).
+#: Wall time the plant waits for an answer before it sends the same odom again
+#: (``lock_step_timeout``).
 TIMEOUT = 2.0
+
+#: Until the first answer, the same odom is sent again after this long (as sim_plant) [s].
+FIRST_TIMEOUT = 0.1
 
 #: Roles in start order, the plant (whose exit ends the run) last.
 ROLES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
@@ -117,6 +122,7 @@ def make_plant(duration: float, stats_file: str):
             self.sent_wall = 0.0
             self.started_wall: Optional[float] = None
             self.finished_wall: Optional[float] = None
+            self.first_answer_wall: Optional[float] = None
             self.latencies: List[float] = []
             self.expiries: List[float] = []  # instants whose answer did not come [s]
             self.stale = 0
@@ -130,6 +136,8 @@ def make_plant(duration: float, stats_file: str):
                 return
             self.awaited = None
             self.latencies.append(wall - self.sent_wall)
+            if self.first_answer_wall is None:
+                self.first_answer_wall = wall
             self._advance()
 
         def _advance(self) -> None:
@@ -163,11 +171,10 @@ def make_plant(duration: float, stats_file: str):
                 self.clock_pub.publish(self.clock)
 
         def _ready(self) -> bool:
-            # The graph's sim_plant with wait_for_nodes = both controllers (bench_graph.py).
-            if self.count_publishers('cmd_vel') == 0:
-                return False
-            present = {info.node_name for info in self.get_subscriptions_info_by_topic('odom')}
-            return {'kinematic_controller', 'dynamic_controller'} <= present
+            # The graph's sim_plant: odom's writer matches every reader the graph shows.
+            subscribers = self.get_subscriptions_info_by_topic('odom')
+            return bool(subscribers) and self.count_publishers('cmd_vel') > 0 and \
+                self.odom_pub.get_subscription_count() >= len(subscribers)
 
         def _watch(self) -> None:
             if self.finished_wall is not None:
@@ -177,17 +184,24 @@ def make_plant(duration: float, stats_file: str):
                     self.started_wall = time.monotonic()
                     self._publish_measurement()
                 return
-            if self.awaited is not None and time.monotonic() - self.sent_wall > TIMEOUT:
+            timeout = TIMEOUT if self.first_answer_wall is not None else FIRST_TIMEOUT
+            if self.awaited is not None and time.monotonic() - self.sent_wall > timeout:
+                # As the graph's plant: the same odom (and /clock) again, the wait anew.
                 self.expiries.append(self.awaited[0] + self.awaited[1] / _NS)
-                self.awaited = None
-                self._advance()
+                self.sent_wall = time.monotonic()
+                if self.clock_step >= 0:
+                    self.clock_pub.publish(self.clock)
+                self.odom_pub.publish(self.odom)
 
         def _finish(self) -> None:
             self.finished_wall = time.monotonic()
             wall = self.finished_wall - self.started_wall
             simulated = self.step * PERIOD_NS / _NS
+            running = self.finished_wall - (self.first_answer_wall or self.finished_wall)
             stats = {'simulated_s': simulated, 'wall_s': wall,
-                     'real_time_factor': simulated / wall, 'steps': self.step,
+                     'real_time_factor': simulated / wall,
+                     'steady_real_time_factor': (simulated - PERIOD_NS / _NS) / running
+                     if running > 0 else float('inf'), 'steps': self.step,
                      'lock_step_timeouts': len(self.expiries), 'timeout_instants': self.expiries,
                      'stale_commands': self.stale,
                      'odom_to_cmd_vel': percentiles(self.latencies)}

@@ -140,15 +140,14 @@ def floor_run(duration: float, executor: str, domain: int) -> dict:
     return bare_chain.run(duration, executor, env=source_environment(domain))
 
 
-def net_factor(stats: dict) -> float:
+def steady_factor(stats: dict) -> float:
     """
-    Return the real-time factor without the wall time spent in lock-step timeouts.
+    Return the real-time factor once the loop runs (from the first answered odom).
 
     :param stats: a plant's statistics
-    :returns: simulated time / (wall time - timeouts x ``lock_step_timeout``)
+    :returns: the real-time factor without the start-up, where the graph still connects
     """
-    wall = stats['wall_s'] - stats['lock_step_timeouts'] * bare_chain.TIMEOUT
-    return stats['simulated_s'] / wall
+    return stats['steady_real_time_factor']
 
 
 def describe(stats: dict) -> str:
@@ -164,12 +163,7 @@ def describe(stats: dict) -> str:
                 stats['simulated_s'], stats['wall_s'], stats['real_time_factor'],
                 latency['p50_ms'], latency['p99_ms'], latency['max_ms'], latency['count'],
                 stats['lock_step_timeouts'])
-    if stats['lock_step_timeouts']:
-        instants = stats.get('timeout_instants', [])
-        line += '{}; net of them x{:.2f}'.format(
-            ' at t = ' + ', '.join('{:g}'.format(t) for t in instants) + ' s' if instants
-            else '', net_factor(stats))
-    return line + ')'
+    return line + '; once running x{:.2f})'.format(steady_factor(stats))
 
 
 def compare(duration: float, runs: int, executor: str, first_domain: int) -> None:
@@ -202,7 +196,7 @@ def compare(duration: float, runs: int, executor: str, first_domain: int) -> Non
         return statistics.median(pick(stats) for stats in results[kind])
 
     rows = (('real-time factor', lambda s: s['real_time_factor'], '{:8.2f}'),
-            ('  net of timeouts (2 s each)', net_factor, '{:8.2f}'),
+            ('  once running', steady_factor, '{:8.2f}'),
             ('odom -> cmd_vel p50 [ms]', lambda s: s['odom_to_cmd_vel']['p50_ms'], '{:8.3f}'),
             ('odom -> cmd_vel p99 [ms]', lambda s: s['odom_to_cmd_vel']['p99_ms'], '{:8.3f}'))
     heading = 'median of {} runs'.format(runs)
@@ -211,7 +205,7 @@ def compare(duration: float, runs: int, executor: str, first_domain: int) -> Non
         graph, floor = median('graph', pick), median('floor', pick)
         print('    {:<30}{}{}{:>13}'.format(label, form.format(graph), form.format(floor),
                                             '{:.2f}'.format(graph / floor)))
-    for label, pick in (('', rows[0][1]), (', net of timeouts', net_factor)):
+    for label, pick in (('', rows[0][1]), (', once running', steady_factor)):
         ratios = [pick(g) / pick(f) for g, f in zip(results['graph'], results['floor'])]
         ratio = median('graph', pick) / median('floor', pick)
         print('  real-time factor graph / floor{}: {:.2f} (medians; per run pair {}), target '

@@ -1,5 +1,7 @@
 """The trajectory generator's ticks under a sim clock coarser than its period, in-process."""
 
+import copy
+
 from graph_helpers import domain_id
 import pytest
 import rclpy
@@ -30,7 +32,8 @@ def generator():
     clock = StoppedClock()
     node.get_clock = lambda: clock
     sent = []
-    node.reference_pub.publish = sent.append
+    # What a publication serializes: the node refills one message in place.
+    node.reference_pub.publish = lambda msg: sent.append(copy.deepcopy(msg))
     yield node, clock, sent
     node.destroy_node()
     rclpy.try_shutdown(context=context)

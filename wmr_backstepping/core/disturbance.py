@@ -18,6 +18,9 @@ Vector2 = Tuple[float, float]
 class Disturbance:
     """Base class: no disturbance at all."""
 
+    #: Whether the load depends on the robot's state (else only on time).
+    depends_on_state = False
+
     def __call__(self, t: float, state: RobotState) -> Vector2:
         """
         Return the load at a time and state.
@@ -153,6 +156,8 @@ class WindDrag(Disturbance):
     :param area: frontal area [m^2], > 0
     :param lever_arm: centre of pressure ahead of the axle [m]
     """
+
+    depends_on_state = True  # the relative air speed depends on the robot's velocity
 
     start_time: float = 50.0
     wind_speed: float = 5.0

@@ -242,15 +242,13 @@ def derivative(robot: RobotParameters, state: RobotState, command: Vector2,
             drift_w + command[1] / p.theta2 + d_w)
 
 
-def _offset(state: RobotState, k: Tuple[float, ...], h: float) -> RobotState:
-    return RobotState(state.x + h * k[0], state.y + h * k[1], state.yaw + h * k[2],
-                      state.u + h * k[3], state.w + h * k[4])
-
-
 def rk4_step(robot: RobotParameters, state: RobotState, command: Vector2, dt: float,
              t: float = 0.0, disturbance: Optional[DisturbanceFunction] = None) -> RobotState:
     """
     Advance the model by ``dt`` with the command held (zero-order hold), classic RK4.
+
+    The same arithmetic as :func:`derivative` at each stage, on plain floats: the plant
+    runs this several times per control period on the lock-step path.
 
     :param robot: robot parameters
     :param state: state at time ``t``
@@ -260,14 +258,33 @@ def rk4_step(robot: RobotParameters, state: RobotState, command: Vector2, dt: fl
     :param disturbance: external (force, torque) as a function of (t, state), or None
     :returns: state at ``t + dt``
     """
-    def f(time: float, s: RobotState) -> Tuple[float, ...]:
-        load = disturbance(time, s) if disturbance is not None else (0.0, 0.0)
-        return derivative(robot, s, command, load)
+    p = robot.dynamics
+    th1, th2, th3, th4, th5, th6 = p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6
+    mass, inertia = robot.mass, robot.inertia
+    input_u, input_w = command[0] / th1, command[1] / th2
+    # A load of time alone needs no state object per stage.
+    needs_state = getattr(disturbance, 'depends_on_state', True)
 
+    def f(time: float, x: float, y: float, yaw: float, u: float, w: float) -> Tuple[float, ...]:
+        if disturbance is None:
+            d_u = d_w = 0.0
+        else:
+            force, torque = disturbance(
+                time, RobotState(x, y, yaw, u, w) if needs_state else state)
+            d_u, d_w = force / mass, torque / inertia
+        return (u * math.cos(yaw), u * math.sin(yaw), w,
+                (th3 * w * w - th4 * u) / th1 + input_u + d_u,
+                (-th5 * u * w - th6 * w) / th2 + input_w + d_w)
+
+    x0, y0, yaw0, u0, w0 = state.x, state.y, state.yaw, state.u, state.w
     half = 0.5 * dt
-    k1 = f(t, state)
-    k2 = f(t + half, _offset(state, k1, half))
-    k3 = f(t + half, _offset(state, k2, half))
-    k4 = f(t + dt, _offset(state, k3, dt))
-    slope = tuple((a + 2.0 * b + 2.0 * c + d) / 6.0 for a, b, c, d in zip(k1, k2, k3, k4))
-    return _offset(state, slope, dt)
+    k1 = f(t, x0, y0, yaw0, u0, w0)
+    k2 = f(t + half, x0 + half * k1[0], y0 + half * k1[1], yaw0 + half * k1[2],
+           u0 + half * k1[3], w0 + half * k1[4])
+    k3 = f(t + half, x0 + half * k2[0], y0 + half * k2[1], yaw0 + half * k2[2],
+           u0 + half * k2[3], w0 + half * k2[4])
+    k4 = f(t + dt, x0 + dt * k3[0], y0 + dt * k3[1], yaw0 + dt * k3[2], u0 + dt * k3[3],
+           w0 + dt * k3[4])
+    slope = [(a + 2.0 * b + 2.0 * c + d) / 6.0 for a, b, c, d in zip(k1, k2, k3, k4)]
+    return RobotState(x0 + dt * slope[0], y0 + dt * slope[1], yaw0 + dt * slope[2],
+                      u0 + dt * slope[3], w0 + dt * slope[4])

@@ -130,19 +130,13 @@ def odometry_state(msg: Odometry) -> RobotState:
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z)
 
 
-def _trajectory_point(offset: float, sample: TrajectorySample) -> MultiDOFJointTrajectoryPoint:
+def _blank_point() -> MultiDOFJointTrajectoryPoint:
     point = MultiDOFJointTrajectoryPoint()
     transform = Transform()
-    transform.translation.x, transform.translation.y = sample.position
     transform.rotation.w = 1.0
-    velocity = Twist()
-    velocity.linear.x, velocity.linear.y = sample.velocity
-    acceleration = Twist()
-    acceleration.linear.x, acceleration.linear.y = sample.acceleration
     point.transforms = [transform]
-    point.velocities = [velocity]
-    point.accelerations = [acceleration]
-    point.time_from_start = duration(offset)
+    point.velocities = [Twist()]
+    point.accelerations = [Twist()]
     return point
 
 
@@ -158,11 +152,33 @@ def reference_message(frame_id: str,
     :param points: [(instant [s], sample)], the first at the stamp
     :returns: the message
     """
-    stamp = points[0][0]
     msg = MultiDOFJointTrajectory()
-    msg.header = Header(stamp=from_seconds(stamp), frame_id=frame_id)
+    msg.header.frame_id = frame_id
     msg.joint_names = [REFERENCE_JOINT]
-    msg.points = [_trajectory_point(time - stamp, sample) for time, sample in points]
+    msg.points = [_blank_point() for _ in points]
+    return fill_reference(msg, points)
+
+
+def fill_reference(msg: MultiDOFJointTrajectory,
+                   points: Sequence[Tuple[float, TrajectorySample]]) -> MultiDOFJointTrajectory:
+    """
+    Set the stamp and the points of ``reference`` in place (as many points as it has).
+
+    :param msg: a message from :func:`reference_message` with ``len(points)`` points
+    :param points: [(instant [s], sample)], the first at the stamp
+    :returns: ``msg``
+    """
+    stamp = points[0][0]
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(stamp)
+    for point, (time, sample) in zip(msg.points, points):
+        translation = point.transforms[0].translation
+        translation.x, translation.y = sample.position
+        velocity = point.velocities[0].linear
+        velocity.x, velocity.y = sample.velocity
+        acceleration = point.accelerations[0].linear
+        acceleration.x, acceleration.y = sample.acceleration
+        offset = point.time_from_start
+        offset.sec, offset.nanosec = split_seconds(time - stamp)
     return msg
 
 

@@ -91,6 +91,7 @@ class SimPlant(Node):
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.started_wall: Optional[float] = None
+        self._first_answer_wall: Optional[float] = None  # the loop runs from here on
         # One odom message, refilled at every instant (the last one sent again on an expiry).
         self._odom = odometry_message(from_seconds(0.0), self.plant.state,
                                       values['odom_frame_id'], values['base_frame_id'])
@@ -127,8 +128,11 @@ class SimPlant(Node):
 
     def _on_cmd(self, msg) -> None:
         if self.lock_step is not None:
-            if not self.lock_step.answers(to_seconds(msg.header.stamp), self._wall()):
-                return  # an answer to another instant (late, after an expiry): ignored
+            wall = self._wall()
+            if not self.lock_step.answers(to_seconds(msg.header.stamp), wall):
+                return  # an answer to another instant: ignored
+            if self._first_answer_wall is None:
+                self._first_answer_wall = wall
             self._take(command_velocities(msg))
             self.advance()
             return
@@ -207,8 +211,12 @@ class SimPlant(Node):
         """Return the timing of the run: real-time factor, lock-step latencies and expiries."""
         wall = self._elapsed_wall()
         handshake = self.lock_step
+        # Once the loop runs: without the start-up, where the graph may still be connecting.
+        running = self._wall() - (self._first_answer_wall or self._wall())
         return {'simulated_s': self.sim_time, 'wall_s': wall,
                 'real_time_factor': self.sim_time / wall if wall > 0 else math.inf,
+                'steady_real_time_factor': (self.sim_time - self.period) / running
+                if running > 0 else math.inf,
                 'steps': self.step_index,
                 'lock_step_timeouts': len(handshake.expiries) if handshake else 0,
                 'stale_commands': handshake.stale if handshake else 0,

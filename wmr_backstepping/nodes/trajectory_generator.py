@@ -25,7 +25,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
 from wmr_backstepping.messages.conversions import (
-    from_seconds, nanoseconds_to_seconds, path_message, reference_message)
+    fill_reference, from_seconds, nanoseconds_to_seconds, path_message, reference_message)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.runtime.reference import reference_points
 
@@ -48,6 +48,7 @@ class TrajectoryGenerator(Node):
         self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
         self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
         self._path_sent = False
+        self._reference: Optional[MultiDOFJointTrajectory] = None
         self._last_tick: Optional[int] = None  # clock time of the last reference [ns]
         self.timer = self.create_timer(self.params['control_period'], self._tick)
         self._greeted = 0  # reference subscribers sent the reference of the waiting instant
@@ -101,9 +102,13 @@ class TrajectoryGenerator(Node):
             self.path_pub.publish(path_message(from_seconds(now), self.params['frame_id'],
                                                samples))
             self._path_sent = True
-        self.reference_pub.publish(reference_message(self.params['frame_id'], reference_points(
-            self.trajectory, nanoseconds, self.params['start_time'],
-            self.params['control_period'], self.params['preview_steps'])))
+        points = reference_points(self.trajectory, nanoseconds, self.params['start_time'],
+                                  self.params['control_period'], self.params['preview_steps'])
+        if self._reference is None or len(self._reference.points) != len(points):
+            self._reference = reference_message(self.params['frame_id'], points)
+        else:  # refilled in place: building 5 points anew is most of a tick's work
+            fill_reference(self._reference, points)
+        self.reference_pub.publish(self._reference)
 
 
 #: The node class, for running several nodes in one process.
