@@ -32,6 +32,8 @@ import tempfile
 import time
 from typing import Dict, List, Optional
 
+from wmr_backstepping.runtime.lockstep import percentiles
+
 #: Control period [ns] (``control_period`` 5 ms).
 PERIOD_NS = 5000000
 
@@ -52,22 +54,6 @@ FIRST_TIMEOUT = 0.1
 ROLES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
 
 _NS = 1000000000
-
-
-def percentiles(samples: List[float]) -> Dict[str, float]:
-    """
-    Summarize latencies as ``sim_plant`` does.
-
-    :param samples: latencies [s]
-    :returns: p50, p99 and max [ms] and the count
-    """
-    import numpy as np
-
-    if not samples:
-        return {'count': 0}
-    data = np.array(samples) * 1e3
-    return {'count': len(samples), 'p50_ms': float(np.percentile(data, 50)),
-            'p99_ms': float(np.percentile(data, 99)), 'max_ms': float(data.max())}
 
 
 def _sim_time_overrides():

@@ -18,7 +18,6 @@ from typing import Any, Dict, List, Optional
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -31,22 +30,8 @@ from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
     wrench_stamped)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
-from wmr_backstepping.runtime.lockstep import crossed, LockStep
+from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
 from wmr_backstepping.runtime.plant import Plant
-
-
-def percentiles(samples: List[float]) -> Dict[str, Any]:
-    """
-    Summarize latencies.
-
-    :param samples: latencies [s]
-    :returns: p50, p99 and max [ms] and the count
-    """
-    if not samples:
-        return {'count': 0}
-    data = np.array(samples) * 1e3
-    return {'count': len(samples), 'p50_ms': float(np.percentile(data, 50)),
-            'p99_ms': float(np.percentile(data, 99)), 'max_ms': float(data.max())}
 
 
 def check_plant(values: Dict[str, Any]) -> None:

@@ -10,7 +10,9 @@ controllers answer a repeated instant with the same answer, so a lost message ch
 nothing but the wall time.
 """
 
-from typing import List, Optional
+from typing import Any, Dict, List, Optional
+
+import numpy as np
 
 #: Stamps are compared in integer nanoseconds.
 _NS = 1e9
@@ -96,3 +98,17 @@ def crossed(step: int, period: float, every: float) -> bool:
     if every <= 0.0 or step == 0:
         return True
     return int(step * period / every + 1e-9) > int((step - 1) * period / every + 1e-9)
+
+
+def percentiles(samples: List[float]) -> Dict[str, Any]:
+    """
+    Summarize latencies (the handshake's odom -> cmd_vel times).
+
+    :param samples: latencies [s]
+    :returns: p50, p99 and max [ms] and the count
+    """
+    if not samples:
+        return {'count': 0}
+    data = np.array(samples) * 1e3
+    return {'count': len(samples), 'p50_ms': float(np.percentile(data, 50)),
+            'p99_ms': float(np.percentile(data, 99)), 'max_ms': float(data.max())}
