@@ -20,6 +20,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario
@@ -46,14 +47,19 @@ def run_graph(params_file: str, duration: float, offset: int):
     """Run the graph (5 ms period) with an observer of odom; return the (t, x, y, yaw, u)."""
     domain = domain_id(offset)
     observer = Observer(domain, OBSERVER)
-    rows, lock = [], threading.Lock()
+    received = []
+    # Raw bytes, decoded after the run: under the CPU hog this process must keep up with
+    # the graph, or the plant's keep-last writer history overtakes its reader.
+    observer.node.create_subscription(Odometry, 'odom', received.append,
+                                      QoSProfile(depth=100000), raw=True)
 
-    def on_odom(msg) -> None:
-        state = odometry_state(msg)
-        with lock:
+    def decoded():
+        rows = []
+        for data in list(received):
+            msg = deserialize_message(data, Odometry)
+            state = odometry_state(msg)
             rows.append((to_seconds(msg.header.stamp), state.x, state.y, state.yaw, state.u))
-
-    observer.node.create_subscription(Odometry, 'odom', on_odom, QoSProfile(depth=100000))
+        return rows
     argv = [sys.executable, '-m', 'wmr_backstepping.tools.launcher', 'sim', '--params',
             params_file, '--duration', str(duration),
             '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER)]
@@ -63,15 +69,14 @@ def run_graph(params_file: str, duration: float, offset: int):
     try:
         output, _ = process.communicate(timeout=duration * 10 + 120)
         # Under load this process takes what the middleware queued after the graph ended.
-        observer.wait_for(lambda: len({row[0] for row in rows}) >= steps, 20.0)
+        observer.wait_for(lambda: len(received) >= steps, 20.0)
     finally:
         kill_tree(process)
         observer.close()
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
     assert_gone(started_pids(output))
-    with lock:
-        table = np.array(sorted(rows))
+    table = np.array(sorted(decoded()))
     # A message lost while the graph connects makes the plant send that odom again (the
     # expiry is reported): the repeat is the very same measurement.
     stamps, first = np.unique(table[:, 0], return_index=True)
