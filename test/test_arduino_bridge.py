@@ -163,7 +163,6 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     assert_gone(pids)
     times, errors = recording.distance_error()
     assert times.max() - times.min() >= 35.0, output[-3000:]
-    assert errors[0] > 0.5  # starts at (2, 3), the reference at (2, 0)
     late = times >= times.max() - 15.0
     rms = float(np.sqrt(np.mean(errors[late] ** 2)))
     assert rms < 0.02, (rms, output[-3000:])
@@ -171,3 +170,6 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     with recording.lock:
         last = sorted(recording.odom, key=lambda item: item[0])[-1][1]
     assert math.hypot(last.x - 2.0 - x, last.y - 3.0 - y) < 0.05  # odometry = ground truth
+    # It started at (2, 3), 3 m from the circle's start (2, 0): whatever the observer saw
+    # of a real-time start (its discovery takes seconds), the robot came a long way.
+    assert math.hypot(x, y) > 1.0  # any point of the circle is >= 1.6 m from (2, 3)

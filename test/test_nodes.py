@@ -104,7 +104,11 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
     assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), warnings
     assert np.all(np.abs(force[late, 2] - 0.02) <= 0.05 * 0.02), warnings
     times, errors = recording.distance_error()
-    assert times[0] == 0.0 and errors[0] > 0.1  # from t = 0, converging from (2, 3)
+    # The plant waits for the observer's odom subscription: odom from t = 0. The first
+    # reference this process gets may be a clock tick later (its reader matches the
+    # generator's writer on its own time), still far from the circle.
+    assert min(t for t, _ in recording.odom) == 0.0
+    assert errors[0] > 0.1  # converging from (2, 3)
     assert times.max() >= 69.0
     assert errors[times >= 60.0].max() < 0.005
     assert errors[(times >= 50.0)].max() < 0.02
