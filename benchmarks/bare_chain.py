@@ -92,7 +92,8 @@ def make_plant(duration: float, stats_file: str):
             self.steps = int(round(duration * _NS / PERIOD_NS))
             self.step = 0
             self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, 10)
-            self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+            from wmr_backstepping.nodes.sim_plant import ODOM_QOS  # the graph's odom QoS
+            self.odom_pub = self.create_publisher(Odometry, 'odom', ODOM_QOS)
             self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
             self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
             self.clock_pub = self.create_publisher(

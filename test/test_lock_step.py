@@ -19,7 +19,7 @@ from graph_helpers import assert_gone, domain_id, environment, kill_tree, Observ
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.config.resources import find_config
@@ -50,8 +50,11 @@ def run_graph(params_file: str, duration: float, offset: int):
     received = []
     # Raw bytes, decoded after the run: under the CPU hog this process must keep up with
     # the graph, or the plant's keep-last writer history overtakes its reader.
-    observer.node.create_subscription(Odometry, 'odom', received.append,
-                                      QoSProfile(depth=100000), raw=True)
+    # Transient local, as the recorder asks: odom from t = 0 even if this reader matches
+    # the plant's writer after the run started.
+    observer.node.create_subscription(
+        Odometry, 'odom', received.append,
+        QoSProfile(depth=100000, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
 
     def decoded():
         rows = []

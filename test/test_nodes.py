@@ -10,7 +10,7 @@ from graph_helpers import (
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.analysis.metrics import distance_error
@@ -22,6 +22,8 @@ from wmr_backstepping.runtime.simulator import simulate
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
+#: odom from t = 0 even when this reader matches the plant's writer late (ODOM_QOS).
+LATCHED = QoSProfile(depth=10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Recording:
@@ -31,7 +33,7 @@ class Recording:
         self.lock = threading.Lock()
         self.odom, self.reference, self.force = [], [], []
         node = observer.node
-        node.create_subscription(Odometry, 'odom', self._on_odom, DEEP)
+        node.create_subscription(Odometry, 'odom', self._on_odom, LATCHED)
         node.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_ref, DEEP)
         node.create_subscription(WrenchStamped, 'force_estimate', self._on_force, DEEP)
 

@@ -20,7 +20,7 @@ from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -32,6 +32,14 @@ from wmr_backstepping.messages.conversions import (
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
 from wmr_backstepping.runtime.plant import Plant
+
+
+#: odom keeps its last 1000 messages (5 s at 200 Hz) for late readers: a recorder or viewer
+#: whose reader matches this writer after the run started (the plant sees only that the
+#: reader exists) still gets every odom from t = 0 when it asks for transient local, as
+#: the recorder does. Volatile readers (the controllers) are unaffected.
+ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def check_plant(values: Dict[str, Any]) -> None:
@@ -64,7 +72,7 @@ class SimPlant(Node):
 
         self.create_subscription(TwistStamped if values['cmd_vel_stamped'] else Twist,
                                  'cmd_vel', self._on_cmd, 10)
-        self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', ODOM_QOS)
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
         self.clock_pub = None
