@@ -29,11 +29,11 @@ LATCHED = QoSProfile(depth=10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 class Recording:
     """What an observer received during a lock-step run."""
 
-    def __init__(self, observer: Observer) -> None:
+    def __init__(self, observer: Observer, odom_qos: QoSProfile = DEEP) -> None:
         self.lock = threading.Lock()
         self.odom, self.reference, self.force = [], [], []
         node = observer.node
-        node.create_subscription(Odometry, 'odom', self._on_odom, LATCHED)
+        node.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
         node.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_ref, DEEP)
         node.create_subscription(WrenchStamped, 'force_estimate', self._on_force, DEEP)
 
@@ -70,7 +70,7 @@ class Recording:
 def run_scenario(tmp_path, duration: float, mode: str, offset: int):
     domain = domain_id(offset)
     observer = Observer(domain)
-    recording = Recording(observer)
+    recording = Recording(observer, LATCHED)  # sim_plant offers odom transient local
     # Time starts once the observer (this process) subscribes to odom: it sees t = 0.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
                          '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
