@@ -34,6 +34,7 @@ dynamic_controller:
 
 sim_plant:
   ros__parameters:
+    use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser
     initial_x: -0.2
     initial_y: 0.0

@@ -44,6 +44,7 @@ dynamic_controller:
 
 sim_plant:
   ros__parameters:
+    use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser
     mass: 1.5
     inertia: 0.03

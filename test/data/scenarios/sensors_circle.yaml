@@ -31,6 +31,7 @@ dynamic_controller:
 
 sim_plant:
   ros__parameters:
+    use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser
     initial_x: 2.0
     initial_y: 3.0
