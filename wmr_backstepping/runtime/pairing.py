@@ -9,7 +9,7 @@ depends on process scheduling.
 """
 
 import bisect
-from typing import Callable, Generic, List, Optional, Sequence, Tuple, TypeVar
+from typing import Callable, Generic, List, Optional, Tuple, TypeVar
 
 #: Two instants closer than this are the same instant [s] (message stamps are in ns).
 SAME_INSTANT = 1e-9
@@ -74,11 +74,6 @@ class StampedSeries(Generic[Item]):
             return None
         return self._times[index], self._items[index]
 
-    def clear(self) -> None:
-        """Forget every value."""
-        self._times.clear()
-        self._items.clear()
-
 
 class Held(Generic[Item]):
     """Inputs held until the partner input reaches their instant, oldest first."""
@@ -118,10 +113,6 @@ class Held(Generic[Item]):
         :returns: the expired (instant, input), oldest first
         """
         return self._take(lambda time: now - time > timeout)
-
-    def clear(self) -> Sequence[Tuple[float, Item]]:
-        """Drop every held input and return them."""
-        return self._take(lambda time: True)
 
     def _take(self, due) -> List[Tuple[float, Item]]:
         taken = [entry for entry in self._held if due(entry[0])]

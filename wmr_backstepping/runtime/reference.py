@@ -58,10 +58,6 @@ class ReferenceBuffer:
         for time, sample in points:
             self._points.add(time, sample)
 
-    def latest(self) -> Optional[float]:
-        """Return the newest instant with a reference [s], None when empty."""
-        return self._points.latest()
-
     def has(self, time: float) -> bool:
         """
         Tell whether a point of exactly this instant is kept.
