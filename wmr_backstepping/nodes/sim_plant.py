@@ -19,6 +19,7 @@ from typing import Any, Dict, List, Optional
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -40,6 +41,10 @@ from wmr_backstepping.runtime.plant import Plant
 #: the recorder does. Volatile readers (the controllers) are unaffected.
 ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+#: At the end of a run, wait at most this long for every reader to acknowledge [s, wall].
+FINAL_ACK_WAIT = 2.0
 
 
 def check_plant(values: Dict[str, Any]) -> None:
@@ -228,6 +233,10 @@ class SimPlant(Node):
         if self.params['stats_file']:
             with open(self.params['stats_file'], 'w', encoding='utf-8') as stream:
                 json.dump(stats, stream, indent=2)
+        # Recorders and viewers get the last instants before the writers go away: a
+        # reliable writer that exits drops what its slower readers have not acknowledged.
+        for publisher in (self.odom_pub, self.joint_pub, self.disturbance_pub):
+            publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT))
         # End the run: spin returns in every node of this context (a clean exit 0).
         self.context.try_shutdown()
 
