@@ -82,6 +82,7 @@ class SimPlant(Node):
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
         self.clock_pub = None
         self.clock_step = -1  # last control instant published on /clock
+        self._clock: Optional[ClockMsg] = None  # the last /clock sent (sent again on expiry)
         self.disturbance_sent: Optional[tuple] = None  # last published load
         if values['publish_clock']:
             self.clock_pub = self.create_publisher(
@@ -183,7 +184,8 @@ class SimPlant(Node):
         if self.clock_pub is not None and step > self.clock_step and \
                 self._crossed(self.params['clock_period'], step):
             self.clock_step = step
-            self.clock_pub.publish(ClockMsg(clock=from_seconds(step * self.period)))
+            self._clock = ClockMsg(clock=from_seconds(step * self.period))
+            self.clock_pub.publish(self._clock)
 
     def _elapsed_wall(self) -> float:
         """Return the wall time since the run started [s] (0 before)."""
@@ -269,10 +271,9 @@ class SimPlant(Node):
                     instant, handshake.timeout if answered else handshake.first_timeout,
                     '' if answered else ' (graph still connecting)',
                     len(handshake.expiries)))
-            if self.clock_pub is not None and self.clock_step >= 0:
+            if self._clock is not None:
                 # The clock too: a node that missed it has no reference for this instant.
-                self.clock_pub.publish(ClockMsg(clock=from_seconds(
-                    self.clock_step * self.period)))
+                self.clock_pub.publish(self._clock)
             self.odom_pub.publish(self._odom)
 
     def _real_time_tick(self) -> None:
