@@ -63,6 +63,25 @@ def refused_start(argv, domain: int) -> str:
     return lines[0]
 
 
+def once_per_stamp(rows) -> list:
+    """
+    Return rows sorted by stamp with each stamp once, failing if a repeat differs.
+
+    On a lock-step expiry the plant sends the same odom again (it is reported as a
+    timeout): a repeated stamp must carry the very same measurement.
+
+    :param rows: (stamp, value) pairs whose values compare with ``==``
+    """
+    first = {}
+    for stamp, value in sorted(rows, key=lambda row: row[0]):
+        if stamp in first:
+            assert value == first[stamp], 'stamp {} sent twice with different values'.format(
+                stamp)
+        else:
+            first[stamp] = value
+    return list(first.items())
+
+
 def python_module(module: str, *args: str) -> list:
     """Return the argv that runs a module of the package."""
     return [sys.executable, '-m', module, *args]

@@ -128,11 +128,13 @@ def test_demo_moves_an_earlier_run_aside(tmp_path):
 
 
 def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01, period: float = 40.0,
-                 steps: int = 3000, reference_every: int = 1) -> None:
+                 steps: int = 3000, reference_every: int = 1, repeated=()) -> None:
     """
     Write odom + reference only: h is ``offset`` [m] beside h_d along x, at 100 Hz.
 
     A reference message every ``reference_every`` odoms, with that many preview points.
+    The odoms of the steps in ``repeated`` are written twice, as a lock-step plant sends
+    an odom again when its answer does not come.
     """
     circle = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=period,
                              counter_clockwise=True, start_angle=0.0)
@@ -147,8 +149,9 @@ def _partial_bag(path: Path, a: float = 0.2, offset: float = 0.01, period: float
                                sample.position[1] - a * math.sin(yaw), yaw, 0.31, 0.16)
             stamp = from_seconds(t)
             ns = int(round(t * 1e9))
-            bag.write('/odom', serialize_message(
-                odometry_message(stamp, state, 'odom', 'base_link')), ns, ns)
+            for again in range(2 if k in repeated else 1):
+                bag.write('/odom', serialize_message(
+                    odometry_message(stamp, state, 'odom', 'base_link')), ns + again, ns)
             if k % reference_every == 0:
                 count = reference_every if reference_every > 1 else 0
                 bag.write('/reference', serialize_message(reference_message('odom', [
@@ -172,6 +175,18 @@ def test_reference_preview_points_give_the_error_between_messages(tmp_path):
     first_points = {key: values[::5] for key, values in data.series['reference'].items()}
     _, carried, _ = distance_error(data.series['odom'], first_points, a)
     assert carried.max() > 1e-5  # what the first points alone would give
+
+
+def test_an_odom_sent_again_counts_once(tmp_path):
+    # A lock-step expiry re-sends the same odom: the bag holds it twice, the series once,
+    # so the metrics equal those of the run without the repeat.
+    once, twice = tmp_path / 'once', tmp_path / 'twice'
+    _partial_bag(once, steps=500)
+    _partial_bag(twice, steps=500, repeated=(0, 7, 250, 499))
+    expected, data = read_run(once), read_run(twice)
+    assert len(data.series['odom']['t']) == 500
+    for key, values in expected.series['odom'].items():
+        np.testing.assert_array_equal(data.series['odom'][key], values, key)
 
 
 @pytest.mark.parametrize('source_times', [True, False])

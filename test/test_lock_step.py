@@ -15,7 +15,8 @@ import sys
 import threading
 
 from geometry_msgs.msg import TwistStamped
-from graph_helpers import assert_gone, domain_id, environment, kill_tree, Observer, started_pids
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -79,15 +80,8 @@ def run_graph(params_file: str, duration: float, offset: int):
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
     assert_gone(started_pids(output))
-    table = np.array(sorted(decoded()))
-    # A message lost while the graph connects makes the plant send that odom again (the
-    # expiry is reported): the repeat is the very same measurement.
-    stamps, first = np.unique(table[:, 0], return_index=True)
-    repeated = np.setdiff1d(np.arange(len(table)), first)
-    for index in repeated:
-        original = first[np.searchsorted(stamps, table[index, 0])]
-        assert np.array_equal(table[index], table[original])
-    return table[first], output
+    rows = once_per_stamp((row[0], row[1:]) for row in decoded())
+    return np.array([(stamp, *values) for stamp, values in rows]), output
 
 
 @pytest.mark.parametrize('name,duration', [('paper_circle.yaml', 60.0),

@@ -5,8 +5,8 @@ import threading
 
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
-    started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
+    refused_start, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -58,7 +58,7 @@ class Recording:
                                  ('vx', 'velocity', 0), ('vy', 'velocity', 1),
                                  ('ax', 'acceleration', 0), ('ay', 'acceleration', 1)):
             reference[key] = np.array([getattr(sample, field)[axis] for _, sample in refs])
-        states = sorted(self.odom, key=lambda item: item[0])
+        states = once_per_stamp(self.odom)
         odom = {'t': np.array([stamp for stamp, _ in states]),
                 'x': np.array([state.x for _, state in states]),
                 'y': np.array([state.y for _, state in states]),
@@ -128,7 +128,7 @@ def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
     np.testing.assert_allclose(force[:, 0], reference['t'][index], rtol=0, atol=1e-9)
     assert np.abs(force[:, 1] - reference['force_hat'][index]).max() < 1e-9
     assert np.abs(force[:, 2] - reference['torque_hat'][index]).max() < 1e-9
-    states = sorted(recording.odom, key=lambda item: item[0])
+    states = once_per_stamp(recording.odom)
     x = np.array([state.x for _, state in states])
     assert len(x) == 14000 and states[0][0] == 0.0
     assert np.abs(x - reference['odom_x'][:14000]).max() < 1e-9

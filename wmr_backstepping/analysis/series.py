@@ -34,6 +34,9 @@ CONTRACT: Dict[str, Tuple[Tuple[str, ...], str]] = {
                     'no true force/torque, no convergence metrics; onset from parameters'),
 }
 
+#: Series whose repeated stamps are by design: reference preview points overlap the next
+#: message's. Unstamped commands (receive time) are not deduplicated either.
+REPEATS_KEPT = ('reference',)
 #: Stamps above this are wall-clock time [s] and are measured from the first odom.
 WALL_CLOCK_STAMP = 1.0e6
 
@@ -122,6 +125,11 @@ def read_run(bag: Union[str, Path]) -> RunData:
             data.problems.append('topic {} is in the bag but holds no message'.format(name))
             continue
         order = np.argsort(arrays['t'], kind='stable')
+        if name not in REPEATS_KEPT and not (name == 'cmd_vel' and 'sent' in arrays):
+            # A lock-step plant sends an odom again when its answer is late, and the nodes
+            # answer it again: the same message, kept once.
+            stamps = arrays['t'][order]
+            order = order[np.concatenate(([True], np.diff(stamps) != 0.0))]
         data.series[name] = {key: values[order] for key, values in arrays.items()}
     if data.path is None and 'reference_path' in data.topics and 'reference_path' not in failed:
         data.problems.append('topic reference_path is in the bag but holds no message')
