@@ -8,14 +8,14 @@
     executor: events  # C++ events executor: ~3x cheaper per message (lock-step speed)
     lock_step: true   # plant and controllers: every instant answered by its own inputs
 
-trajectory_generator:
+/**/trajectory_generator:
   ros__parameters:
     trajectory: figure8
     radius: 1.0
     omega: 0.25
     center: [0.0, 0.0]
 
-kinematic_controller:
+/**/kinematic_controller:
   ros__parameters:
     a: 0.2
     kx: 1.0
@@ -23,7 +23,7 @@ kinematic_controller:
     lx: 0.4
     ly: 0.4
 
-dynamic_controller:
+/**/dynamic_controller:
   ros__parameters:
     mode: backstepping
     robot: pioneer3dx_laser
@@ -32,7 +32,7 @@ dynamic_controller:
     gamma: [20.0, 20.0]
     filter_frequency: 40.0
 
-sim_plant:
+/**/sim_plant:
   ros__parameters:
     use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser

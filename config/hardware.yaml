@@ -12,7 +12,7 @@
     use_sim_time: false          # real time: every node runs on the wall clock
     lock_step: false             # real time: answer each input at once
 
-trajectory_generator:
+/**/trajectory_generator:
   ros__parameters:
     trajectory: circle
     center: [0.0, 0.0]
@@ -22,7 +22,7 @@ trajectory_generator:
     start_angle: 0.0
     start_time: 0.0
 
-kinematic_controller:
+/**/kinematic_controller:
   ros__parameters:
     input_timeout: 0.5
     a: 0.2
@@ -31,7 +31,7 @@ kinematic_controller:
     lx: 0.4
     ly: 0.4
 
-dynamic_controller:
+/**/dynamic_controller:
   ros__parameters:
     mode: backstepping
     robot: custom
@@ -44,7 +44,7 @@ dynamic_controller:
     filter_frequency: 20.0
     input_timeout: 0.2           # [s] ten periods without odom: send zero
 
-arduino_bridge:
+/**/arduino_bridge:
   ros__parameters:
     port: /dev/ttyACM0           # or socket://<yun address>:<port> over Wi-Fi
     baud: 0                      # protocol default (115200 for wmr)

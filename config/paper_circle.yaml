@@ -12,7 +12,7 @@
     executor: events             # C++ events executor: ~3x cheaper per message (lock-step speed)
     lock_step: true              # plant and controllers: every instant answered by its own inputs
 
-trajectory_generator:
+/**/trajectory_generator:
   ros__parameters:
     trajectory: circle
     center: [0.0, 0.0]
@@ -23,7 +23,7 @@ trajectory_generator:
     start_time: 0.0
     preview_steps: 4             # the next 4 instants too: covers a 20 ms clock step
 
-kinematic_controller:
+/**/kinematic_controller:
   ros__parameters:
     a: 0.2
     kx: 1.0
@@ -31,7 +31,7 @@ kinematic_controller:
     lx: 0.4
     ly: 0.4
 
-dynamic_controller:
+/**/dynamic_controller:
   ros__parameters:
     mode: backstepping
     robot: pioneer3dx_laser
@@ -42,7 +42,7 @@ dynamic_controller:
     gamma: [5.0, 5.0]            # estimator gain (the paper's beta, not given there)
     filter_frequency: 20.0
 
-sim_plant:
+/**/sim_plant:
   ros__parameters:
     use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser
@@ -56,6 +56,12 @@ sim_plant:
     disturbance_force: -0.5
     disturbance_torque: 0.02
     integration_step: 0.001
+    linear:                      # Pioneer 3-DX actuator limits (the run needs < 0.6 m/s, 1.2 rad/s)
+      x:
+        max_velocity: 1.2        # [m/s]
+    angular:
+      z:
+        max_velocity: 5.24       # [rad/s] 300 deg/s
     duration: 100.0
     publish_clock: true
     clock_period: 0.02           # [s] /clock at 50 Hz (the preview's 4 instants span it)

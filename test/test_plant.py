@@ -7,7 +7,7 @@ import pytest
 
 from wmr_backstepping.core.disturbance import make_disturbance
 from wmr_backstepping.core.model import preset, rk4_step, RobotParameters, RobotState
-from wmr_backstepping.runtime.plant import Plant, PlantConfig
+from wmr_backstepping.runtime.plant import Plant, PlantConfig, PlantDiverged
 
 ROBOT = RobotParameters(preset('pioneer3dx_laser'), 1.5, 0.03)
 
@@ -109,3 +109,30 @@ def test_measurement_carries_the_true_load():
     assert plant.measure().load == (0.0, 0.0)
     plant.advance(0.01)
     assert plant.measure().load == (-0.5, 0.02)
+
+
+def test_a_runaway_command_is_clamped_to_the_actuator_limits():
+    plant = make(max_linear=1.2, max_angular=5.0)
+    assert plant.command((1e300, -1e300)) == (1.2, -5.0)
+    for _ in range(2000):
+        plant.advance(0.005)
+    assert abs(plant.state.u) <= 1.2 + 1e-9 and abs(plant.state.w) <= 5.0 + 1e-9
+
+
+def test_a_diverging_model_raises_and_keeps_its_last_finite_state():
+    plant = make()  # no limits: a finite but absurd command overflows the model
+    plant.command((1e300, 1e300))
+    with pytest.raises(PlantDiverged, match='diverged at t = '):
+        for _ in range(100):
+            plant.advance(0.005)
+    assert all(math.isfinite(v) for v in (plant.state.x, plant.state.y, plant.state.yaw,
+                                          plant.state.u, plant.state.w))
+
+
+def test_a_non_finite_command_is_refused_and_the_last_one_acts():
+    plant = make()
+    plant.command((0.3, 0.1))
+    assert plant.command((math.nan, 0.0)) is None
+    assert plant.command((0.0, math.inf)) is None
+    plant.advance(0.5)
+    assert plant.state.u > 0.1  # still driven by (0.3, 0.1)

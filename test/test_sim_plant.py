@@ -3,7 +3,8 @@
 import sys
 import types
 
-from graph_helpers import domain_id
+from geometry_msgs.msg import TwistStamped
+from graph_helpers import domain_id, python_module, refused_start
 import pytest
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -118,3 +119,51 @@ def test_spin_ends_quietly_when_a_signal_races_the_wait_set(make_plant, monkeypa
     monkeypatch.setattr(rclpy, 'spin', racing_spin)
     spin(plant)
     assert not plant.context.ok()
+
+
+def test_an_integer_for_a_double_is_taken_at_start_up_and_at_run_time(make_plant):
+    plant = make_plant(initial_x=2, lock_step_timeout=3)  # as `initial_x: 2` in a file
+    assert plant.plant.state.x == 2.0
+    assert isinstance(plant.params['lock_step_timeout'], float)
+    result = plant.set_parameters([Parameter('cmd_vel_timeout', value=1)])[0]
+    assert result.successful, result.reason
+    assert plant.get_parameter('cmd_vel_timeout').value == 1.0
+    assert plant.get_parameter('cmd_vel_timeout').type_ == Parameter.Type.DOUBLE
+    refused = plant.set_parameters([Parameter('cmd_vel_timeout', value=-1)])[0]
+    assert not refused.successful and 'cmd_vel_timeout' in refused.reason
+
+
+def _command(u: float, w: float) -> TwistStamped:
+    msg = TwistStamped()
+    msg.twist.linear.x, msg.twist.angular.z = u, w
+    return msg
+
+
+def test_non_finite_and_runaway_commands_never_raise_out_of_the_callback(make_plant):
+    plant = make_plant(lock_step=False)
+    warnings = []
+    plant.get_logger().warning = lambda text, **kwargs: warnings.append(text)
+    plant._on_cmd(_command(float('nan'), 0.0))
+    plant._on_cmd(_command(0.0, float('inf')))
+    assert len(warnings) == 2 and 'non-finite' in warnings[0]
+    plant._on_cmd(_command(1e300, 1e300))  # finite: taken, and no actuator limit here
+    plant.get_logger().error = lambda text, **kwargs: warnings.append(text)
+    plant.get_logger().info = lambda text, **kwargs: None
+    for _ in range(100):
+        plant.advance()  # the model overflows: the run stops with status 1, no exception
+        if plant.finished:
+            break
+    assert plant.finished and plant.exit_status == 1
+    assert 'diverged' in warnings[-1]
+
+
+def test_a_typo_in_the_nodes_own_section_is_refused_with_the_closest_name(tmp_path):
+    params = tmp_path / 'typo.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    lock_step: false\n    radius: 2.0\n'
+                      '/**/sim_plant:\n  ros__parameters:\n    inital_x: 2.0\n')
+    line = refused_start(python_module('wmr_backstepping.nodes.sim_plant', '--ros-args',
+                                       '--params-file', str(params)), domain_id(41))
+    assert line == '[sim_plant] error: unknown parameter(s): inital_x (did you mean initial_x?)'
+    line = refused_start(python_module('wmr_backstepping.nodes.sim_plant', '--ros-args',
+                                       '-p', 'durration:=3.0'), domain_id(41))
+    assert 'durration (did you mean duration?)' in line

@@ -10,7 +10,8 @@ through :func:`node_parameters`, so a scenario file means the same thing in both
 from dataclasses import dataclass
 from difflib import get_close_matches
 import math
-from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Sequence
+import re
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 Checker = Callable[[Any], Optional[str]]
 
@@ -83,7 +84,7 @@ class ParamSpec:
         :param value: the proposed value
         :returns: None when acceptable, else the reason
         """
-        value = _coerce(self, value)
+        value = widen(self, value)
         if self.ros_type.endswith('array'):
             if not isinstance(value, (list, tuple)):
                 return 'must be a list (got {!r})'.format(value)
@@ -92,7 +93,11 @@ class ParamSpec:
             items = list(value)
         else:
             items = [value]
+        element = self.ros_type.replace('_array', '')
         for item in items:
+            if not _is_kind(item, element):
+                return 'must be {} {} (got {!r})'.format(
+                    'an' if element == 'integer' else 'a', element, item)
             if isinstance(item, float) and not math.isfinite(item):
                 return 'must be finite (got {})'.format(item)
             if isinstance(item, (int, float)) and not isinstance(item, bool):
@@ -107,8 +112,25 @@ class ParamSpec:
         return None
 
 
-def _coerce(spec: ParamSpec, value: Any) -> Any:
-    """Widen integers written in a file where a double (array) is declared."""
+def _is_kind(value: Any, kind: str) -> bool:
+    """Tell whether a (widened) value has the ROS type ``kind`` (bool is no number)."""
+    if kind == 'double':
+        return isinstance(value, float)
+    if kind == 'integer':
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, {'bool': bool, 'string': str}.get(kind, object))
+
+
+def widen(spec: ParamSpec, value: Any) -> Any:
+    """
+    Return ``value`` with integers widened to float where a double (array) is declared.
+
+    ``radius: 2`` means 2.0 in every tool: the nodes, ``simulate`` and ``wmr_launch`` agree.
+
+    :param spec: the parameter
+    :param value: the value given
+    :returns: the value, as the spec's type where an integer was written
+    """
     kind = spec.ros_type
     if kind == 'double' and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
@@ -171,7 +193,7 @@ def resolve(specs: Iterable[ParamSpec], overrides: Mapping[str, Any],
         check_names(specs, overrides)
     values = {}
     for spec in specs:
-        value = _coerce(spec, overrides.get(spec.name, spec.default))
+        value = widen(spec, overrides.get(spec.name, spec.default))
         reason = spec.validate(value)
         if reason is not None:
             raise ConfigError('parameter {!r} {}'.format(spec.name, reason))
@@ -184,7 +206,8 @@ def node_parameters(document: Mapping[str, Any], node_name: str,
     """
     Extract one node's parameters from a ROS 2 parameter file document.
 
-    Wildcard sections (``/**``) apply first, then the node's own section, as in rcl.
+    Every section whose key matches the node (``/**``, ``/**/name``, ``name``, ``/name``)
+    applies in the order of the file, a later one overriding an earlier one, as rcl does.
 
     :param document: the parsed YAML
     :param node_name: node name, without namespace
@@ -195,10 +218,10 @@ def node_parameters(document: Mapping[str, Any], node_name: str,
     if not isinstance(document, Mapping):
         raise ConfigError('a parameter file must map node names to ros__parameters')
     merged: Dict[str, Any] = {}
-    keys = ('/**', '**') if wildcards else ()
-    for key in keys + (node_name, '/' + node_name, '/**/' + node_name):
-        section = document.get(key)
-        if section is None:
+    own = (node_name, '/' + node_name, '/**/' + node_name)
+    keys = (('/**', '**') if wildcards else ()) + own
+    for key, section in document.items():
+        if key not in keys:
             continue
         if not isinstance(section, Mapping) or 'ros__parameters' not in section:
             raise ConfigError('section {!r} has no ros__parameters'.format(key))
@@ -224,3 +247,94 @@ def flatten(params: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
         else:
             flat[prefix + str(name)] = value
     return flat
+
+
+#: Parameters every rclpy node may be given besides its declared ones.
+BUILT_IN = ('use_sim_time', 'start_type_description_service')
+BUILT_IN_PREFIXES = ('qos_overrides.',)
+
+
+def section_matches(key: str, fully_qualified_name: str) -> bool:
+    """
+    Tell whether a parameter file section applies to a node, with rcl's wildcards.
+
+    ``*`` stands for one name segment, ``**`` for any number of them; a key without a
+    leading slash is taken from the root (``sim_plant`` is ``/sim_plant``).
+
+    :param key: the section key (``/**``, ``/**/sim_plant``, ``/robot1/sim_plant``)
+    :param fully_qualified_name: the node's namespace and name, ``/robot1/sim_plant``
+    :returns: True when the section configures that node
+    """
+    pattern = ''
+    for segment in key.strip('/').split('/'):
+        if segment == '**':
+            pattern += '(/[^/]+)*'
+        elif segment == '*':
+            pattern += '/[^/]+'
+        else:
+            pattern += '/' + re.escape(segment)
+    return re.fullmatch(pattern, fully_qualified_name) is not None
+
+
+def ros_argument_sources(argv: Sequence[str]) -> Tuple[List[str], List[str]]:
+    """
+    Return the parameter files and the ``-p`` assignments of a command line's ROS arguments.
+
+    :param argv: the command line (``... --ros-args -p a:=1 --params-file f.yaml``)
+    :returns: (parameter files, assignments ``[node:]name:=value``) in order
+    """
+    files, assignments = [], []
+    inside = False
+    tokens = list(argv)
+    index = 0
+    while index < len(tokens):
+        token = tokens[index]
+        if token == '--ros-args':
+            inside = True
+        elif token == '--':
+            inside = False
+        elif inside and token in ('-p', '--param', '--params-file') and \
+                index + 1 < len(tokens):
+            (files if token == '--params-file' else assignments).append(tokens[index + 1])
+            index += 1
+        index += 1
+    return files, assignments
+
+
+def own_parameter_names(documents: Iterable[Mapping[str, Any]], assignments: Iterable[str],
+                        fully_qualified_name: str) -> List[str]:
+    """
+    Return the parameter names a node is given as its own (not through ``/**``).
+
+    A section whose key names the node (``sim_plant``, ``/**/sim_plant``, ``/robot1/*``
+    does not) and a ``-p`` assignment for all nodes or for this one are its own: a name
+    there that the node does not declare is a typo. A wildcard section configures several
+    nodes, each taking what it declares.
+
+    :param documents: parsed parameter files
+    :param assignments: ``[node:]name:=value`` of the command line
+    :param fully_qualified_name: the node's namespace and name
+    :returns: the names, sorted
+    """
+    node_name = fully_qualified_name.rsplit('/', 1)[-1]
+    names = set()
+    for document in documents:
+        if not isinstance(document, Mapping):
+            continue
+        for key, section in document.items():
+            key = str(key)
+            if key.rstrip('/').rsplit('/', 1)[-1] != node_name or \
+                    not section_matches(key, fully_qualified_name):
+                continue
+            if isinstance(section, Mapping) and isinstance(section.get('ros__parameters'),
+                                                           Mapping):
+                names.update(flatten(section['ros__parameters']))
+    for assignment in assignments:
+        name = assignment.split(':=', 1)[0]
+        if ':' in name:
+            target, name = name.split(':', 1)
+            if target != node_name:
+                continue
+        names.add(name)
+    return sorted(name for name in names
+                  if name not in BUILT_IN and not name.startswith(BUILT_IN_PREFIXES))

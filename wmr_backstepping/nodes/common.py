@@ -18,9 +18,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from wmr_backstepping.config.parameters import ConfigError, ParamSpec, refuse_renamed
+from wmr_backstepping.config.parameters import (
+    check_names, ConfigError, own_parameter_names, ParamSpec, refuse_renamed,
+    ros_argument_sources, widen)
 from wmr_backstepping.config.specs import RENAMED
 from wmr_backstepping.messages.fields import nanoseconds_to_seconds
+import yaml
 
 #: Exit status of a node refused at start-up (bad parameter or parameter file).
 EXIT_CONFIG_ERROR = 2
@@ -117,6 +120,9 @@ def declare_parameters(
     specs = {spec.name: spec for spec in specs}
     # A file or command line still using an old name would silently configure nothing.
     refuse_renamed(set(_overrides(node)) - set(specs), RENAMED)
+    # So would a typo in the node's own section or a -p for it (a /** section is shared).
+    check_names(specs.values(), own_names(node), RENAMED)
+    _widen_overrides(node, specs)
     values = {}
     for spec in specs.values():
         try:
@@ -132,6 +138,10 @@ def declare_parameters(
         if reason is not None:
             raise ConfigError(reason)
     params = Params(values)
+
+    def pre_set(parameters: List[Parameter]) -> List[Parameter]:
+        # `ros2 param set /node radius 2` means 2.0, as in a parameter file.
+        return [_widened(parameter, specs.get(parameter.name)) for parameter in parameters]
 
     def on_set(parameters: List[Parameter]) -> SetParametersResult:
         proposed = params.as_dict()
@@ -157,6 +167,7 @@ def declare_parameters(
         if on_change is not None and changed:
             on_change(changed)
 
+    node.add_pre_set_parameters_callback(pre_set)
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
     return params
@@ -166,6 +177,44 @@ def _overrides(node: Node) -> List[str]:
     """Return the parameter names given to a node (parameter files, command line)."""
     # rclpy keeps them here until declared; it has no public accessor in Jazzy.
     return list(getattr(node, '_parameter_overrides', {}))
+
+
+def own_names(node: Node, argv: Optional[Sequence[str]] = None) -> List[str]:
+    """
+    Return the parameter names the node's command line gives it as its own.
+
+    Its own: those in parameter-file sections that name the node (not ``/**``) and in
+    ``-p`` assignments. A file that cannot be read is rcl's to report, not counted here.
+
+    :param node: the node (its fully qualified name picks the sections)
+    :param argv: the process's command line, ``sys.argv`` when None
+    :returns: the names
+    """
+    files, assignments = ros_argument_sources(sys.argv if argv is None else argv)
+    documents = []
+    for path in files:
+        try:
+            with open(path, encoding='utf-8') as stream:
+                documents.append(yaml.safe_load(stream))
+        except (OSError, yaml.YAMLError):
+            continue
+    return own_parameter_names(documents, assignments, node.get_fully_qualified_name())
+
+
+def _widened(parameter: Parameter, spec: Optional[ParamSpec]) -> Parameter:
+    """Return the parameter as a double (array) where the spec declares one."""
+    if spec is None or spec.ros_type not in ('double', 'double_array') or \
+            parameter.type_ not in (Parameter.Type.INTEGER, Parameter.Type.INTEGER_ARRAY):
+        return parameter
+    return Parameter(parameter.name, Parameter.Type[spec.ros_type.upper()],
+                     widen(spec, _to_python(parameter.value)))
+
+
+def _widen_overrides(node: Node, specs: Dict[str, ParamSpec]) -> None:
+    """Turn integer start-up values of double parameters into doubles, as simulate does."""
+    overrides = getattr(node, '_parameter_overrides', {})  # rclpy's, as in _overrides()
+    for name, parameter in list(overrides.items()):
+        overrides[name] = _widened(parameter, specs.get(name))
 
 
 def _declare(node: Node, spec: ParamSpec) -> Any:

@@ -32,7 +32,7 @@ from wmr_backstepping.messages.conversions import (
     wrench_stamped)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
-from wmr_backstepping.runtime.plant import Plant
+from wmr_backstepping.runtime.plant import Plant, PlantDiverged
 
 
 #: odom keeps its last 1000 messages (5 s at 200 Hz) for late readers: a recorder or viewer
@@ -82,7 +82,8 @@ class SimPlant(Node):
         self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
         self.clock_pub = None
         self.clock_step = -1  # last control instant published on /clock
-        self._clock: Optional[ClockMsg] = None  # the last /clock sent (sent again on expiry)
+        # The last /clock sent (sent again on expiry); not `_clock`, which is rclpy's own.
+        self._clock_message: Optional[ClockMsg] = None
         self.disturbance_sent: Optional[tuple] = None  # last published load
         if values['publish_clock']:
             self.clock_pub = self.create_publisher(
@@ -95,6 +96,8 @@ class SimPlant(Node):
         self._odom = odometry_message(from_seconds(0.0), self.plant.state,
                                       values['odom_frame_id'], values['base_frame_id'])
         self.finished = False
+        #: Exit status of the process: 1 once the run was stopped by a diverged model.
+        self.exit_status = 0
         self._braking = False
         if self.lock_step is not None:
             self.create_timer(0.01, self._lock_step_watch, clock=self._steady)
@@ -152,7 +155,13 @@ class SimPlant(Node):
         # generator's tick, every node's time source) overlaps the integration instead of
         # competing with the odom -> cmd_vel path.
         self._publish_clock(self.step_index + 1)
-        self.plant.advance(self.period)
+        try:
+            self.plant.advance(self.period)
+        except PlantDiverged as exc:  # never out of the callback: stop the run, status 1
+            self.get_logger().error('{}: stopping the run'.format(exc))
+            self.exit_status = 1
+            self._finish(stopped=True)
+            return
         self.step_index += 1
         if self.plant.braking != self._braking:
             self._braking = self.plant.braking
@@ -184,8 +193,8 @@ class SimPlant(Node):
         if self.clock_pub is not None and step > self.clock_step and \
                 self._crossed(self.params['clock_period'], step):
             self.clock_step = step
-            self._clock = ClockMsg(clock=from_seconds(step * self.period))
-            self.clock_pub.publish(self._clock)
+            self._clock_message = ClockMsg(clock=from_seconds(step * self.period))
+            self.clock_pub.publish(self._clock_message)
 
     def _elapsed_wall(self) -> float:
         """Return the wall time since the run started [s] (0 before)."""
@@ -222,16 +231,17 @@ class SimPlant(Node):
                 'stale_commands': handshake.stale if handshake else 0,
                 'odom_to_cmd_vel': percentiles(handshake.latencies if handshake else [])}
 
-    def _finish(self) -> None:
+    def _finish(self, stopped: bool = False) -> None:
         self.finished = True
         stats = self.statistics()
         latency = stats['odom_to_cmd_vel']
         self.get_logger().info(
-            'scenario complete: {:.1f} s simulated in {:.1f} s (x{:.1f}); odom->cmd_vel '
+            'scenario {}: {:.1f} s simulated in {:.1f} s (x{:.1f}); odom->cmd_vel '
             'p50 {:.2f} ms, p99 {:.2f} ms, max {:.2f} ms; {} lock-step timeouts'.format(
-                self.sim_time, stats['wall_s'], stats['real_time_factor'],
-                latency.get('p50_ms', 0.0), latency.get('p99_ms', 0.0),
-                latency.get('max_ms', 0.0), stats['lock_step_timeouts']))
+                'stopped' if stopped else 'complete', self.sim_time, stats['wall_s'],
+                stats['real_time_factor'], latency.get('p50_ms', 0.0),
+                latency.get('p99_ms', 0.0), latency.get('max_ms', 0.0),
+                stats['lock_step_timeouts']))
         if self.params['stats_file']:
             with open(self.params['stats_file'], 'w', encoding='utf-8') as stream:
                 json.dump(stats, stream, indent=2)
@@ -271,9 +281,9 @@ class SimPlant(Node):
                     instant, handshake.timeout if answered else handshake.first_timeout,
                     '' if answered else ' (graph still connecting)',
                     len(handshake.expiries)))
-            if self._clock is not None:
+            if self._clock_message is not None:
                 # The clock too: a node that missed it has no reference for this instant.
-                self.clock_pub.publish(self._clock)
+                self.clock_pub.publish(self._clock_message)
             self.odom_pub.publish(self._odom)
 
     def _real_time_tick(self) -> None:

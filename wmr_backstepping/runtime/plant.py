@@ -26,6 +26,10 @@ Command = Tuple[float, float]
 _DUE = 1e-12
 
 
+class PlantDiverged(ArithmeticError):
+    """The model's state left the finite numbers: the run cannot go on."""
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """
@@ -155,6 +159,7 @@ class Plant:
         Integrate the model over ``dt``.
 
         :param dt: time step [s], > 0
+        :raises PlantDiverged: the state is no longer finite (it stays the last finite one)
         """
         substeps = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
         h = dt / substeps
@@ -164,8 +169,17 @@ class Plant:
         for i in range(substeps):
             t = t0 + i * h
             start = self.state
-            self.state = rk4_step(self.config.robot, start, self._acting(t), h, t,
-                                  self.config.disturbance)
+            try:
+                state = rk4_step(self.config.robot, start, self._acting(t), h, t,
+                                 self.config.disturbance)
+            except (OverflowError, ValueError) as exc:  # math.cos(inf): math domain error
+                raise PlantDiverged('the model diverged at t = {:.3f} s: {}'.format(
+                    t, exc)) from None
+            if not all(math.isfinite(value) for value in
+                       (state.x, state.y, state.yaw, state.u, state.w)):
+                raise PlantDiverged('the model diverged at t = {:.3f} s (state {})'.format(
+                    t, state))
+            self.state = state
             # Wheel angles from the mean body velocities over the substep.
             u = 0.5 * (start.u + self.state.u)
             w = 0.5 * (start.w + self.state.w)

@@ -10,18 +10,18 @@
     executor: events
     lock_step: true
 
-trajectory_generator:
+/**/trajectory_generator:
   ros__parameters:
     trajectory: circle
     radius: 2.0
     period: 40.0
     preview_steps: 4
 
-kinematic_controller:
+/**/kinematic_controller:
   ros__parameters:
     a: 0.2
 
-dynamic_controller:
+/**/dynamic_controller:
   ros__parameters:
     mode: backstepping
     robot: pioneer3dx_laser
@@ -29,7 +29,7 @@ dynamic_controller:
     k2: [10.0, 5.0]
     gamma: [1.0, 1.0]
 
-sim_plant:
+/**/sim_plant:
   ros__parameters:
     use_sim_time: false          # it publishes /clock: its own time needs no subscription
     robot: pioneer3dx_laser

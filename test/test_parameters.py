@@ -1,0 +1,78 @@
+"""Parameter files and command lines read as rcl reads them, without ROS."""
+
+import pytest
+
+from wmr_backstepping.config.parameters import (
+    check_names, ConfigError, node_parameters, own_parameter_names, ParamSpec,
+    ros_argument_sources, section_matches, widen)
+
+
+@pytest.mark.parametrize('key,name,expected', [
+    ('/**', '/sim_plant', True),
+    ('/**', '/robot1/sim_plant', True),
+    ('/**/sim_plant', '/sim_plant', True),
+    ('/**/sim_plant', '/robot1/sim_plant', True),
+    ('/**/sim_plant', '/a/b/sim_plant', True),
+    ('sim_plant', '/sim_plant', True),
+    ('sim_plant', '/robot1/sim_plant', False),  # a plain name is at the root, as in rcl
+    ('/robot1/sim_plant', '/robot1/sim_plant', True),
+    ('/robot2/sim_plant', '/robot1/sim_plant', False),
+    ('/*/sim_plant', '/robot1/sim_plant', True),
+    ('/*/sim_plant', '/sim_plant', False),
+    ('/robot1/*', '/robot1/sim_plant', True),
+    ('/**/kinematic_controller', '/robot1/sim_plant', False),
+])
+def test_section_keys_match_nodes_with_rcl_wildcards(key, name, expected):
+    assert section_matches(key, name) is expected
+
+
+def test_later_sections_override_earlier_ones_in_file_order():
+    # rcl applies the matching sections in the order of the file.
+    document = {'/**/sim_plant': {'ros__parameters': {'initial_x': 2.0, 'duration': 1.0}},
+                '/**': {'ros__parameters': {'initial_x': 5.0}}}
+    assert node_parameters(document, 'sim_plant') == {'initial_x': 5.0, 'duration': 1.0}
+    document = {'/**': {'ros__parameters': {'initial_x': 5.0, 'nested': {'a': {'b': 1}}}},
+                'sim_plant': {'ros__parameters': {'initial_x': 2.0}}}
+    assert node_parameters(document, 'sim_plant') == {'initial_x': 2.0, 'nested.a.b': 1}
+    assert node_parameters(document, 'sim_plant', wildcards=False) == {'initial_x': 2.0}
+
+
+def test_ros_arguments_give_files_and_assignments_in_order():
+    argv = ['prog', '--user', '-p', 'not_ros', '--ros-args', '-r', '__ns:=/r1', '-p',
+            'a:=1', '--params-file', 'one.yaml', '--param', 'node:b:=2', '--', '-p', 'x',
+            '--ros-args', '--params-file', 'two.yaml']
+    assert ros_argument_sources(argv) == (['one.yaml', 'two.yaml'], ['a:=1', 'node:b:=2'])
+    assert ros_argument_sources(['prog']) == ([], [])
+
+
+def test_a_nodes_own_names_leave_out_shared_sections_and_other_nodes():
+    documents = [
+        {'/**': {'ros__parameters': {'radius': 2.0, 'use_sim_time': True}},
+         '/**/sim_plant': {'ros__parameters': {'raduis': 1.0, 'linear': {'x': {'v': 1}}}},
+         '/robot2/sim_plant': {'ros__parameters': {'other_robot': 1}},
+         '/robot1/*': {'ros__parameters': {'everyone_in_robot1': 1}},
+         'kinematic_controller': {'ros__parameters': {'gama': 1}}},
+        {'/robot1/sim_plant': {'ros__parameters': {'qos_overrides./odom.depth': 5,
+                                                   'second_file': 1}}},
+        ['not a parameter file']]
+    assignments = ['gamma:=1.0', 'sim_plant:mine:=1', 'kinematic_controller:not_mine:=2',
+                   'use_sim_time:=true']
+    assert own_parameter_names(documents, assignments, '/robot1/sim_plant') == [
+        'gamma', 'linear.x.v', 'mine', 'raduis', 'second_file']
+
+
+def test_unknown_names_are_refused_with_the_closest_known_one():
+    specs = [ParamSpec('radius', 1.0, 'radius [m]'), ParamSpec('gamma', 1.0, 'gain')]
+    with pytest.raises(ConfigError, match=r'raduis \(did you mean radius\?\)'):
+        check_names(specs, ['raduis', 'gamma'])
+    check_names(specs, ['radius', 'use_sim_time'])  # known names pass
+
+
+def test_an_integer_for_a_double_is_a_double():
+    spec = ParamSpec('radius', 1.0, 'radius [m]', min_value=0.0)
+    assert widen(spec, 2) == 2.0 and isinstance(widen(spec, 2), float)
+    assert widen(spec, True) is True  # a bool is no number here: refused by validate
+    assert spec.validate(True) is not None
+    array = ParamSpec('center', [0.0, 0.0], 'centre [m]')
+    assert widen(array, [1, 2.5]) == [1.0, 2.5]
+    assert spec.validate(2) is None
