@@ -103,6 +103,7 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
     late = t >= 55.0
     assert late.any()
     warnings = [line for line in output.splitlines() if 'WARN' in line]
+    assert '\x1b[' not in output  # a redirected log carries no colour codes
     assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), warnings
     assert np.all(np.abs(force[late, 2] - 0.02) <= 0.05 * 0.02), warnings
     times, errors = recording.distance_error()
@@ -213,6 +214,23 @@ def test_launcher_refuses_a_bad_file_before_starting(tmp_path):
                             timeout=60)
     assert result.returncode == 2
     assert 'not valid YAML' in result.stderr
+    assert 'started' not in result.stdout
+
+
+@pytest.mark.parametrize('setting,expected', [
+    ('sim_plant:raduis:=2.0', 'sim_plant: unknown parameter(s): raduis'),
+    ('dynamic_controller:gama:=1.0', 'gama (did you mean gamma?)'),
+    ('dynamc_controller:gamma:=1.0', '--set names no node of this graph: dynamc_controller'),
+    ('kinematic_controller:a:=-1.0', "kinematic_controller: parameter 'a' must be >= "),
+])
+def test_launcher_refuses_a_bad_setting_before_starting(setting, expected):
+    result = subprocess.run(
+        python_module('wmr_backstepping.tools.launcher', 'sim', '--set', setting),
+        env=environment(domain_id(5)), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        'wmr_launch: error: ' + result.stderr.split('error: ', 1)[1].strip()]
+    assert expected in result.stderr
     assert 'started' not in result.stdout
 
 

@@ -7,6 +7,7 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.core.metrics import convergence_time, rms, window
 from wmr_backstepping.runtime.simulator import simulate
+from wmr_backstepping.tools import compare
 from wmr_backstepping.tools import simulate as simulate_tool
 
 
@@ -104,9 +105,13 @@ def test_bad_scenario_files_refused(tmp_path):
     with pytest.raises(ConfigError, match=r'use preview_steps >= 3'):
         load_scenario(_with(coarse, 'paper_circle.yaml'))
     broken = tmp_path / 'broken.yaml'
-    broken.write_text('sim_plant: [\n')
-    with pytest.raises(ConfigError, match=r'is not valid YAML'):
+    broken.write_text('/**/sim_plant:\n  ros__parameters:\n    radius: [1.0\n    x: 1\n')
+    with pytest.raises(ConfigError, match=r'is not valid YAML \(line 4, column 6\): '):
         read_parameter_file(broken)
+    tabs = tmp_path / 'tabs.yaml'
+    tabs.write_text('/**/sim_plant:\n\tros__parameters: 1\n')
+    with pytest.raises(ConfigError, match=r'is not valid YAML \(line 2, column 1\): '):
+        read_parameter_file(tabs)
     with pytest.raises(ConfigError, match=r"config file 'missing.yaml' not found"):
         read_parameter_file('missing.yaml')
     unstable = tmp_path / 'unstable.yaml'
@@ -130,8 +135,47 @@ def test_simulate_command_prints_metrics(capsys, tmp_path):
     out = tmp_path / 'metrics.json'
     assert simulate_tool.main(['paper_circle.yaml', '--duration', '60', '--json',
                                str(out)]) == 0
-    printed = capsys.readouterr().out
-    assert 'rms_after' in printed and 'force_convergence_time' in printed
+    printed = capsys.readouterr().out.splitlines()
+    assert any(line.split()[:4] == ['distance', 'error', 'RMS', 'after'] and
+               line.endswith(' m') for line in printed), printed
+    assert any(line.startswith('  torque estimate final error') and line.endswith(' N m')
+               for line in printed), printed
     assert '"torque_convergence_time"' in out.read_text()
     assert simulate_tool.main(['nowhere.yaml']) == 2
     assert 'not found' in capsys.readouterr().err
+
+
+def test_simulate_without_a_disturbance_prints_only_what_applies(capsys, tmp_path):
+    calm = tmp_path / 'calm.yaml'
+    calm.write_text('/**/sim_plant:\n  ros__parameters:\n    disturbance: none\n'
+                    '    duration: 5\n')  # an integer for a double, as the nodes take it
+    assert simulate_tool.main([str(calm)]) == 0
+    printed = capsys.readouterr().out
+    assert 'None' not in printed and 'nan' not in printed and 'n/a' not in printed
+    assert 'no disturbance in this scenario' in printed
+    assert 'final distance error' in printed and 'linear command RMS' in printed
+
+
+def test_the_comparison_legend_leaves_every_curve_visible(tmp_path, monkeypatch):
+    drawn = {}
+
+    def keep(pyplot, figure, path):
+        figure.tight_layout()
+        figure.canvas.draw()
+        drawn['figure'] = figure
+        figure.savefig(str(path), dpi=120)
+
+    monkeypatch.setattr(compare, 'save_figure', keep)
+    t = np.linspace(0.0, 100.0, 1001)
+    results = {mode: {'t': t, 'error': np.full_like(t, level),
+                      'metrics': {'disturbance_onset': 50.0}}
+               for mode, level in (('backstepping', 1e-4), ('kinematic', 0.1),
+                                   ('inverse_dynamics', 0.01))}
+    compare.plot(results, tmp_path / 'errors.png')
+    figure = drawn['figure']
+    axis = figure.axes[0]
+    legend = axis.get_legend()
+    assert len(legend.get_texts()) == 5  # three modes, the onset, the 5 mm line
+    box, area = legend.get_window_extent(), axis.get_window_extent()
+    assert box.y1 <= area.y0  # under the plotting area, hiding none of it
+    assert box.y0 >= 0.0  # and still on the figure

@@ -5,6 +5,8 @@ import pytest
 from wmr_backstepping.config.parameters import (
     check_names, ConfigError, node_parameters, own_parameter_names, ParamSpec,
     ros_argument_sources, section_matches, widen)
+from wmr_backstepping.config.scenario import read_parameter_file
+from wmr_backstepping.tools.launcher import check_graph, child_environment, GRAPHS
 
 
 @pytest.mark.parametrize('key,name,expected', [
@@ -76,3 +78,22 @@ def test_an_integer_for_a_double_is_a_double():
     array = ParamSpec('center', [0.0, 0.0], 'centre [m]')
     assert widen(array, [1, 2.5]) == [1.0, 2.5]
     assert spec.validate(2) is None
+
+
+def test_node_logs_are_coloured_on_a_terminal_only():
+    assert child_environment({'A': '1'}, terminal=False) == {
+        'A': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'}
+    assert child_environment({}, terminal=True)['RCUTILS_COLORIZED_OUTPUT'] == '1'
+    assert child_environment({'RCUTILS_COLORIZED_OUTPUT': '1'}, terminal=False)[
+        'RCUTILS_COLORIZED_OUTPUT'] == '1'  # the user's choice stands
+
+
+def test_launcher_overrides_are_checked_where_the_nodes_will_see_them():
+    document = read_parameter_file('paper_circle.yaml')
+    check_graph(document, {'sim_plant': {'duration': 3}}, GRAPHS['sim'])
+    with pytest.raises(ConfigError, match=r"sim_plant: parameter 'duration' must be >= 0"):
+        check_graph(document, {'sim_plant': {'duration': -3.0}}, GRAPHS['sim'])
+    # a plain node key in the file: --set merges into it, as rcl merges a second file
+    document['kinematic_controller'] = {'ros__parameters': {'a': 0.3}}
+    with pytest.raises(ConfigError, match=r'kinematic_controller: unknown .*kx_typo'):
+        check_graph(document, {'kinematic_controller': {'kx_typo': 1.0}}, GRAPHS['sim'])

@@ -15,40 +15,7 @@ import numpy as np
 from wmr_backstepping.analysis.figures import draw_figures, FIGURES
 from wmr_backstepping.analysis.metrics import compute_metrics, Settings
 from wmr_backstepping.analysis.series import read_run
-
-#: Metric name -> (label, unit) for summary.md.
-LABELS = (
-    ('duration', 'duration', 's'), ('disturbance_onset', 'disturbance onset', 's'),
-    ('rms_before', 'distance error RMS before (after the 20 s start-up)', 'm'),
-    ('max_before', 'distance error max before', 'm'),
-    ('rms_after', 'distance error RMS after', 'm'),
-    ('max_after', 'distance error max after', 'm'),
-    ('recovery_time', 'recovery time (back under 5 mm for good)', 's'),
-    ('final_error', 'final distance error', 'm'),
-    ('force_convergence_time', 'force estimate convergence (within 5 %)', 's'),
-    ('force_final_error', 'force estimate final error', 'N'),
-    ('torque_convergence_time', 'torque estimate convergence (within 5 %)', 's'),
-    ('torque_final_error', 'torque estimate final error', 'N m'),
-    ('u_ref_rms', 'linear command RMS', 'm/s'), ('w_ref_rms', 'angular command RMS', 'rad/s'),
-    ('u_ref_max', 'linear command peak', 'm/s'), ('w_ref_max', 'angular command peak', 'rad/s'),
-    ('u_ref_rate_rms', 'linear command rate RMS', 'm/s^2'),
-    ('w_ref_rate_rms', 'angular command rate RMS', 'rad/s^2'),
-)
-
-
-def format_value(value: Any) -> str:
-    """
-    Format a metric for a table.
-
-    :param value: number, None or text
-    :returns: the text (``n/a`` for None or nan)
-    """
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return 'n/a'
-    if isinstance(value, float):
-        return '{:.4g}'.format(value)
-    return str(value)
-
+from wmr_backstepping.core.metrics import format_value, LABELS
 
 def summary_text(bag: str, metrics: Dict[str, Any], figures: Sequence[str],
                  problems: Sequence[str]) -> str:

@@ -142,6 +142,19 @@ def initial_state(values: Values) -> RobotState:
     return RobotState(values['initial_x'], values['initial_y'], values['initial_yaw'])
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """
+    Say where and what a YAML error is, as ``' (line 3, column 5): ...'``.
+
+    :param exc: the parser's error
+    :returns: the text to append to the file name
+    """
+    mark = getattr(exc, 'problem_mark', None) or getattr(exc, 'context_mark', None)
+    problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+    where = ' (line {}, column {})'.format(mark.line + 1, mark.column + 1) if mark else ''
+    return '{}: {}'.format(where, problem)
+
+
 def read_parameter_file(path: Union[str, Path]) -> Dict[str, Any]:
     """
     Read a ROS 2 parameter file.
@@ -162,8 +175,8 @@ def read_parameter_file(path: Union[str, Path]) -> Dict[str, Any]:
     except OSError as exc:
         raise ConfigError('cannot read parameter file {}: {}'.format(path, exc.strerror))
     except yaml.YAMLError as exc:
-        raise ConfigError('parameter file {} is not valid YAML: {}'.format(
-            path, str(exc).splitlines()[0]))
+        raise ConfigError('parameter file {} is not valid YAML{}'.format(
+            path, yaml_problem(exc))) from None
     if not isinstance(document, dict):
         raise ConfigError('parameter file {} must map node names to ros__parameters'.format(
             path))

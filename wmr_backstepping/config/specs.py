@@ -6,7 +6,7 @@ a parameter file configures the ROS graph and the simulator identically.
 """
 
 import math
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 from wmr_backstepping.config.parameters import ParamSpec
 from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
@@ -287,3 +287,13 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
     ParamSpec('duration', 0.0, 'run length from start-up [s]; the bridge stops the robot and '
               'ends the run after it; 0 = run forever', min_value=0.0, read_only=True),
 ]
+
+
+#: Node executable -> its parameters, for tools that check a whole graph's configuration.
+NODE_SPECS: Dict[str, List[ParamSpec]] = {
+    'trajectory_generator': TRAJECTORY_GENERATOR,
+    'kinematic_controller': KINEMATIC_CONTROLLER,
+    'dynamic_controller': DYNAMIC_CONTROLLER,
+    'sim_plant': SIM_PLANT,
+    'arduino_bridge': ARDUINO_BRIDGE,
+}

@@ -5,9 +5,43 @@ All functions take sampled signals as numpy arrays over a common time vector ``t
 """
 
 import math
-from typing import Dict, Optional
+from typing import Any, Dict, List, Optional
 
 import numpy as np
+
+
+#: Metric name -> (label, unit): summary.md of a run, and what ``simulate`` prints.
+LABELS = (
+    ('duration', 'duration', 's'), ('disturbance_onset', 'disturbance onset', 's'),
+    ('rms_before', 'distance error RMS before (after the 20 s start-up)', 'm'),
+    ('max_before', 'distance error max before', 'm'),
+    ('rms_after', 'distance error RMS after', 'm'),
+    ('max_after', 'distance error max after', 'm'),
+    ('recovery_time', 'recovery time (back under 5 mm for good)', 's'),
+    ('final_error', 'final distance error', 'm'),
+    ('force_convergence_time', 'force estimate convergence (within 5 %)', 's'),
+    ('force_final_error', 'force estimate final error', 'N'),
+    ('torque_convergence_time', 'torque estimate convergence (within 5 %)', 's'),
+    ('torque_final_error', 'torque estimate final error', 'N m'),
+    ('u_ref_rms', 'linear command RMS', 'm/s'), ('w_ref_rms', 'angular command RMS', 'rad/s'),
+    ('u_ref_max', 'linear command peak', 'm/s'), ('w_ref_max', 'angular command peak', 'rad/s'),
+    ('u_ref_rate_rms', 'linear command rate RMS', 'm/s^2'),
+    ('w_ref_rate_rms', 'angular command rate RMS', 'rad/s^2'),
+)
+
+
+def format_value(value: Any) -> str:
+    """
+    Format a metric for a table.
+
+    :param value: number, None or text
+    :returns: the text (``n/a`` for None or nan)
+    """
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return 'n/a'
+    if isinstance(value, float):
+        return '{:.4g}'.format(value)
+    return str(value)
 
 
 def window(t: np.ndarray, start: float, end: float) -> np.ndarray:
@@ -145,3 +179,19 @@ def run_summary(t: np.ndarray, error: np.ndarray, onset: float,
     if u_ref is not None and w_ref is not None:
         summary.update(effort_metrics(t, u_ref, w_ref))
     return summary
+
+
+def summary_lines(summary: Dict[str, object]) -> List[str]:
+    """
+    Format a run's metrics as aligned lines with units, leaving out those that do not apply.
+
+    :param summary: from :func:`run_summary` (None where a metric does not apply)
+    :returns: the lines; one of them says why the after-onset metrics are missing
+    """
+    width = max(len(label) for _, label, _ in LABELS)
+    lines = ['  {:<{}}  {} {}'.format(label, width, format_value(summary[key]), unit)
+             for key, label, unit in LABELS if format_value(summary.get(key)) != 'n/a']
+    if summary.get('disturbance_onset') is None:
+        lines.append('  (no disturbance in this scenario: nothing to recover from or '
+                     'estimate)')
+    return lines

@@ -123,7 +123,8 @@ def plot(results: Dict[str, Dict[str, Any]], path: Path) -> None:
     axis.set_ylabel('distance error [m] (log scale, floor 10 nm)')
     axis.set_title('Distance error per controller')
     axis.grid(True, which='both', alpha=0.3)
-    axis.legend(loc='upper right', fontsize=8)
+    # Below the axes: inside, it hid the curves after the disturbance (top right).
+    axis.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8)
     save_figure(pyplot, figure, path)
 
 

@@ -19,7 +19,8 @@ from typing import Dict, List, Optional, Sequence
 
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
-from wmr_backstepping.config.scenario import read_parameter_file
+from wmr_backstepping.config.scenario import node_values, read_parameter_file
+from wmr_backstepping.config.specs import NODE_SPECS
 import yaml
 
 #: Nodes of each graph, the plant (whose exit ends the run) last.
@@ -96,6 +97,22 @@ def stop_all(processes: Dict[str, subprocess.Popen], grace: float = 5.0) -> None
             pass
 
 
+def child_environment(environment: Dict[str, str], terminal: bool) -> Dict[str, str]:
+    """
+    Return the nodes' environment: coloured logs on a terminal, plain text when redirected.
+
+    The nodes write into pipes (this launcher prefixes their lines), so rcutils alone
+    would never colour them; a log redirected to a file gets no escape codes.
+
+    :param environment: this process's environment
+    :param terminal: whether this launcher's output is a terminal
+    :returns: the environment, ``RCUTILS_COLORIZED_OUTPUT`` set unless the user set it
+    """
+    result = dict(environment)
+    result.setdefault('RCUTILS_COLORIZED_OUTPUT', '1' if terminal else '0')
+    return result
+
+
 def run_processes(names: Sequence[str], params_files: Sequence[str],
                   extra: Sequence[List[str]] = ()) -> int:
     """
@@ -117,10 +134,12 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
         interrupted.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    environment = child_environment(os.environ, sys.stdout.isatty())
     try:
         for name, argv in commands:
             process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                       text=True, bufsize=1, start_new_session=True)
+                                       text=True, bufsize=1, start_new_session=True,
+                                       env=environment)
             processes[name] = process
             print('[wmr_launch] started {} (pid {})'.format(name, process.pid), flush=True)
             thread = threading.Thread(target=_forward, args=(name, process.stdout, width),
@@ -193,6 +212,32 @@ def run_single_process(names: Sequence[str], params_files: Sequence[str]) -> int
     return status
 
 
+def check_graph(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
+                names: Sequence[str]) -> None:
+    """
+    Check every node's parameters as the node will: names, types and values.
+
+    :param document: the parameter file
+    :param overrides: node -> parameter -> value (``--set``, ``--mode``, ``--duration``)
+    :param names: the nodes of the graph
+    :raises ConfigError: what the first node to refuse would say, naming it
+    """
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ConfigError('--set names no node of this graph: {} (nodes: {})'.format(
+            ', '.join(unknown), ', '.join(names)))
+    # The overrides file comes second: rcl merges a section key it has seen into that
+    # section's place and appends a new one (the nodes then see what this checks).
+    merged = dict(document)
+    for node, values in overrides.items():
+        section = merged.get(node)
+        given = dict(section.get('ros__parameters') or {}) if isinstance(section, dict) else {}
+        given.update(values)
+        merged[node] = {'ros__parameters': given}
+    for name in names:
+        node_values(merged, name, NODE_SPECS[name])
+
+
 def main(args: Optional[List[str]] = None) -> int:
     """
     Run the command line.
@@ -229,6 +274,11 @@ def main(args: Optional[List[str]] = None) -> int:
         if not name or not text:
             parser.error('--set takes NODE:NAME:=VALUE (got {!r})'.format(item))
         overrides.setdefault(node, {})[name] = yaml.safe_load(text)
+    try:  # the nodes would refuse these one by one: refuse them here, before starting
+        check_graph(read_parameter_file(params_file), overrides, names)
+    except ConfigError as exc:
+        print('wmr_launch: error: {}'.format(exc), file=sys.stderr)
+        return 2
     with tempfile.TemporaryDirectory(prefix='wmr_launch_') as folder:
         params_files = [params_file] + write_overrides(overrides, folder)
         if options.single_process:

@@ -14,22 +14,8 @@ from typing import List, Optional
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
-from wmr_backstepping.core.metrics import run_summary
+from wmr_backstepping.core.metrics import run_summary, summary_lines
 from wmr_backstepping.runtime.simulator import simulate
-
-
-def format_summary(summary: dict) -> str:
-    """
-    Format metrics as aligned lines.
-
-    :param summary: metric name -> value
-    :returns: the text
-    """
-    lines = []
-    for key, value in summary.items():
-        text = '{:.6g}'.format(value) if isinstance(value, float) else str(value)
-        lines.append('  {:<26} {}'.format(key, text))
-    return '\n'.join(lines)
 
 
 def main(args: Optional[List[str]] = None) -> int:
@@ -65,7 +51,7 @@ def main(args: Optional[List[str]] = None) -> int:
     summary['mode'] = scenario.mode
     print('{} ({} mode, {:g} s simulated in {:.1f} s):'.format(
         options.scenario, scenario.mode, scenario.duration, elapsed))
-    print(format_summary(summary))
+    print('\n'.join(summary_lines(summary)))
     if options.json:
         with open(options.json, 'w', encoding='utf-8') as stream:
             json.dump(summary, stream, indent=2)
