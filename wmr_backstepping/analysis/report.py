@@ -17,6 +17,7 @@ from wmr_backstepping.analysis.metrics import compute_metrics, Settings
 from wmr_backstepping.analysis.series import read_run
 from wmr_backstepping.core.metrics import format_value, LABELS
 
+
 def summary_text(bag: str, metrics: Dict[str, Any], figures: Sequence[str],
                  problems: Sequence[str]) -> str:
     """
