@@ -11,12 +11,19 @@ VENV ?= .venv
 BIN := $(abspath $(VENV))/bin
 DEPS_STAMP := $(VENV)/.deps-installed
 PKG_STAMP := $(VENV)/.package-installed
-SOURCES := $(shell find wmr_backstepping config launch -type f \( -name '*.py' -o -name '*.yaml' \)) \
+CLI_STAMP := $(VENV)/.cli-kit-installed
+TF2_STAMP := $(VENV)/.tf2-msgs-installed
+# The real ros2 CLI, launch and launch_testing (upstream Jazzy wheels, not on PyPI) for the
+# CLI tests. A ROS install's own CLI is used when one is sourced; with neither, those tests
+# report "not run" with the reason.
+ROS2_CLI_KIT ?= $(firstword $(wildcard ../shared/ros2-cli-kit /work/shared/ros2-cli-kit))
+SOURCES := $(shell find wmr_backstepping config launch urdf -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.urdf' \)) \
 	setup.py setup.cfg package.xml resource/wmr_backstepping
 
 # Debian packages the tests need: make, gcc and libc6-dev for the firmware's native protocol
-# test, gcc-avr, avr-libc, arduino-core-avr and arduino-mk for its AVR builds.
-TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk
+# test, gcc-avr, avr-libc, arduino-core-avr and arduino-mk for its AVR builds, cmake and g++
+# to build tf2_msgs from its definition (a venv of PyPI wheels has none).
+TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++
 # The packages of $(1) that dpkg does not list as installed (expanded only by system-deps).
 missing_debs = $(strip $(shell for p in $(1); do \
 	dpkg-query -W -f='$${db:Status-Abbrev}' $$p 2>/dev/null | grep -q '^ii' || echo $$p; done))
@@ -30,9 +37,19 @@ apt_install = $(if $(1),$(if $(filter 0,$(shell id -u)),apt-get update -qq && \
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv system-deps demo compare simulate test test-core lint bench clean
+.PHONY: venv cli-kit tf2-msgs system-deps demo compare simulate test test-core lint bench clean
 
 venv: $(PKG_STAMP)
+
+cli-kit: $(CLI_STAMP)
+
+# tf2_msgs for /tf (enable_odom_tf): a ROS install has it; here it is built from its .msg
+# (interfaces/tf2_msgs, wire-compatible: the type hash depends only on the definition).
+tf2-msgs: $(TF2_STAMP)
+
+$(TF2_STAMP): $(DEPS_STAMP) scripts/build_tf2_msgs.sh interfaces/tf2_msgs/msg/TFMessage.msg
+	bash scripts/build_tf2_msgs.sh $(VENV)
+	@touch $@
 
 system-deps:
 	$(call apt_install,$(call missing_debs,$(TEST_DEBS)))
@@ -47,6 +64,16 @@ $(PKG_STAMP): $(DEPS_STAMP) $(SOURCES)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation --force-reinstall .
 	@touch $@
 
+# install.sh also links the package's executables into lib/<package> for ros2 run/launch:
+# re-run whenever the package is reinstalled.
+$(CLI_STAMP): $(PKG_STAMP)
+ifneq ($(ROS2_CLI_KIT),)
+	bash $(ROS2_CLI_KIT)/install.sh $(VENV)
+	@touch $@
+else
+	@echo 'ros2-cli-kit not found (set ROS2_CLI_KIT=DIR): the ros2 CLI tests will not run'
+endif
+
 demo: venv
 	$(BIN)/demo $(if $(SCENARIO),--params $(SCENARIO)) $(if $(OUT),--out $(OUT))
 
@@ -56,7 +83,7 @@ compare: venv
 simulate: venv
 	$(BIN)/simulate $(or $(SCENARIO),paper_circle.yaml)
 
-test: system-deps venv
+test: system-deps venv cli-kit tf2-msgs
 	$(BIN)/pytest -q -p no:cacheprovider
 
 test-core: venv

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile
 from test_nodes import Recording
+from tf2_msgs.msg import TFMessage
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.messages.conversions import odometry_state, twist_stamped
@@ -29,14 +30,19 @@ class BridgeWatch:
 
     def __init__(self, observer: Observer) -> None:
         self.lock = threading.Lock()
-        self.odom, self.levels = [], []
+        self.odom, self.levels, self.transforms = [], [], []
         node = observer.node
         node.create_subscription(Odometry, 'odom', self._on_odom, DEEP)
+        node.create_subscription(TFMessage, '/tf', self._on_tf, DEEP)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
 
     def _on_odom(self, msg) -> None:
         with self.lock:
             self.odom.append((time.monotonic(), odometry_state(msg)))
+
+    def _on_tf(self, msg) -> None:
+        with self.lock:
+            self.transforms += list(msg.transforms)
 
     def _on_diag(self, msg) -> None:
         with self.lock:
@@ -95,6 +101,13 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         assert state.yaw == pytest.approx(math.atan2(math.sin(yaw), math.cos(yaw)), abs=0.03)
         assert state.u == pytest.approx(0.2, abs=0.03)
         assert state.w == pytest.approx(0.5, abs=0.1)
+        # enable_odom_tf (default true): each odometry's pose as odom -> base_link on /tf.
+        with watch.lock:
+            transforms = list(watch.transforms)
+        assert len(transforms) > 10
+        last = transforms[-1]
+        assert (last.header.frame_id, last.child_frame_id) == ('odom', 'base_link')
+        assert 2.0 < last.transform.translation.x < 2.0 + x + 0.05
 
         # cmd_vel stops -> wheel targets zero within cmd_vel_timeout (plus one resend).
         assert observer.wait_for(lambda: emulator.targets() == (0, 0), 2.0)

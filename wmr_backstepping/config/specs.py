@@ -54,6 +54,8 @@ ODOM_FRAME_ID = ParamSpec('odom_frame_id', 'odom', 'odometry frame (parent of od
                           check=_nonempty, read_only=True)
 BASE_FRAME_ID = ParamSpec('base_frame_id', 'base_link', 'robot base frame (child of odom)',
                           check=_nonempty, read_only=True)
+ENABLE_ODOM_TF = ParamSpec('enable_odom_tf', True, 'broadcast odom_frame_id -> base_frame_id '
+                           'on /tf with each odometry (needs tf2_msgs)', read_only=True)
 WHEEL_RADIUS_DOC = 'wheel radius [m]'
 WHEEL_SEPARATION_DOC = 'distance between the wheels [m]'
 LEFT_WHEEL_JOINT = ParamSpec('left_wheel_joint', 'left_wheel_joint',
@@ -241,11 +243,19 @@ SIM_PLANT: List[ParamSpec] = [
     BASE_FRAME_ID,
     LEFT_WHEEL_JOINT,
     RIGHT_WHEEL_JOINT,
+    ParamSpec('robots', [], 'simulate these robots, each on <robot>/odom, <robot>/cmd_vel, ... '
+              'with frames <robot>/odom_frame_id and <robot>/base_frame_id, in lock-step '
+              'under one /clock; [] = one robot on odom, cmd_vel, ...', kind='string_array',
+              read_only=True),
+    ParamSpec('initial_poses', [], 'initial [x, y, yaw] of each robot, flattened [m, m, rad]; '
+              '[] = every robot at initial_x, initial_y, initial_yaw', kind='double_array',
+              read_only=True),
 ]
 
 ARDUINO_BRIDGE: List[ParamSpec] = [
     CONTROL_PERIOD,
     EXECUTOR,
+    ENABLE_ODOM_TF,
     ParamSpec('port', '/dev/ttyACM0', 'serial_for_url target: device path (/dev/ttyACM0), '
               'socket://host:port (Wi-Fi bridge), loop:// or a pty path', check=_nonempty,
               read_only=True),

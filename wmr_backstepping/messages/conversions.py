@@ -10,7 +10,7 @@ from typing import List, Sequence, Tuple
 
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import (
-    Pose, PoseStamped, Quaternion, Transform, Twist, TwistStamped, WrenchStamped)
+    Pose, PoseStamped, Quaternion, Transform, TransformStamped, Twist, TwistStamped, WrenchStamped)
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -339,4 +339,26 @@ def wrench_stamped(stamp: Time, frame_id: str, force: float, torque: float) -> W
     msg = WrenchStamped(header=Header(stamp=stamp, frame_id=frame_id))
     msg.wrench.force.x = float(force)
     msg.wrench.torque.z = float(torque)
+    return msg
+
+
+def fill_transform(msg: TransformStamped, odom: Odometry) -> TransformStamped:
+    """
+    Set ``odom``'s pose as the transform from its frame to its child frame, in place.
+
+    What diff_drive_controller broadcasts on ``/tf`` with ``enable_odom_tf``: the same stamp,
+    frames and pose as the odometry message.
+
+    :param msg: the transform to fill
+    :param odom: the odometry just published
+    :returns: ``msg``
+    """
+    msg.header.stamp = odom.header.stamp
+    msg.header.frame_id = odom.header.frame_id
+    msg.child_frame_id = odom.child_frame_id
+    pose = odom.pose.pose
+    translation, rotation = msg.transform.translation, msg.transform.rotation
+    translation.x, translation.y, translation.z = pose.position.x, pose.position.y, 0.0
+    rotation.x, rotation.y = pose.orientation.x, pose.orientation.y
+    rotation.z, rotation.w = pose.orientation.z, pose.orientation.w
     return msg

@@ -33,6 +33,7 @@ from wmr_backstepping.hardware.link import EncoderSample, LinkState, LinkStats, 
 from wmr_backstepping.messages.conversions import (
     command_velocities, from_seconds, joint_state, odometry_message)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
 SAMPLE_BACKLOG = 1000
@@ -163,6 +164,7 @@ class ArduinoBridge(Node):
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.odom_tf = OdomBroadcaster(self, values['enable_odom_tf'])
         # The I/O thread only appends and triggers; the executor does the rest.
         self._wake = self.create_guard_condition(self._drain)
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
@@ -225,9 +227,11 @@ class ArduinoBridge(Node):
     def _publish(self, stamp) -> None:
         odo = self.odometry
         state = RobotState(odo.x, odo.y, odo.yaw, odo.linear, odo.angular)
-        self.odom_pub.publish(odometry_message(
+        odom = odometry_message(
             stamp, state, self.params['odom_frame_id'], self.params['base_frame_id'],
-            self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal']))
+            self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal'])
+        self.odom_pub.publish(odom)
+        self.odom_tf.send(odom)
         self.joint_pub.publish(joint_state(
             stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
             [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
