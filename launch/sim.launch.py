@@ -20,117 +20,21 @@ without colour codes unless ``RCUTILS_COLORIZED_OUTPUT`` is set.
 """
 
 import os
-import sys
 
-from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction
-from launch.actions import RegisterEventHandler
-from launch.conditions import IfCondition
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
-from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+
+from wmr_backstepping.launch_graph import graph_actions
 
 PACKAGE = 'wmr_backstepping'
 NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
-#: The node whose exit ends the run.
-PLANT = 'sim_plant'
 #: launch argument -> (node, parameter) it overrides when given (not empty).
 OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output')}
-RSP = 'robot_state_publisher'
 
 
-def _params_file(context) -> str:
-    """Return the parameter file's absolute path, refusing one that cannot be read."""
-    path = os.path.abspath(os.path.expanduser(LaunchConfiguration('params_file').perform(
-        context)))
-    if not os.path.isfile(path) or not os.access(path, os.R_OK):
-        raise RuntimeError('params_file {} is not a readable file: no node started'.format(
-            path))
-    return path
-
-
-def _overrides(context, node: str) -> list:
-    """
-    Return what follows the parameter file for a node: the launch arguments given for it.
-
-    The arguments go in a dictionary, which launch_ros writes as one more file keyed by the
-    node's full name: a section of its own, after the file's ``/**/<node>``, so it wins (rcl
-    merges a node's matching sections in the order they first appear; a later ``/**``
-    section would lose). launch_ros uses the full name only when both the name and the
-    namespace are given: hence the namespace is always a string, even empty.
-    """
-    values = {}
-    for argument, (target, parameter) in OVERRIDES.items():
-        value = LaunchConfiguration(argument).perform(context)
-        if target == node and value:
-            values[parameter] = value
-    return [values] if values else []
-
-
-def _on_exit(name: str, ends_run: bool):
-    """
-    Return the exit handler of one node.
-
-    :param name: the node
-    :param ends_run: a clean exit of this node ends the launch
-    """
-    def handle(event, context):
-        status = event.returncode
-        # A signal while the launch stops (a terminal's Ctrl-C reaches every process, and
-        # launch sends SIGINT again) is no failure of the node; launch logs it anyway.
-        if status > 0 or (status < 0 and not context.is_shutdown):
-            # An exception is what makes LaunchService.run() (and so ros2 launch) return
-            # non-zero; it also shuts every other process down.
-            raise RuntimeError('{} exited with status {}: stopping the launch'.format(
-                name, status))
-        if ends_run:
-            return [EmitEvent(event=Shutdown(reason='{} finished'.format(name)))]
-        return None
-
-    return handle
-
-
-def _robot_state_publisher(params_file: str, **options):
-    """Return robot_state_publisher publishing urdf/wmr.urdf, or None when not installed."""
-    try:
-        get_package_share_directory(RSP)
-    except PackageNotFoundError:
-        return None
-    urdf = os.path.join(get_package_share_directory(PACKAGE), 'urdf', 'wmr.urdf')
-    with open(urdf, encoding='utf-8') as stream:
-        description = stream.read()
-    # The file's /** section gives it use_sim_time.
-    return Node(package=RSP, executable=RSP, name=RSP,
-                parameters=[params_file, {'robot_description': description}], **options)
-
-
-def _nodes(context) -> list:
-    """Build the nodes, and their exit handlers, from the evaluated launch arguments."""
-    params_file = _params_file(context)
-    options = {'namespace': LaunchConfiguration('namespace').perform(context),
-               'output': 'screen', 'emulate_tty': True}
-    if not sys.stdout.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in os.environ:
-        options['additional_env'] = {'RCUTILS_COLORIZED_OUTPUT': '0'}
-    names = list(NODES)
-    if IfCondition(LaunchConfiguration('record')).evaluate(context):
-        names.append('recorder')
-    nodes = {name: Node(package=PACKAGE, executable=name, name=name,
-                        parameters=[params_file] + _overrides(context, name), **options)
-             for name in names}
-    actions = []
-    if IfCondition(LaunchConfiguration('robot_description')).evaluate(context):
-        publisher = _robot_state_publisher(params_file, **options)
-        if publisher is None:
-            actions.append(LogInfo(msg='robot_description: {} is not installed, not '
-                                   'started'.format(RSP)))
-        else:
-            nodes[RSP] = publisher
-    actions += [RegisterEventHandler(OnProcessExit(
-        target_action=node, on_exit=_on_exit(name, name == PLANT)))
-        for name, node in nodes.items()]
-    return actions + list(nodes.values())
+def _actions(context) -> list:
+    return graph_actions(context, NODES, 'sim_plant', OVERRIDES, robot_description=True)
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -154,5 +58,5 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('robot_description', default_value='true',
                               description='start robot_state_publisher with urdf/wmr.urdf '
                               '(when robot_state_publisher is installed)'),
-        OpaqueFunction(function=_nodes),
+        OpaqueFunction(function=_actions),
     ])

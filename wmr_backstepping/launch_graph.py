@@ -1,0 +1,131 @@
+"""
+What both launch files share: nodes built from the evaluated arguments, exits that end them.
+
+Imported only by ``launch/*.launch.py`` (it needs ``launch`` and ``launch_ros``). Given
+arguments override the parameter file in a section keyed by the node's full name, a node
+that fails ends the launch with a non-zero status, and a missing ``params_file`` is refused
+before any node starts.
+"""
+
+import os
+import sys
+from typing import Dict, Sequence, Tuple
+
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
+from launch.conditions import IfCondition
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = 'wmr_backstepping'
+RSP = 'robot_state_publisher'
+
+
+def _params_file(context) -> str:
+    """Return the parameter file's absolute path, refusing one that cannot be read."""
+    path = os.path.abspath(os.path.expanduser(LaunchConfiguration('params_file').perform(
+        context)))
+    if not os.path.isfile(path) or not os.access(path, os.R_OK):
+        raise RuntimeError('params_file {} is not a readable file: no node started'.format(
+            path))
+    return path
+
+
+def _overrides(context, node: str, overrides: Dict[str, Tuple[str, str]]) -> list:
+    """
+    Return what follows the parameter file for a node: the launch arguments given for it.
+
+    The arguments go in a dictionary, which launch_ros writes as one more file keyed by the
+    node's full name: a section of its own, after the file's ``/**/<node>``, so it wins (rcl
+    merges a node's matching sections in the order they first appear; a later ``/**``
+    section would lose). launch_ros uses the full name only when both the name and the
+    namespace are given: hence the namespace is always a string, even empty.
+    """
+    values = {}
+    for argument, (target, parameter) in overrides.items():
+        value = LaunchConfiguration(argument).perform(context)
+        if target == node and value:
+            values[parameter] = value
+    return [values] if values else []
+
+
+def _on_exit(name: str, ends_run: bool):
+    """
+    Return the exit handler of one node.
+
+    :param name: the node
+    :param ends_run: a clean exit of this node ends the launch
+    """
+    def handle(event, context):
+        status = event.returncode
+        # A signal while the launch stops (a terminal's Ctrl-C reaches every process, and
+        # launch sends SIGINT again) is no failure of the node; launch logs it anyway.
+        if status > 0 or (status < 0 and not context.is_shutdown):
+            # An exception is what makes LaunchService.run() (and so ros2 launch) return
+            # non-zero; it also shuts every other process down.
+            raise RuntimeError('{} exited with status {}: stopping the launch'.format(
+                name, status))
+        if ends_run:
+            return [EmitEvent(event=Shutdown(reason='{} finished'.format(name)))]
+        return None
+
+    return handle
+
+
+def _robot_state_publisher(params_file: str, **options):
+    """Return robot_state_publisher publishing urdf/wmr.urdf, or None when not installed."""
+    try:
+        get_package_share_directory(RSP)
+    except PackageNotFoundError:
+        return None
+    urdf = os.path.join(get_package_share_directory(PACKAGE), 'urdf', 'wmr.urdf')
+    with open(urdf, encoding='utf-8') as stream:
+        description = stream.read()
+    # The file's /** section gives it use_sim_time.
+    return Node(package=RSP, executable=RSP, name=RSP,
+                parameters=[params_file, {'robot_description': description}], **options)
+
+
+def graph_actions(context, nodes: Sequence[str], ends_run: str,
+                  overrides: Dict[str, Tuple[str, str]], robot_description: bool = False
+                  ) -> list:
+    """
+    Build the nodes and their exit handlers from the evaluated launch arguments.
+
+    The launch arguments it reads: ``params_file``, ``namespace``, ``record``, those of
+    ``overrides`` and, with ``robot_description``, ``robot_description``.
+
+    :param context: the launch context (of an ``OpaqueFunction``)
+    :param nodes: the package's executables to start, one node each
+    :param ends_run: the node whose clean exit ends the launch (the plant or the bridge)
+    :param overrides: launch argument -> (node, parameter) it sets when given (not empty)
+    :param robot_description: offer ``robot_state_publisher`` with ``urdf/wmr.urdf``
+    :returns: the actions
+    """
+    params_file = _params_file(context)
+    options = {'namespace': LaunchConfiguration('namespace').perform(context),
+               'output': 'screen', 'emulate_tty': True}
+    if not sys.stdout.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in os.environ:
+        options['additional_env'] = {'RCUTILS_COLORIZED_OUTPUT': '0'}
+    names = list(nodes)
+    if IfCondition(LaunchConfiguration('record')).evaluate(context):
+        names.append('recorder')
+    started = {name: Node(package=PACKAGE, executable=name, name=name,
+                          parameters=[params_file] + _overrides(context, name, overrides),
+                          **options)
+               for name in names}
+    actions = []
+    if robot_description and \
+            IfCondition(LaunchConfiguration('robot_description')).evaluate(context):
+        publisher = _robot_state_publisher(params_file, **options)
+        if publisher is None:
+            actions.append(LogInfo(msg='robot_description: {} is not installed, not '
+                                   'started'.format(RSP)))
+        else:
+            started[RSP] = publisher
+    actions += [RegisterEventHandler(OnProcessExit(
+        target_action=node, on_exit=_on_exit(name, name == ends_run)))
+        for name, node in started.items()]
+    return actions + list(started.values())
