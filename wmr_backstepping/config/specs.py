@@ -174,6 +174,7 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
 SIM_PLANT: List[ParamSpec] = [
     CONTROL_PERIOD,
     EXECUTOR,
+    ENABLE_ODOM_TF,
     *ROBOT,
     ParamSpec('initial_x', 0.0, 'initial axle-centre x [m]', read_only=True),
     ParamSpec('initial_y', 0.0, 'initial axle-centre y [m]', read_only=True),

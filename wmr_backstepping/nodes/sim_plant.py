@@ -1,17 +1,23 @@
 """
-``sim_plant``: the simulated robot, ``cmd_vel`` -> ``odom``, ``joint_states``, ``disturbance``.
+``sim_plant``: the simulated robots, ``cmd_vel`` -> ``odom``, ``joint_states``, ``disturbance``.
 
 An adapter around :class:`~wmr_backstepping.runtime.plant.Plant` (the pure simulator's
-plant). It can own time (``publish_clock``: ``/clock``, the other nodes use sim time). In
-lock-step it advances one ``control_period`` only once the ``cmd_vel`` stamped with its last
-``odom``'s stamp has arrived (or after ``lock_step_timeout`` of wall time, reported every
-time), so the closed loop across processes is deterministic under any load; otherwise it
-runs on the wall clock. With ``duration`` > 0 the plant ends the scenario (and exits) when
-it is reached.
+plant), one per robot. With ``robots`` empty it simulates one robot on ``odom``,
+``cmd_vel``, ...; with ``robots: [robot1, robot2, ...]`` each robot has its own topics
+``<robot>/odom``, ``<robot>/cmd_vel``, ... and frames ``<robot>/odom``,
+``<robot>/base_link``, like one simulator serving many robots. It can own time
+(``publish_clock``: one ``/clock`` for them all, the other nodes use sim time). In lock-step
+it advances every robot one ``control_period`` only once the ``cmd_vel`` stamped with its
+last ``odom``'s stamp has arrived for every robot (or after ``lock_step_timeout`` of wall
+time, reported every time, that robot's odom is sent again), so the closed loops across
+processes are deterministic under any load; otherwise it runs on the wall clock. With
+``duration`` > 0 the plant ends the scenario (and exits) when it is reached.
 """
 
+import dataclasses
 import json
 import math
+import re
 import sys
 import time
 from typing import Any, Dict, List, Optional
@@ -27,12 +33,14 @@ from sensor_msgs.msg import JointState
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import SIM_PLANT
+from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
     wrench_stamped)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
-from wmr_backstepping.runtime.plant import Plant, PlantDiverged
+from wmr_backstepping.runtime.plant import Measurement, Plant, PlantConfig, PlantDiverged
 
 
 #: odom keeps its last 1000 messages (5 s at 200 Hz) for late readers: a recorder or viewer
@@ -46,6 +54,27 @@ ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 #: At the end of a run, wait at most this long for every reader to acknowledge [s, wall].
 FINAL_ACK_WAIT = 2.0
 
+#: A robot name: ROS name tokens separated by '/', used as a namespace and a tf prefix.
+_ROBOT_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$')
+
+
+def robot_poses(values: Dict[str, Any]) -> List[RobotState]:
+    """
+    Return the initial state of each robot (one when ``robots`` is empty).
+
+    :param values: parameter values
+    :returns: the states, in the order of ``robots``
+    :raises ValueError: ``initial_poses`` does not hold one [x, y, yaw] per robot
+    """
+    count = max(1, len(values['robots']))
+    poses = list(values['initial_poses'])
+    if not poses:
+        return [scenario.initial_state(values)] * count
+    if len(poses) != 3 * count:
+        raise ValueError('initial_poses must hold one [x, y, yaw] per robot, flattened: {} '
+                         'values for {} robot(s), got {}'.format(3 * count, count, len(poses)))
+    return [RobotState(*poses[3 * k:3 * k + 3]) for k in range(count)]
+
 
 def check_plant(values: Dict[str, Any]) -> None:
     """
@@ -57,34 +86,121 @@ def check_plant(values: Dict[str, Any]) -> None:
     if values['lock_step'] and not values['cmd_vel_stamped']:
         raise ValueError('lock_step needs cmd_vel_stamped: true (a plain Twist carries no '
                          'stamp to match with the odom it answers)')
+    robots = values['robots']
+    for name in robots:
+        if not _ROBOT_NAME.match(name):
+            raise ValueError('robots: {!r} is not a relative ROS name (letters, digits, _, '
+                             'tokens separated by /)'.format(name))
+    if len(set(robots)) != len(robots):
+        raise ValueError('robots must not name a robot twice: {}'.format(robots))
+    robot_poses(values)
     scenario.plant_config(values)
 
 
+class RobotChannel:
+    """
+    One simulated robot of the plant: its model, topics, lock-step handshake and messages.
+
+    :param node: the plant node (it creates the publishers and the subscription)
+    :param name: the robot's name, prefix of its topics and frames; '' = no prefix
+    :param config: what the robot is
+    :param values: the plant's parameter values
+    :param odom_tf: the plant's ``/tf`` broadcaster (each odometry's pose, prefixed frames)
+    """
+
+    def __init__(self, node: Node, name: str, config: PlantConfig,
+                 values: Dict[str, Any], odom_tf: OdomBroadcaster) -> None:
+        self.name = name
+        self.odom_tf = odom_tf
+        prefix = name + '/' if name else ''
+        self.plant = Plant(config)
+        self.lock_step: Optional[LockStep] = None
+        if values['lock_step']:
+            self.lock_step = LockStep(values['lock_step_timeout'])
+        self.odom_topic = prefix + 'odom'
+        self.cmd_vel_topic = prefix + 'cmd_vel'
+        self.base_frame_id = prefix + values['base_frame_id']
+        self.subscription = node.create_subscription(
+            TwistStamped if values['cmd_vel_stamped'] else Twist, self.cmd_vel_topic,
+            self._on_cmd, 10)
+        self._node = node
+        self.odom_pub = node.create_publisher(Odometry, self.odom_topic, ODOM_QOS)
+        self.joint_pub = node.create_publisher(JointState, prefix + 'joint_states', 10)
+        self.disturbance_pub = node.create_publisher(WrenchStamped, prefix + 'disturbance', 10)
+        # One odom message, refilled at every instant (the last one sent again on an expiry).
+        self.odom = odometry_message(from_seconds(0.0), self.plant.state,
+                                     prefix + values['odom_frame_id'], self.base_frame_id)
+        self.disturbance_sent: Optional[tuple] = None  # last published load
+        self.braking = False
+
+    @property
+    def label(self) -> str:
+        """Return the robot's name for log lines ('' for the single unnamed robot)."""
+        return '{}: '.format(self.name) if self.name else ''
+
+    def _on_cmd(self, msg) -> None:
+        self._node._on_cmd(msg, self)
+
+    def publish_odom(self, stamp, measurement: Measurement, wall: float) -> None:
+        """
+        Publish the odometry of this instant (kept: sent again on an expiry).
+
+        :param stamp: the instant's stamp
+        :param measurement: what the sensors report
+        :param wall: the wall time now [s]
+        """
+        self.odom_pub.publish(fill_odometry(self.odom, stamp, measurement.state))
+        if self.lock_step is not None:
+            self.lock_step.sent(to_seconds(stamp), wall)
+        self.odom_tf.send(self.odom)  # after the odom: off the odom -> cmd_vel path
+
+    def publish_sensors(self, stamp, measurement: Measurement, load_due: bool,
+                        joints_due: bool, joints: List[str]) -> None:
+        """
+        Publish the true load (when due or changed) and the wheel states (when due).
+
+        :param stamp: the instant's stamp
+        :param measurement: what the sensors report
+        :param load_due: the disturbance's publication period has come round
+        :param joints_due: the joint states' publication period has come round
+        :param joints: the wheel joint names
+        """
+        load = measurement.load
+        if load != self.disturbance_sent or load_due:
+            self.disturbance_sent = load
+            self.disturbance_pub.publish(wrench_stamped(stamp, self.base_frame_id, *load))
+        if joints_due:
+            self.joint_pub.publish(joint_state(stamp, joints, measurement.wheel_angles,
+                                               measurement.wheel_speeds))
+
+    def publishers(self) -> list:
+        """Return the publishers whose readers get the last instants at the end."""
+        return [self.odom_pub, self.joint_pub, self.disturbance_pub]
+
+
 class SimPlant(Node):
-    """The simulated robot."""
+    """The simulated robots: their channels, the clock and the run's statistics."""
 
     def __init__(self, **node_options) -> None:
         super().__init__('sim_plant', **node_options)
         self.params = declare_parameters(self, SIM_PLANT, builds(check_plant))
         values = self.params.as_dict()
-        self.plant = Plant(scenario.plant_config(values))
         self.period = values['control_period']
         self.step_index = 0
-        self.lock_step: Optional[LockStep] = None
-        if values['lock_step']:
-            self.lock_step = LockStep(values['lock_step_timeout'])
         self._joints = [values['left_wheel_joint'], values['right_wheel_joint']]
-
-        self.create_subscription(TwistStamped if values['cmd_vel_stamped'] else Twist,
-                                 'cmd_vel', self._on_cmd, 10)
-        self.odom_pub = self.create_publisher(Odometry, 'odom', ODOM_QOS)
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
-        self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
+        base = scenario.plant_config(values)
+        names = list(values['robots']) or ['']
+        # One /tf for every robot: their frames are prefixed with their names.
+        odom_tf = OdomBroadcaster(self, values['enable_odom_tf'])
+        # Shared dynamics, disturbance and limits; each robot its pose and its noise.
+        self.channels = [
+            RobotChannel(self, name, dataclasses.replace(
+                base, initial_state=pose, seed=base.seed + index), values, odom_tf)
+            for index, (name, pose) in enumerate(zip(names, robot_poses(values)))]
         self.clock_pub = None
         self.clock_step = -1  # last control instant published on /clock
         # The last /clock sent (sent again on expiry); not `_clock`, which is rclpy's own.
         self._clock_message: Optional[ClockMsg] = None
-        self.disturbance_sent: Optional[tuple] = None  # last published load
         if values['publish_clock']:
             self.clock_pub = self.create_publisher(
                 ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -92,27 +208,52 @@ class SimPlant(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.started_wall: Optional[float] = None
         self._first_answer_wall: Optional[float] = None  # the loop runs from here on
-        # One odom message, refilled at every instant (the last one sent again on an expiry).
-        self._odom = odometry_message(from_seconds(0.0), self.plant.state,
-                                      values['odom_frame_id'], values['base_frame_id'])
         self.finished = False
         #: Exit status of the process: 1 once the run was stopped by a diverged model.
         self.exit_status = 0
-        self._braking = False
-        if self.lock_step is not None:
+        if values['lock_step']:
             self.create_timer(0.01, self._lock_step_watch, clock=self._steady)
         else:
             self.create_timer(self.period, self._real_time_tick, clock=self._steady)
-        state = self.plant.state
-        self.get_logger().info('{} plant at ({:g}, {:g}), period {:g} s'.format(
-            'lock-step' if self.lock_step else 'real-time', state.x, state.y, self.period))
+        mode = 'lock-step' if values['lock_step'] else 'real-time'
+        for channel in self.channels:
+            state = channel.plant.state
+            self.get_logger().info('{}{} plant at ({:g}, {:g}), period {:g} s'.format(
+                channel.label, mode, state.x, state.y, self.period))
+
+    # -- the single robot (robots: []), as before the channels ----------------------------
+
+    @property
+    def plant(self) -> Plant:
+        """Return the first robot's model: the only one when ``robots`` is empty."""
+        return self.channels[0].plant
+
+    @property
+    def lock_step(self) -> Optional[LockStep]:
+        """Return the first robot's handshake (None in real time)."""
+        return self.channels[0].lock_step
+
+    @property
+    def odom_pub(self):
+        """Return the first robot's odom publisher."""
+        return self.channels[0].odom_pub
+
+    @property
+    def joint_pub(self):
+        """Return the first robot's joint_states publisher."""
+        return self.channels[0].joint_pub
+
+    @property
+    def disturbance_pub(self):
+        """Return the first robot's disturbance publisher."""
+        return self.channels[0].disturbance_pub
 
     # -- time -----------------------------------------------------------------------------
 
     @property
     def sim_time(self) -> float:
-        """Return the plant's time [s]."""
-        return self.plant.time
+        """Return the plant's time [s] (every robot's)."""
+        return self.channels[0].plant.time
 
     def _stamp(self):
         if self.clock_pub is not None:
@@ -128,65 +269,66 @@ class SimPlant(Node):
 
     # -- commands -------------------------------------------------------------------------
 
-    def _on_cmd(self, msg) -> None:
-        if self.lock_step is not None:
+    def _on_cmd(self, msg, channel: Optional[RobotChannel] = None) -> None:
+        channel = channel or self.channels[0]
+        handshake = channel.lock_step
+        if handshake is not None:
             wall = self._wall()
-            if not self.lock_step.answers(to_seconds(msg.header.stamp), wall):
+            if not handshake.answers(to_seconds(msg.header.stamp), wall):
                 return  # an answer to another instant: ignored
             if self._first_answer_wall is None:
                 self._first_answer_wall = wall
-            self._take(command_velocities(msg))
-            self.advance()
+            self._take(channel, command_velocities(msg))
+            # The last robot's answer of the instant moves them all.
+            if not any(other.lock_step.waiting for other in self.channels):
+                self.advance()
             return
-        self._take(command_velocities(msg))
+        self._take(channel, command_velocities(msg))
 
-    def _take(self, command) -> None:
-        if self.plant.command(command) is None:
-            self.get_logger().warning('refusing a non-finite cmd_vel {}'.format(command),
-                                      throttle_duration_sec=2.0)
+    def _take(self, channel: RobotChannel, command) -> None:
+        if channel.plant.command(command) is None:
+            self.get_logger().warning('{}refusing a non-finite cmd_vel {}'.format(
+                channel.label, command), throttle_duration_sec=2.0)
 
     # -- stepping -------------------------------------------------------------------------
 
     def advance(self) -> None:
-        """Advance one control period and publish (an answering cmd_vel, a tick, a timeout)."""
+        """Advance every robot one control period and publish (answers, a tick, a timeout)."""
         if self.finished:
             return
         # Time moves on before the state does: the work /clock triggers (the trajectory
         # generator's tick, every node's time source) overlaps the integration instead of
         # competing with the odom -> cmd_vel path.
         self._publish_clock(self.step_index + 1)
-        try:
-            self.plant.advance(self.period)
-        except PlantDiverged as exc:  # never out of the callback: stop the run, status 1
-            self.get_logger().error('{}: stopping the run'.format(exc))
-            self.exit_status = 1
-            self._finish(stopped=True)
-            return
+        for channel in self.channels:
+            try:
+                channel.plant.advance(self.period)
+            except PlantDiverged as exc:  # never out of the callback: stop the run, status 1
+                self.get_logger().error('{}{}: stopping the run'.format(channel.label, exc))
+                self.exit_status = 1
+                self._finish(stopped=True)
+                return
         self.step_index += 1
-        if self.plant.braking != self._braking:
-            self._braking = self.plant.braking
-            if self._braking:
-                self.get_logger().warning('no cmd_vel for {:g} s: braking'.format(
-                    self.params['cmd_vel_timeout']))
+        for channel in self.channels:
+            if channel.plant.braking != channel.braking:
+                channel.braking = channel.plant.braking
+                if channel.braking:
+                    self.get_logger().warning('{}no cmd_vel for {:g} s: braking'.format(
+                        channel.label, self.params['cmd_vel_timeout']))
         self._publish_or_finish()
 
     def publish_measurement(self) -> None:
         """Publish what the sensors report now: odom, /clock, disturbance, joint_states."""
         stamp = self._stamp()
-        measurement = self.plant.measure()
-        # odom first: it is what the controllers answer (kept: sent again on an expiry).
-        self.odom_pub.publish(fill_odometry(self._odom, stamp, measurement.state))
-        if self.lock_step is not None:
-            self.lock_step.sent(to_seconds(stamp), self._wall())
+        measurements = [channel.plant.measure() for channel in self.channels]
+        # odom first: it is what the controllers answer.
+        for channel, measurement in zip(self.channels, measurements):
+            channel.publish_odom(stamp, measurement, self._wall())
         self._publish_clock(self.step_index)
-        load = measurement.load
-        if load != self.disturbance_sent or self._crossed(self.params['disturbance_period']):
-            self.disturbance_sent = load
-            self.disturbance_pub.publish(wrench_stamped(stamp, self.params['base_frame_id'],
-                                                        *load))
-        if self._crossed(self.params['joint_states_period']):
-            self.joint_pub.publish(joint_state(stamp, self._joints, measurement.wheel_angles,
-                                               measurement.wheel_speeds))
+        load_due = self._crossed(self.params['disturbance_period'])
+        joints_due = self._crossed(self.params['joint_states_period'])
+        for channel, measurement in zip(self.channels, measurements):
+            channel.publish_sensors(stamp, measurement, load_due, joints_due, self._joints)
 
     def _publish_clock(self, step: int) -> None:
         """Publish ``/clock`` at control instant ``step``, once, on its grid, when owning time."""
@@ -219,27 +361,34 @@ class SimPlant(Node):
     def statistics(self) -> Dict[str, Any]:
         """Return the timing of the run: real-time factor, lock-step latencies and expiries."""
         wall = self._elapsed_wall()
-        handshake = self.lock_step
+        handshakes = [channel.lock_step for channel in self.channels
+                      if channel.lock_step is not None]
         # Once the loop runs: without the start-up, where the graph may still be connecting.
         running = self._wall() - (self._first_answer_wall or self._wall())
+        robots = len(self.channels)
         return {'simulated_s': self.sim_time, 'wall_s': wall,
                 'real_time_factor': self.sim_time / wall if wall > 0 else math.inf,
                 'steady_real_time_factor': (self.sim_time - self.period) / running
                 if running > 0 else math.inf,
                 'steps': self.step_index,
-                'lock_step_timeouts': len(handshake.expiries) if handshake else 0,
-                'stale_commands': handshake.stale if handshake else 0,
-                'odom_to_cmd_vel': percentiles(handshake.latencies if handshake else [])}
+                'robots': robots,
+                'robot_steps_per_s': robots * self.step_index / wall if wall > 0 else math.inf,
+                'lock_step_timeouts': sum(len(h.expiries) for h in handshakes),
+                'stale_commands': sum(h.stale for h in handshakes),
+                'odom_to_cmd_vel': percentiles([latency for h in handshakes
+                                                for latency in h.latencies])}
 
     def _finish(self, stopped: bool = False) -> None:
         self.finished = True
         stats = self.statistics()
         latency = stats['odom_to_cmd_vel']
+        robots = '' if stats['robots'] == 1 else ' for {} robots ({:.0f} robot-steps/s)'.format(
+            stats['robots'], stats['robot_steps_per_s'])
         self.get_logger().info(
-            'scenario {}: {:.1f} s simulated in {:.1f} s (x{:.1f}); odom->cmd_vel '
+            'scenario {}: {:.1f} s simulated in {:.1f} s (x{:.1f}){}; odom->cmd_vel '
             'p50 {:.2f} ms, p99 {:.2f} ms, max {:.2f} ms; {} lock-step timeouts'.format(
                 'stopped' if stopped else 'complete', self.sim_time, stats['wall_s'],
-                stats['real_time_factor'], latency.get('p50_ms', 0.0),
+                stats['real_time_factor'], robots, latency.get('p50_ms', 0.0),
                 latency.get('p99_ms', 0.0), latency.get('max_ms', 0.0),
                 stats['lock_step_timeouts']))
         if self.params['stats_file']:
@@ -247,21 +396,26 @@ class SimPlant(Node):
                 json.dump(stats, stream, indent=2)
         # Recorders and viewers get the last instants before the writers go away: a
         # reliable writer that exits drops what its slower readers have not acknowledged.
-        for publisher in (self.odom_pub, self.joint_pub, self.disturbance_pub):
-            publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT))
+        for channel in self.channels:
+            for publisher in channel.publishers():
+                publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT))
         # End the run: spin returns in every node of this context (a clean exit 0).
         self.context.try_shutdown()
 
-    def _ready(self) -> bool:
-        """Whether the controllers (and every node in ``wait_for_nodes``) are connected."""
-        subscribers = self.get_subscriptions_info_by_topic('odom')
-        if not subscribers or self.count_publishers('cmd_vel') == 0:
+    def _connected(self, channel: RobotChannel) -> bool:
+        """Whether a robot's controllers (and every node in ``wait_for_nodes``) are connected."""
+        subscribers = self.get_subscriptions_info_by_topic(channel.odom_topic)
+        if not subscribers or self.count_publishers(channel.cmd_vel_topic) == 0:
             return False
         # Every odom reader the graph shows is matched by this writer: the first odom
         # reaches them all.
-        if self.odom_pub.get_subscription_count() < len(subscribers):
+        if channel.odom_pub.get_subscription_count() < len(subscribers):
             return False
         return set(self.params['wait_for_nodes']) <= {info.node_name for info in subscribers}
+
+    def _ready(self) -> bool:
+        """Whether every robot's controllers (and ``wait_for_nodes``) are connected."""
+        return all(self._connected(channel) for channel in self.channels)
 
     def _lock_step_watch(self) -> None:
         if self.started_wall is None:
@@ -271,20 +425,25 @@ class SimPlant(Node):
             self.get_logger().info('controllers connected: starting lock-step')
             self._publish_or_finish()
             return
-        handshake = self.lock_step
-        answered = handshake.answered
-        instant = handshake.expired(self._wall())
-        if instant is not None:
+        clock_sent = False
+        for channel in self.channels:
+            handshake = channel.lock_step
+            answered = handshake.answered
+            instant = handshake.expired(self._wall())
+            if instant is None:
+                continue
             self.get_logger().warning(
-                'no cmd_vel stamped {:.3f} s within {:g} s{}: sending that odom again ({} '
+                '{}no cmd_vel stamped {:.3f} s within {:g} s{}: sending that odom again ({} '
                 'expiries so far)'.format(
-                    instant, handshake.timeout if answered else handshake.first_timeout,
+                    channel.label, instant,
+                    handshake.timeout if answered else handshake.first_timeout,
                     '' if answered else ' (graph still connecting)',
                     len(handshake.expiries)))
-            if self._clock_message is not None:
+            if self._clock_message is not None and not clock_sent:
                 # The clock too: a node that missed it has no reference for this instant.
                 self.clock_pub.publish(self._clock_message)
-            self.odom_pub.publish(self._odom)
+                clock_sent = True
+            channel.odom_pub.publish(channel.odom)
 
     def _real_time_tick(self) -> None:
         if self.started_wall is None:

@@ -4,7 +4,10 @@ Start the graph without ``ros2 launch``: ``wmr_launch [sim|hardware] [options]``
 Starts the same executables as ``launch/sim.launch.py`` as separate processes with one
 parameter file, prefixes and forwards their logs, stops them all on Ctrl-C or when the
 scenario ends (the plant or bridge exits), and leaves no process behind. ``--single-process``
-runs the nodes in this process on a multi-threaded executor instead.
+runs the nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
+N robots: one ``sim_plant`` simulating them all (one ``/clock``, lock-step across them) and,
+per robot, the controllers in namespace ``/robotK``, each robot on the scenario shifted by
+``ROBOT_SPACING``.
 """
 
 import argparse
@@ -31,17 +34,25 @@ GRAPHS: Dict[str, List[str]] = {
 }
 DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml'}
 
+#: The nodes each robot of a multi-robot sim has in its namespace (the plant is shared).
+ROBOT_NODES = GRAPHS['sim'][:-1]
+#: Robot k (from 1) runs the scenario shifted by (k - 1) times this [m]: its own place.
+ROBOT_SPACING = (4.0, 0.0)
 
-def node_command(name: str, params_files: Sequence[str]) -> List[str]:
+
+def node_command(name: str, params_files: Sequence[str], namespace: str = '') -> List[str]:
     """
     Return the command line that starts one node with parameter files.
 
     :param name: executable (module ``wmr_backstepping.nodes.<name>``)
     :param params_files: ROS 2 parameter files, later ones overriding earlier ones
+    :param namespace: the node's namespace (``/robot1``); '' = the root
     :returns: the argv
     """
     argv = [sys.executable, '-m', 'wmr_backstepping.nodes.' + name, '--ros-args',
             '-r', '__node:=' + name]
+    if namespace:
+        argv += ['-r', '__ns:=' + namespace]
     for path in params_files:
         argv += ['--params-file', path]
     return argv
@@ -114,16 +125,22 @@ def child_environment(environment: Dict[str, str], terminal: bool) -> Dict[str, 
 
 
 def run_processes(names: Sequence[str], params_files: Sequence[str],
-                  extra: Sequence[List[str]] = ()) -> int:
+                  extra: Sequence[List[str]] = (),
+                  namespaces: Optional[Sequence[str]] = None) -> int:
     """
     Run nodes as separate processes until the last one (the plant) exits.
 
     :param names: executables; the last one ends the run when it exits
     :param params_files: parameter files for all
     :param extra: further commands to run alongside, as ``[name, argv...]``
+    :param namespaces: each node's namespace ('' = the root; None = all at the root); a
+        namespaced node's log lines are prefixed ``robot1/<name>``
     :returns: the plant's exit status (130 on Ctrl-C)
     """
-    commands = [(name, node_command(name, params_files)) for name in names] + \
+    namespaces = list(namespaces) if namespaces is not None else [''] * len(names)
+    commands = [((namespace.strip('/') + '/' if namespace else '') + name,
+                 node_command(name, params_files, namespace))
+                for name, namespace in zip(names, namespaces)] + \
         [(item[0], list(item[1:])) for item in extra]
     width = max(len(name) for name, _ in commands)
     processes: Dict[str, subprocess.Popen] = {}
@@ -146,7 +163,7 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
                                       daemon=True)
             thread.start()
             threads.append(thread)
-        plant = processes[names[-1]]
+        plant = processes[commands[len(names) - 1][0]]
         while not interrupted.is_set():
             if plant.poll() is not None:
                 break
@@ -238,6 +255,90 @@ def check_graph(document: Dict[str, object], overrides: Dict[str, Dict[str, obje
         node_values(merged, name, NODE_SPECS[name])
 
 
+def robot_names(count: int) -> List[str]:
+    """
+    Return the names (and namespaces) of ``count`` robots.
+
+    :param count: how many robots
+    :returns: ``robot1`` ... ``robotN``
+    """
+    return ['robot{}'.format(k) for k in range(1, count + 1)]
+
+
+def _node_section(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
+                  name: str) -> Dict[str, object]:
+    """Return one node's values of the file with ``--set`` applied (as the node sees them)."""
+    merged = dict(document)
+    section = merged.get(name)
+    given = dict(section.get('ros__parameters') or {}) if isinstance(section, dict) else {}
+    given.update(overrides.get(name, {}))
+    merged[name] = {'ros__parameters': given}
+    return node_values(merged, name, NODE_SPECS[name])
+
+
+def robot_sections(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
+                   count: int) -> Dict[str, Dict[str, object]]:
+    """
+    Return the parameters that put each robot in its own place, by parameter file key.
+
+    Robot k runs the scenario shifted by (k - 1) ``ROBOT_SPACING``: the plant's initial
+    pose and the trajectory (circle and figure-8 centre, line start, waypoints) move
+    together, so every robot tracks the same experiment. The plant gets ``robots`` and
+    ``initial_poses`` (unless ``--set`` gives these); each robot's generator a section
+    ``/robotK/trajectory_generator``: a key new to the files, so rcl applies it after the
+    shared ``/**/trajectory_generator``.
+
+    :param document: the parameter file
+    :param overrides: node -> parameter -> value (``--set``)
+    :param count: how many robots
+    :returns: key -> parameter -> value
+    :raises ConfigError: ``--set`` gives the plant's ``robots``
+    """
+    plant = _node_section(document, overrides, 'sim_plant')
+    generator = _node_section(document, overrides, 'trajectory_generator')
+    names = robot_names(count)
+    sections: Dict[str, Dict[str, object]] = {'sim_plant': {'robots': names}}
+    poses: List[float] = []
+    for k, name in enumerate(names):
+        dx, dy = k * ROBOT_SPACING[0], k * ROBOT_SPACING[1]
+        poses += [plant['initial_x'] + dx, plant['initial_y'] + dy, plant['initial_yaw']]
+        waypoints = list(generator['waypoints'])
+        shifted = [value + (dx if i % 2 == 0 else dy) for i, value in enumerate(waypoints)]
+        sections['/{}/trajectory_generator'.format(name)] = {
+            'center': [generator['center'][0] + dx, generator['center'][1] + dy],
+            'start': [generator['start'][0] + dx, generator['start'][1] + dy],
+            'waypoints': shifted}
+    if 'robots' in overrides.get('sim_plant', {}):
+        raise ConfigError('sim_plant: robots is set by --robots (robot1 ... robotN, the '
+                          "controllers' namespaces): do not --set it")
+    if 'initial_poses' not in overrides.get('sim_plant', {}):
+        sections['sim_plant']['initial_poses'] = poses
+    return sections
+
+
+def write_robot_files(overrides: Dict[str, Dict[str, object]],
+                      sections: Dict[str, Dict[str, object]], folder: str) -> List[str]:
+    """
+    Write the parameter files of a multi-robot run, after the scenario file.
+
+    The robots' nodes live in namespaces: ``--set`` for them becomes a ``/**/<node>``
+    section (the files' own key), the plant's stays ``sim_plant``; then each robot's own
+    sections, which rcl applies last.
+
+    :param overrides: node -> parameter -> value (``--set``, ``--mode``, ``--duration``)
+    :param sections: what :func:`robot_sections` returns
+    :param folder: where to write them
+    :returns: the paths, in order
+    """
+    shared = {('/**/' + node if node in ROBOT_NODES else node): values
+              for node, values in overrides.items()}
+    path = os.path.join(folder, 'robots.yaml')
+    document = {key: {'ros__parameters': values} for key, values in sections.items()}
+    with open(path, 'w', encoding='utf-8') as stream:
+        yaml.safe_dump(document, stream, sort_keys=False)
+    return write_overrides(shared, folder) + [path]
+
+
 def main(args: Optional[List[str]] = None) -> int:
     """
     Run the command line.
@@ -255,8 +356,16 @@ def main(args: Optional[List[str]] = None) -> int:
                         help='override one parameter of one node')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process (multi-threaded executor)')
+    parser.add_argument('--robots', type=int, default=1, metavar='N',
+                        help='sim: N robots, one plant (one /clock) and per robot the '
+                        'controllers in namespace /robotK, each shifted by {} m'.format(
+                            ROBOT_SPACING))
     options = parser.parse_args(args)
     names = GRAPHS[options.graph]
+    if options.robots < 1:
+        parser.error('--robots must be at least 1')
+    if options.robots > 1 and (options.graph != 'sim' or options.single_process):
+        parser.error('--robots N > 1 needs the sim graph in separate processes')
     try:
         params_file = options.params or str(find_config(DEFAULT_FILES[options.graph]))
         read_parameter_file(params_file)  # one clear line for a bad file, before starting
@@ -275,11 +384,20 @@ def main(args: Optional[List[str]] = None) -> int:
             parser.error('--set takes NODE:NAME:=VALUE (got {!r})'.format(item))
         overrides.setdefault(node, {})[name] = yaml.safe_load(text)
     try:  # the nodes would refuse these one by one: refuse them here, before starting
-        check_graph(read_parameter_file(params_file), overrides, names)
+        document = read_parameter_file(params_file)
+        check_graph(document, overrides, names)
+        sections = robot_sections(document, overrides, options.robots) \
+            if options.robots > 1 else {}
     except ConfigError as exc:
         print('wmr_launch: error: {}'.format(exc), file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix='wmr_launch_') as folder:
+        if sections:
+            robots = robot_names(options.robots)
+            return run_processes(
+                [node for _ in robots for node in ROBOT_NODES] + [names[-1]],
+                [params_file] + write_robot_files(overrides, sections, folder),
+                namespaces=['/' + robot for robot in robots for _ in ROBOT_NODES] + [''])
         params_files = [params_file] + write_overrides(overrides, folder)
         if options.single_process:
             return run_single_process(names, params_files)
