@@ -2,7 +2,7 @@
 Start the simulated closed loop: trajectory, both controllers and the plant.
 
 ``ros2 launch wmr_backstepping sim.launch.py [params_file:=FILE] [mode:=MODE]
-[namespace:=NS] [record:=true] [bag:=DIR] [robot_description:=false]``.
+[namespace:=NS] [robots:=N] [record:=true] [bag:=DIR] [robot_description:=false]``.
 
 Every node reads the same parameter file; the plant owns time (``/clock``, global in any
 namespace) and the others use sim time, as the file says. ``mode`` and ``bag`` override
@@ -34,7 +34,8 @@ OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output
 
 
 def _actions(context) -> list:
-    return graph_actions(context, NODES, 'sim_plant', OVERRIDES, robot_description=True)
+    return graph_actions(context, NODES, 'sim_plant', OVERRIDES, robot_description=True,
+                         robots=True)
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -55,6 +56,10 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('bag', default_value='',
                               description='bag folder for record:=true; empty: the parameter '
                               "file's recorder output, else rosbag2_<date>-<time>"),
+        DeclareLaunchArgument('robots', default_value='1',
+                              description='robots to simulate: one plant for all under one '
+                              '/clock, robot k (robot1 ...) with its controllers in the '
+                              'namespace robotk, on the circle shifted by 4 (k - 1) m in x'),
         DeclareLaunchArgument('robot_description', default_value='true',
                               description='start robot_state_publisher with urdf/wmr.urdf '
                               '(when robot_state_publisher is installed)'),

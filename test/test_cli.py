@@ -410,6 +410,24 @@ def test_plant_ends_the_launch_and_piped_logs_have_no_colour_codes(tmp_path):
     assert b'\x1b[' not in launch.raw, launch.output
 
 
+def test_robots_argument_runs_several_robots_under_one_plant(tmp_path):
+    env = cli_environment(67, tmp_path)
+    params = scenario_file(tmp_path, duration=2.0, real_time=False)
+    with Launch(['sim.launch.py', 'params_file:={}'.format(params), 'robots:=2'],
+                env) as launch:
+        status = launch.wait(timeout=120.0)
+    assert status == 0, launch.output
+    assert 'scenario complete: 2.0 s simulated' in launch.output
+    assert 'for 2 robots' in launch.output, launch.output
+    assert len(launch.node_pids()) == 1 + 2 * 3  # one plant, three nodes per robot
+    assert re.search(r'\[robot2\.kinematic_controller\]', launch.output), launch.output
+    assert_gone(launch.node_pids())
+    with Launch(['sim.launch.py', 'params_file:={}'.format(params), 'robots:=two'],
+                env) as launch:
+        assert launch.wait(timeout=60.0) != 0
+    assert 'robots must be a whole number' in launch.output and not launch.node_pids()
+
+
 # -- executables and the robot description -------------------------------------------------
 
 def _executables() -> List[str]:

@@ -9,6 +9,7 @@ before any node starts.
 
 import os
 import sys
+import tempfile
 from typing import Dict, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
@@ -88,34 +89,78 @@ def _robot_state_publisher(params_file: str, **options):
                 parameters=[params_file, {'robot_description': description}], **options)
 
 
+def _robot_count(context) -> int:
+    """Return the ``robots`` launch argument, refusing what is not a count."""
+    text = LaunchConfiguration('robots').perform(context)
+    if not text.isdigit() or int(text) < 1:
+        raise RuntimeError('robots must be a whole number >= 1 (got {!r}): no node '
+                           'started'.format(text))
+    return int(text)
+
+
+def _robot_layout(params_file: str, nodes: Sequence[str], plant: str, namespace: str,
+                  count: int) -> list:
+    """
+    Lay out a multi-robot run: one plant for all, each robot's other nodes in its namespace.
+
+    The same parameters as ``wmr_launch sim --robots N`` (``robot_sections``): each robot
+    in its own place, the plant simulating them all under one ``/clock``.
+    """
+    from wmr_backstepping.config.scenario import read_parameter_file
+    from wmr_backstepping.tools.launcher import robot_sections, write_robot_files
+
+    sections = robot_sections(read_parameter_file(params_file), {}, count)
+    prefix = '/' + namespace if namespace else ''
+    # The robots' sections are keyed /robotK/<node>: under a namespace, /<ns>/robotK/<node>.
+    sections = {(prefix + key if key.startswith('/') else key): values
+                for key, values in sections.items()}
+    files = write_robot_files({}, sections, tempfile.mkdtemp(prefix='wmr_launch_robots_'))
+    layout = [(plant, namespace, files)]
+    for robot in sections[plant]['robots']:
+        robot_namespace = (namespace + '/' if namespace else '') + robot
+        layout += [(name, robot_namespace, files) for name in nodes if name != plant]
+    return layout
+
+
 def graph_actions(context, nodes: Sequence[str], ends_run: str,
-                  overrides: Dict[str, Tuple[str, str]], robot_description: bool = False
-                  ) -> list:
+                  overrides: Dict[str, Tuple[str, str]], robot_description: bool = False,
+                  robots: bool = False) -> list:
     """
     Build the nodes and their exit handlers from the evaluated launch arguments.
 
     The launch arguments it reads: ``params_file``, ``namespace``, ``record``, those of
-    ``overrides`` and, with ``robot_description``, ``robot_description``.
+    ``overrides`` and, when offered, ``robot_description`` and ``robots``.
 
     :param context: the launch context (of an ``OpaqueFunction``)
     :param nodes: the package's executables to start, one node each
     :param ends_run: the node whose clean exit ends the launch (the plant or the bridge)
     :param overrides: launch argument -> (node, parameter) it sets when given (not empty)
     :param robot_description: offer ``robot_state_publisher`` with ``urdf/wmr.urdf``
+    :param robots: offer the ``robots`` argument: N robots under one plant, each robot's
+        other nodes in the namespace ``robotK``
     :returns: the actions
     """
     params_file = _params_file(context)
-    options = {'namespace': LaunchConfiguration('namespace').perform(context),
-               'output': 'screen', 'emulate_tty': True}
+    namespace = LaunchConfiguration('namespace').perform(context).strip('/')
+    options = {'output': 'screen', 'emulate_tty': True}
     if not sys.stdout.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in os.environ:
         options['additional_env'] = {'RCUTILS_COLORIZED_OUTPUT': '0'}
-    names = list(nodes)
+    count = _robot_count(context) if robots else 1
+    # (node name, namespace, extra parameter files) of each node to start
+    layout = [(name, namespace, []) for name in nodes]
+    if count > 1:
+        layout = _robot_layout(params_file, nodes, ends_run, namespace, count)
     if IfCondition(LaunchConfiguration('record')).evaluate(context):
-        names.append('recorder')
-    started = {name: Node(package=PACKAGE, executable=name, name=name,
-                          parameters=[params_file] + _overrides(context, name, overrides),
-                          **options)
-               for name in names}
+        layout.append(('recorder', namespace, []))
+    started = {}
+    for name, node_namespace, files in layout:
+        label = node_namespace.rsplit('/', 1)[-1] + '/' + name if node_namespace != namespace \
+            else name
+        started[label] = Node(
+            package=PACKAGE, executable=name, name=name,
+            namespace='/' + node_namespace if node_namespace else '',
+            parameters=[params_file] + files + _overrides(context, name, overrides), **options)
+    options['namespace'] = '/' + namespace if namespace else ''
     actions = []
     if robot_description and \
             IfCondition(LaunchConfiguration('robot_description')).evaluate(context):

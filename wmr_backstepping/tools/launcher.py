@@ -243,16 +243,29 @@ def check_graph(document: Dict[str, object], overrides: Dict[str, Dict[str, obje
     if unknown:
         raise ConfigError('--set names no node of this graph: {} (nodes: {})'.format(
             ', '.join(unknown), ', '.join(names)))
-    # The overrides file comes second: rcl merges a section key it has seen into that
-    # section's place and appends a new one (the nodes then see what this checks).
+    merged = with_overrides(document, overrides)
+    for name in names:
+        node_values(merged, name, NODE_SPECS[name])
+
+
+def with_overrides(document: Dict[str, object], overrides: Dict[str, Dict[str, object]]
+                   ) -> Dict[str, object]:
+    """
+    Return the parameter file as the nodes see it with the overrides file after it.
+
+    rcl merges a section key it has seen into that section's place and appends a new one.
+
+    :param document: the parameter file
+    :param overrides: node -> parameter -> value, written under the node's name
+    :returns: the merged document
+    """
     merged = dict(document)
     for node, values in overrides.items():
         section = merged.get(node)
         given = dict(section.get('ros__parameters') or {}) if isinstance(section, dict) else {}
         given.update(values)
         merged[node] = {'ros__parameters': given}
-    for name in names:
-        node_values(merged, name, NODE_SPECS[name])
+    return merged
 
 
 def robot_names(count: int) -> List[str]:
@@ -268,12 +281,7 @@ def robot_names(count: int) -> List[str]:
 def _node_section(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
                   name: str) -> Dict[str, object]:
     """Return one node's values of the file with ``--set`` applied (as the node sees them)."""
-    merged = dict(document)
-    section = merged.get(name)
-    given = dict(section.get('ros__parameters') or {}) if isinstance(section, dict) else {}
-    given.update(overrides.get(name, {}))
-    merged[name] = {'ros__parameters': given}
-    return node_values(merged, name, NODE_SPECS[name])
+    return node_values(with_overrides(document, overrides), name, NODE_SPECS[name])
 
 
 def robot_sections(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
