@@ -21,6 +21,7 @@ EXECUTABLES = [
     ('compare', 'wmr_backstepping.tools.compare:main'),
     ('demo', 'wmr_backstepping.tools.demo:main'),
     ('arduino_bridge', 'wmr_backstepping.nodes.arduino_bridge:main'),
+    ('bag_reindex', 'wmr_backstepping.tools.reindex:main'),
 ]
 
 setup(
@@ -32,6 +33,7 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         (os.path.join('share', PACKAGE_NAME, 'launch'), glob('launch/*.launch.py')),
         (os.path.join('share', PACKAGE_NAME, 'config'), glob('config/*.yaml')),
+        (os.path.join('share', PACKAGE_NAME, 'urdf'), glob('urdf/*.urdf')),
     ],
     install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap',
                       'rosbags'],

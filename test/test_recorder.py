@@ -300,6 +300,21 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):
     # Everything published more than about a second before the kill is on disk.
     assert messages[-1].publish_time_ns >= kill_ns - 1_000_000_000
     assert len(messages) >= sum(1 for t in sent if t < kill_ns - 1_000_000_000)
+    # bag_reindex repairs it in place: rosbags reads it, with every message kept.
+    kept = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
+    assert len(kept) == len(messages)
+    with pytest.raises(Exception):
+        Reader(bag_path).open()
+    result = subprocess.run([sys.executable, '-m', 'wmr_backstepping.tools.reindex',
+                             str(bag_path)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert (bag_path / 'metadata.yaml').is_file()
+    with Reader(bag_path) as repaired:
+        assert [(c.topic, c.msgcount) for c in repaired.connections] == [
+            ('/odom', len(messages))]
+        rows = [(c.topic, t, bytes(d)) for c, t, d in repaired.messages()]
+    assert rows == kept
+    assert BagReader(bag_path).damage == []
 
 
 def test_sigterm_closes_bag_with_late_topic_and_one_never_seen(tmp_path, processes):

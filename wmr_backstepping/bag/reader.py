@@ -9,8 +9,13 @@ the files themselves, so any type decodes, installed or not.
 The files are read with the MCAP streaming reader, record by record. In the default
 strict mode any damage raises :class:`BagError`; with ``tolerant=True`` (a killed
 recording, a file still being written) reading stops cleanly at the first damaged or
-missing record, keeps everything before it, and :attr:`BagReader.damage` says what
-was found.
+missing record, keeps everything before it (of a chunk cut short by the end of the
+file, every complete record), and :attr:`BagReader.damage` says what was found.
+
+Only ``cdr`` messages are decoded: a topic recorded in another serialization format
+(``serialization_format`` in ``metadata.yaml``, the channel's ``message_encoding``) is
+refused with the format named, never decoded as CDR. An empty message type (e.g.
+``test_msgs/msg/Empty``) has an empty ``ros2msg`` schema, which defines it.
 """
 
 from dataclasses import dataclass, replace
@@ -18,13 +23,15 @@ import heapq
 import io
 from pathlib import Path
 import re
+import struct
 from typing import (
     Any, BinaryIO, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Set,
     Tuple, Union)
 
 from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk, StreamReader
 import yaml
 
@@ -32,6 +39,13 @@ from .schema import BagError
 from .writer import normalize_qos_profile
 
 _MAGIC = b'\x89MCAP0\r\n'
+
+#: The only serialization format decoded (rosbag2 with every Jazzy rmw writes it).
+CDR = 'cdr'
+
+# A chunk record's fixed fields: start and end time, uncompressed size, CRC, then the
+# compression name (uint32 length) and the records (uint64 length).
+_CHUNK_FIXED = struct.Struct('<QQQI')
 
 _SPLIT_INDEX = re.compile(r'_(\d+)\.mcap(?:\.zstd)?$')
 
@@ -82,7 +96,8 @@ class TopicInfo:
     :param message_count: messages readable on it
     :param offered_qos_profiles: publisher QoS in bag-version-9 form
     :param type_hash: ``RIHS01_...`` or empty
-    :param serialization_format: ``cdr``
+    :param serialization_format: ``cdr`` (another one is refused by
+        :meth:`BagReader.messages`)
     """
 
     name: str
@@ -161,14 +176,106 @@ def _has_footer(path: Path) -> bool:
 
 
 class _FileScan:
-    """Schemas, channels and problems met while streaming one file."""
+    """
+    What streaming one file met: its header, schemas, channels, other records, damage.
+
+    ``truncated`` tells a file that simply ends too early (a killed or unfinished
+    recording) from one with damaged content; ``salvaged`` counts the messages kept
+    from a chunk cut short by the end of the file.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.header: Optional[Header] = None
         self.schemas: Dict[int, Schema] = {}
         self.channels: Dict[int, Channel] = {}
+        self.metadata: List[Metadata] = []
+        self.attachments: List[Attachment] = []
+        self.compression: Optional[str] = None  # of the first chunk
         self.damage: Optional[str] = None
+        self.truncated = False
+        self.salvaged = 0
         self.message_count = 0
+
+
+def _complete_records(data: bytes) -> bytes:
+    """Return the longest prefix of serialized records that holds only whole records."""
+    end = 0
+    while end + 9 <= len(data):
+        length = struct.unpack_from('<Q', data, end + 1)[0]
+        if end + 9 + length > len(data):
+            break
+        end += 9 + length
+    return data[:end]
+
+
+def _salvage_chunk(path: Path, position: int) -> List[Any]:
+    """
+    Return the whole records of a chunk that the end of the file cuts short.
+
+    A killed process leaves the chunk it was writing incomplete, but every record in it
+    before the cut is intact. Only uncompressed and zstd chunks (rosbag2's choices).
+
+    :param path: the file
+    :param position: where the cut chunk record starts
+    :returns: its complete records (schemas, channels, messages), possibly none
+    """
+    try:
+        with _open_data(path) as handle:
+            handle.seek(position)
+            tail = handle.read()
+    except OSError:
+        return []
+    if len(tail) < 9 or tail[0] != Opcode.CHUNK:
+        return []
+    body = tail[9:]
+    fixed = _CHUNK_FIXED.size
+    if len(body) < fixed + 4:
+        return []
+    start, end, _, _ = _CHUNK_FIXED.unpack_from(body, 0)
+    name_length = struct.unpack_from('<I', body, fixed)[0]
+    offset = fixed + 4 + name_length
+    if len(body) < offset + 8:
+        return []
+    compression = body[fixed + 4:offset].decode('utf-8', errors='replace')
+    data = body[offset + 8:offset + 8 + struct.unpack_from('<Q', body, offset)[0]]
+    if compression == 'zstd':
+        try:
+            import zstandard
+            data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        except Exception:  # no zstandard, or not even one whole block: nothing to keep
+            return []
+    elif compression:
+        return []
+    data = _complete_records(data)
+    if not data:
+        return []
+    try:
+        return breakup_chunk(Chunk(compression='', data=data, message_end_time=end,
+                                   message_start_time=start, uncompressed_crc=0,
+                                   uncompressed_size=len(data)), validate_crc=False)
+    except Exception:  # whatever the cut left is not parseable: keep nothing of it
+        return []
+
+
+def _scan_item(scan: _FileScan, item: Any) -> bool:
+    """Record a schema, channel or other record; return True for a message to yield."""
+    if isinstance(item, Schema):
+        scan.schemas[item.id] = item
+    elif isinstance(item, Channel):
+        scan.channels[item.id] = item
+    elif isinstance(item, Message):
+        if item.channel_id not in scan.channels:
+            raise BagError('message on unknown channel {}'.format(item.channel_id))
+        scan.message_count += 1
+        return True
+    elif isinstance(item, Header):
+        scan.header = item
+    elif isinstance(item, Metadata):
+        scan.metadata.append(item)
+    elif isinstance(item, Attachment):
+        scan.attachments.append(item)
+    return False
 
 
 def _scan_records(scan: _FileScan, tolerant: bool) -> Iterator[Message]:
@@ -191,19 +298,13 @@ def _scan_records(scan: _FileScan, tolerant: bool) -> Iterator[Message]:
             for record in reader.records:
                 position = wrapped.tell()
                 if isinstance(record, Chunk):
+                    if scan.compression is None:
+                        scan.compression = record.compression
                     records = _chunk_records(record)
                 else:
                     records = [record]
                 for item in records:
-                    if isinstance(item, Schema):
-                        scan.schemas[item.id] = item
-                    elif isinstance(item, Channel):
-                        scan.channels[item.id] = item
-                    elif isinstance(item, Message):
-                        if item.channel_id not in scan.channels:
-                            raise BagError('message on unknown channel {}'.format(
-                                item.channel_id))
-                        scan.message_count += 1
+                    if _scan_item(scan, item):
                         yield item
                 if isinstance(record, Footer):
                     break
@@ -211,6 +312,7 @@ def _scan_records(scan: _FileScan, tolerant: bool) -> Iterator[Message]:
             problem = '{}: damaged after byte {}: {}'.format(path.name, position, exc)
         except Exception as exc:  # truncated or corrupt records raise many kinds of error
             if isinstance(exc, (EOFError, EndOfFile)):
+                scan.truncated = True
                 problem = '{}: ends after byte {} without a complete footer ' \
                           '(unfinished or killed recording)'.format(path.name, position)
             else:
@@ -220,6 +322,15 @@ def _scan_records(scan: _FileScan, tolerant: bool) -> Iterator[Message]:
             return
     if not tolerant:
         raise BagError(problem + '; open it with tolerant=True to read what precedes')
+    if scan.truncated and position > 0:
+        for item in _salvage_chunk(path, position):
+            if isinstance(item, Message) and item.channel_id not in scan.channels:
+                break
+            if _scan_item(scan, item):
+                scan.salvaged += 1
+                yield item
+        if scan.salvaged:
+            problem += '; {} messages kept from its last, cut chunk'.format(scan.salvaged)
     scan.damage = problem
 
 
@@ -278,6 +389,20 @@ def _parse_qos(text: str) -> Tuple[Dict[str, Any], ...]:
 def _natural_key(path: Path) -> Tuple[int, str]:
     match = _SPLIT_INDEX.search(path.name)
     return (int(match.group(1)) if match else -1, path.name)
+
+
+def _summary_of(path: Path) -> Any:
+    """Return a complete file's MCAP summary (with statistics and channels), else None."""
+    if path.name.endswith('.zstd') or not _has_footer(path):
+        return None
+    try:
+        with open(path, 'rb') as handle:
+            summary = make_reader(handle).get_summary()
+    except Exception:  # a footer that does not lead to a valid summary: scan instead
+        return None
+    if summary is None or summary.statistics is None or not summary.channels:
+        return None
+    return summary
 
 
 class BagReader:
@@ -413,21 +538,31 @@ class BagReader:
                 message_count=counts[topic],
                 offered_qos_profiles=_parse_qos(channel.metadata.get('offered_qos_profiles', '')),
                 type_hash=channel.metadata.get('topic_type_hash', ''),
-                serialization_format=channel.message_encoding)
+                serialization_format=self._format(topic, channel.message_encoding))
         return result
+
+    def _listed_formats(self) -> Dict[str, str]:
+        """Return topic -> ``serialization_format`` as ``metadata.yaml`` lists them."""
+        formats: Dict[str, str] = {}
+        entries = (self._metadata or {}).get('topics_with_message_count') or []
+        for entry in entries if isinstance(entries, list) else []:
+            try:
+                topic = entry['topic_metadata']
+                formats[str(topic['name'])] = str(topic.get('serialization_format') or CDR)
+            except (KeyError, TypeError, AttributeError):
+                continue
+        return formats
+
+    def _format(self, topic: str, message_encoding: str) -> str:
+        """Return a topic's serialization format: a non-cdr one wherever it is stated."""
+        listed = self._listed_formats().get(topic, CDR)
+        if listed != CDR:
+            return listed
+        return message_encoding or CDR
 
     def _summary(self, path: Path) -> Any:
         """Return a complete file's MCAP summary (with statistics), else None."""
-        if path.name.endswith('.zstd') or not _has_footer(path):
-            return None
-        try:
-            with open(path, 'rb') as handle:
-                summary = make_reader(handle).get_summary()
-        except Exception:  # a footer that does not lead to a valid summary: scan instead
-            return None
-        if summary is None or summary.statistics is None or not summary.channels:
-            return None
-        return summary
+        return _summary_of(path)
 
     @property
     def message_count(self) -> int:
@@ -441,6 +576,11 @@ class BagReader:
         :param topics: only these topic names; all when None
         :returns: an iterator of :class:`RawMessage`
         """
+        for raw, _ in self._raw_items(topics):
+            yield raw
+
+    def _raw_items(self, topics: Optional[Iterable[str]]) -> Iterator[Tuple[RawMessage, str]]:
+        """Iterate (message, its channel's message encoding) in log-time order."""
         wanted = None if topics is None else set(topics)
         streams = []
         for order, (scan, records) in enumerate(self._scan_files()):
@@ -452,13 +592,14 @@ class BagReader:
                 schema = scan.schemas.get(channel.schema_id)
                 items.append((message.log_time, order, index, RawMessage(
                     channel.topic, schema.name if schema is not None else '',
-                    message.log_time, message.publish_time, message.data)))
+                    message.log_time, message.publish_time, message.data),
+                    channel.message_encoding))
             self._note(scan)
             self._register_schemas(scan.schemas.values())
             items.sort(key=lambda item: item[:3])
             streams.append(items)
         for item in heapq.merge(*streams, key=lambda item: item[:3]):
-            yield item[3]
+            yield item[3], item[4]
 
     def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[BagMessage]:
         """
@@ -466,9 +607,19 @@ class BagReader:
 
         :param topics: only these topic names; all when None
         :returns: an iterator of :class:`BagMessage`
-        :raises BagError: a message's type has no usable definition in the bag
+        :raises BagError: a message's type has no usable definition in the bag, or its
+            topic is not serialized as ``cdr`` (the message names the format)
         """
-        for raw in self.raw_messages(topics):
+        checked: Dict[Tuple[str, str], None] = {}
+        for raw, encoding in self._raw_items(topics):
+            if (raw.topic, encoding) not in checked:
+                found = self._format(raw.topic, encoding)
+                if found != CDR:
+                    raise BagError(
+                        'topic {} ({}) is serialized as {!r}, not {!r}: its messages cannot '
+                        'be decoded, only {} is'.format(raw.topic, raw.type_name or 'no type',
+                                                        found, CDR, CDR))
+                checked[(raw.topic, encoding)] = None
             yield BagMessage(raw.topic, raw.type_name, raw.log_time_ns, raw.publish_time_ns,
                              self.decode(raw.type_name, raw.data))
 
@@ -514,7 +665,8 @@ class BagReader:
                 continue
             self._registered.add(key)
             parser = parsers.get(schema.encoding)
-            if parser is None or not schema.data:
+            # An empty ros2msg text is a definition: the message without fields (Empty).
+            if parser is None or (not schema.data and schema.encoding != 'ros2msg'):
                 self._undecodable[schema.name] = 'schema encoding {!r} with {} bytes'.format(
                     schema.encoding, len(schema.data))
                 continue

@@ -5,7 +5,9 @@ Layout and records follow rosbag2_storage_mcap (Jazzy): ``<dir>/<dir>_0.mcap`` w
 profile ``ros2``, one ``ros2msg`` schema per type, ``cdr`` channels carrying
 ``offered_qos_profiles`` and ``topic_type_hash``, a ``rosbag2`` metadata record with
 ``serialized_metadata``, and ``metadata.yaml`` (version 9) beside it, written
-atomically at :meth:`BagWriter.close`.
+atomically at :meth:`BagWriter.close`. :func:`bag_metadata`, :func:`write_metadata_yaml`
+and :func:`open_mcap_writer` are the one implementation of those, which
+:mod:`wmr_backstepping.bag.repair` (``bag_reindex``) uses too.
 
 Crash safety: chunks are closed when they reach the size limit *or* when the oldest
 message in them is older than ``flush_period`` [s], and the file is then flushed to
@@ -13,12 +15,13 @@ the operating system, so a killed process loses at most about ``flush_period`` p
 the time to the next write or :meth:`BagWriter.flush_if_due` call.
 """
 
+from dataclasses import dataclass
 import os
 from pathlib import Path
 import stat
 import time
 from types import MappingProxyType
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, BinaryIO, Callable, Dict, List, Mapping, Optional, Sequence, Union
 
 from mcap.writer import CompressionType, IndexType, Writer
 import yaml
@@ -36,6 +39,9 @@ DEFAULT_FLUSH_PERIOD = 0.5
 
 #: Allowed ``compression`` values.
 COMPRESSIONS = ('none', 'zstd')
+
+#: The library named in the MCAP header of the files written here.
+LIBRARY = 'wmr_backstepping BagWriter (mcap-python)'
 
 # Policy spellings of bag version 9 (rmw's *_to_str names), indexed by the rmw enum
 # value that bag versions <= 8 wrote.
@@ -182,6 +188,160 @@ def check_output_folder(path: Union[str, Path]) -> Path:
     return bag
 
 
+@dataclass(frozen=True)
+class TopicMetadata:
+    """
+    One topic as ``metadata.yaml`` lists it.
+
+    :param name: topic name
+    :param type_name: ``pkg/msg/Type``
+    :param serialization_format: the messages' encoding, ``cdr``
+    :param offered_qos_profiles: the publishers' QoS, version-9 dicts
+    :param type_hash: ``RIHS01_...`` or empty
+    :param message_count: messages on it in the whole bag
+    """
+
+    name: str
+    type_name: str
+    serialization_format: str
+    offered_qos_profiles: Sequence[Mapping[str, Any]]
+    type_hash: str
+    message_count: int
+
+
+@dataclass(frozen=True)
+class FileMetadata:
+    """
+    One storage file as ``metadata.yaml`` lists it.
+
+    :param path: file name, relative to the bag folder
+    :param message_count: messages in it
+    :param first_log_ns: smallest log time [ns], None without messages
+    :param last_log_ns: largest log time [ns], None without messages
+    """
+
+    path: str
+    message_count: int
+    first_log_ns: Optional[int] = None
+    last_log_ns: Optional[int] = None
+
+
+def _time_span(first: Optional[int], last: Optional[int]) -> Dict[str, Dict[str, int]]:
+    if first is None or last is None:
+        start, duration = _MAX_TIME_NS, 0  # what rosbag2 writes for an empty bag
+    else:
+        start, duration = first, last - first
+    return {'starting_time': {'nanoseconds_since_epoch': start},
+            'duration': {'nanoseconds': duration}}
+
+
+def bag_metadata(topics: Sequence[TopicMetadata], files: Sequence[FileMetadata],
+                 ros_distro: str, custom_data: Optional[Mapping[str, str]] = None
+                 ) -> Dict[str, Any]:
+    """
+    Build a bag's ``rosbag2_bagfile_information`` as rosbag2 Jazzy writes it (version 9).
+
+    :param topics: its topics, in the order to list them
+    :param files: its storage files, in split order
+    :param ros_distro: the ``ros_distro`` field
+    :param custom_data: the ``custom_data`` field (``~`` when None)
+    :returns: the mapping, keys in rosbag2's order
+    """
+    firsts = [f.first_log_ns for f in files if f.first_log_ns is not None]
+    lasts = [f.last_log_ns for f in files if f.last_log_ns is not None]
+    span = _time_span(min(firsts) if firsts else None, max(lasts) if lasts else None)
+    listed = []
+    for topic in topics:
+        listed.append({
+            'topic_metadata': {
+                'name': topic.name,
+                'type': topic.type_name,
+                'serialization_format': topic.serialization_format,
+                'offered_qos_profiles': [normalize_qos_profile(p)
+                                         for p in topic.offered_qos_profiles],
+                'type_description_hash': topic.type_hash,
+            },
+            'message_count': topic.message_count,
+        })
+    entries = []
+    for item in files:
+        times = _time_span(item.first_log_ns, item.last_log_ns)
+        entries.append({'path': item.path, 'starting_time': times['starting_time'],
+                        'duration': times['duration'], 'message_count': item.message_count})
+    return {
+        'version': METADATA_VERSION,
+        'storage_identifier': 'mcap',
+        'duration': span['duration'],
+        'starting_time': span['starting_time'],
+        'message_count': sum(f.message_count for f in files),
+        'topics_with_message_count': listed,
+        # rosbag2-level (file/message) compression; MCAP chunk compression is not it.
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [f.path for f in files],
+        'files': entries,
+        'custom_data': dict(custom_data) if custom_data else None,
+        'ros_distro': ros_distro,
+    }
+
+
+def default_ros_distro() -> str:
+    """Return the ``ros_distro`` to write: ``$ROS_DISTRO``, else ``jazzy``."""
+    return os.environ.get('ROS_DISTRO', 'jazzy')
+
+
+def write_metadata_yaml(folder: Union[str, Path], info: Mapping[str, Any]) -> Path:
+    """
+    Write ``<folder>/metadata.yaml`` atomically (a temporary file, fsync, rename).
+
+    :param folder: the bag folder
+    :param info: the ``rosbag2_bagfile_information`` mapping (:func:`bag_metadata`)
+    :returns: the file written
+    """
+    folder = Path(folder)
+    text = dump_yaml({'rosbag2_bagfile_information': dict(info)}) + '\n'
+    temporary = folder / 'metadata.yaml.tmp'
+    with open(temporary, 'w', encoding='utf-8') as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    target = folder / 'metadata.yaml'
+    os.replace(temporary, target)
+    return target
+
+
+def open_mcap_writer(stream: BinaryIO, compression: str = 'none',
+                     chunk_size: int = DEFAULT_CHUNK_SIZE, profile: str = 'ros2',
+                     library: str = LIBRARY) -> Writer:
+    """
+    Start an MCAP file with rosbag2_storage_mcap's options (chunks, every index, summary).
+
+    :param stream: the open file
+    :param compression: chunk compression, one of :data:`COMPRESSIONS`
+    :param chunk_size: chunk size limit [bytes]
+    :param profile: the header's profile
+    :param library: the header's library
+    :returns: the started writer
+    """
+    writer = Writer(
+        stream, chunk_size=chunk_size,
+        compression=CompressionType.ZSTD if compression == 'zstd' else CompressionType.NONE,
+        index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
+        use_chunking=True, use_statistics=True, use_summary_offsets=True)
+    writer.start(profile=profile, library=library)
+    return writer
+
+
+def add_rosbag2_record(writer: Writer, info: Mapping[str, Any]) -> None:
+    """
+    Add the ``rosbag2`` metadata record that rosbag2_storage_mcap writes at close.
+
+    :param writer: the MCAP writer, before ``finish()``
+    :param info: the bag metadata (:func:`bag_metadata`)
+    """
+    writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(dict(info))})
+
+
 class _Topic:
     """Book-keeping of one recorded topic."""
 
@@ -231,8 +391,7 @@ class BagWriter:
         self._compression = compression
         self._flush_period = float(flush_period)
         self._schemas = schema_source if schema_source is not None else SchemaSource()
-        self._ros_distro = ros_distro if ros_distro is not None else \
-            os.environ.get('ROS_DISTRO', 'jazzy')
+        self._ros_distro = ros_distro if ros_distro is not None else default_ros_distro()
         self._clock = clock
         self._file_name = self._path.name + '_0.mcap'
         self._topics: Dict[str, _Topic] = {}
@@ -248,12 +407,7 @@ class BagWriter:
         except OSError as exc:
             raise BagError('cannot create bag {}: {}'.format(
                 self._path, exc.strerror or exc)) from None
-        self._writer = Writer(
-            self._stream, chunk_size=chunk_size,
-            compression=CompressionType.ZSTD if compression == 'zstd' else CompressionType.NONE,
-            index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
-            use_chunking=True, use_statistics=True, use_summary_offsets=True)
-        self._writer.start(profile='ros2', library='wmr_backstepping BagWriter (mcap-python)')
+        self._writer = open_mcap_writer(self._stream, compression, chunk_size)
         self._stream.flush()
 
     @property
@@ -398,40 +552,12 @@ class BagWriter:
 
         :returns: the ``rosbag2_bagfile_information`` mapping
         """
-        if self._first_log_ns is None:
-            start, duration = _MAX_TIME_NS, 0
-        else:
-            start, duration = self._first_log_ns, self._last_log_ns - self._first_log_ns
-        topics = [{
-            'topic_metadata': {
-                'name': topic.name,
-                'type': topic.schema.name,
-                'serialization_format': 'cdr',
-                'offered_qos_profiles': [dict(p) for p in topic.profiles],
-                'type_description_hash': topic.schema.type_hash,
-            },
-            'message_count': topic.count,
-        } for topic in self._topics.values()]
-        return {
-            'version': METADATA_VERSION,
-            'storage_identifier': 'mcap',
-            'duration': {'nanoseconds': duration},
-            'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': self._count,
-            'topics_with_message_count': topics,
-            # rosbag2-level (file/message) compression; MCAP chunk compression is not it.
-            'compression_format': '',
-            'compression_mode': '',
-            'relative_file_paths': [self._file_name],
-            'files': [{
-                'path': self._file_name,
-                'starting_time': {'nanoseconds_since_epoch': start},
-                'duration': {'nanoseconds': duration},
-                'message_count': self._count,
-            }],
-            'custom_data': None,
-            'ros_distro': self._ros_distro,
-        }
+        topics = [TopicMetadata(topic.name, topic.schema.name, 'cdr', topic.profiles,
+                                topic.schema.type_hash, topic.count)
+                  for topic in self._topics.values()]
+        files = [FileMetadata(self._file_name, self._count, self._first_log_ns,
+                              self._last_log_ns)]
+        return bag_metadata(topics, files, self._ros_distro)
 
     def close(self) -> None:
         """Finish the MCAP file (summary, indexes) and write ``metadata.yaml`` atomically."""
@@ -440,19 +566,13 @@ class BagWriter:
         self._closed = True
         info = self.metadata()
         try:
-            self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(info)})
+            add_rosbag2_record(self._writer, info)
             self._writer.finish()
             self._stream.flush()
             os.fsync(self._stream.fileno())
         finally:
             self._stream.close()
-        text = dump_yaml({'rosbag2_bagfile_information': info}) + '\n'
-        temporary = self._path / 'metadata.yaml.tmp'
-        with open(temporary, 'w', encoding='utf-8') as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, self._path / 'metadata.yaml')
+        write_metadata_yaml(self._path, info)
 
     def _check_open(self) -> None:
         if self._closed:
