@@ -1,10 +1,12 @@
 """The sim_plant node's wiring in-process: refused configurations, publication grids."""
 
+import subprocess
 import sys
 import types
 
 from geometry_msgs.msg import TwistStamped
-from graph_helpers import domain_id, python_module, refused_start
+from graph_helpers import (
+    domain_id, environment, kill_tree, Observer, python_module, refused_start)
 import pytest
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -167,3 +169,24 @@ def test_a_typo_in_the_nodes_own_section_is_refused_with_the_closest_name(tmp_pa
     line = refused_start(python_module('wmr_backstepping.nodes.sim_plant', '--ros-args',
                                        '-p', 'durration:=3.0'), domain_id(41))
     assert 'durration (did you mean duration?)' in line
+
+
+def test_a_diverged_model_ends_the_process_with_status_1():
+    # A runaway cmd_vel with no actuator limit: the plant logs why, stops, exits 1.
+    domain = domain_id(42)
+    observer = Observer(domain)
+    publisher = observer.node.create_publisher(TwistStamped, 'cmd_vel', 10)
+    timer = observer.node.create_timer(0.02, lambda: publisher.publish(_command(1e300, 1e300)))
+    process = subprocess.Popen(
+        python_module('wmr_backstepping.nodes.sim_plant', '--ros-args', '-p', 'duration:=30.0'),
+        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=60)
+    finally:
+        kill_tree(process)
+        timer.cancel()
+        observer.close()
+    assert process.returncode == 1, output
+    assert 'the model diverged at t = ' in output and 'scenario stopped' in output, output
+    assert 'Traceback' not in output

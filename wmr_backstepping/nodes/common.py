@@ -8,15 +8,20 @@ reason. :func:`run_node` is the one ``main()`` of every executable: it turns a b
 or a bad parameter file into one clear error line and a non-zero exit, never a traceback.
 """
 
+import signal
+import socket
 import sys
+import threading
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from wmr_backstepping.config.parameters import (
     check_names, ConfigError, own_parameter_names, ParamSpec, refuse_renamed,
@@ -53,8 +58,9 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     result = ParameterDescriptor(
         name=spec.name, type=ros_type, description=spec.description,
         additional_constraints=constraints, read_only=spec.read_only)
-    # Ranges are advertised for tools; values are checked by spec.validate() so that the
-    # refusal message is ours and names the unit.
+    # Ranges are advertised for tools (ros2 param describe). rclpy checks them before the
+    # on-set callback, so an out-of-range `param set` is refused with rclpy's reason
+    # (parameter, Min, Max, value); start-up values and every other check are ours.
     low = -sys.float_info.max if spec.min_value is None else spec.min_value
     high = sys.float_info.max if spec.max_value is None else spec.max_value
     if spec.min_value is None and spec.max_value is None:
@@ -256,18 +262,138 @@ def print_help(name: str, summary: str, specs: Iterable[ParamSpec]) -> None:
         print('  {} [default {!r}]{}: {}'.format(spec.name, spec.default, flags, spec.description))
 
 
-def spin(node: Node) -> None:
+#: The signals that stop a node: ``ros2 launch`` and a terminal send SIGINT, a supervisor
+#: (``docker stop``, systemd) SIGTERM.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+#: Longest wait of the events executor between two checks of the stop request [s].
+STOP_POLL = 0.1
+
+
+class StopRequest:
     """
-    Execute the node's callbacks until the context shuts down.
+    A request to stop spinning, completed once: a future that wakes the executor.
+
+    Any thread may call :meth:`request`; the executor then finishes the callback it is
+    running and returns, the context still valid. The single-threaded executor waits on
+    the future; the events executor checks it at least every :data:`STOP_POLL`.
+    """
+
+    def __init__(self) -> None:
+        self.future = Future()
+        self.reason: Optional[str] = None
+        self._lock = threading.Lock()
+
+    @property
+    def requested(self) -> bool:
+        """Return True once a stop was requested."""
+        return self.future.done()
+
+    def request(self, reason: str) -> None:
+        """
+        Ask the spin loop to stop (idempotent).
+
+        :param reason: why, e.g. ``'SIGINT'``
+        """
+        with self._lock:
+            if self.future.done():
+                return
+            self.reason = reason
+            self.future.set_result(reason)  # its done callbacks wake the executor
+
+
+class _SignalWatch:
+    """
+    SIGINT and SIGTERM turned into a :class:`StopRequest`, never into an exception.
+
+    rclpy's own handlers shut the context down from their own thread in the middle of
+    whatever the node does (a callback then fails to publish, which the events executor
+    reports as a FATAL callback exception) and let SIGINT raise KeyboardInterrupt
+    wherever the main thread is, ``destroy_node`` included. Here the signals only wake a
+    watcher thread (``signal.set_wakeup_fd``), which requests the stop; the Python-level
+    handler does nothing. :meth:`ignore` then makes every further signal harmless while
+    the node shuts down: a terminal's Ctrl-C under ``ros2 launch`` delivers SIGINT twice.
+    """
+
+    def __init__(self) -> None:
+        self.stop = StopRequest()
+        self._reader, self._writer = socket.socketpair()
+        self._writer.setblocking(False)
+        self._previous_fd = -1
+        self._previous: Dict[int, Any] = {}
+        self._thread = threading.Thread(target=self._watch, name='stop_signals', daemon=True)
+
+    @classmethod
+    def install(cls) -> Optional['_SignalWatch']:
+        """
+        Install the handlers (main thread, before ``rclpy.init``).
+
+        :returns: the watch, or None outside the main thread (rclpy's handlers then apply)
+        """
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        watch = cls()
+        watch._previous_fd = signal.set_wakeup_fd(watch._writer.fileno(),
+                                                  warn_on_full_buffer=False)
+        for signum in STOP_SIGNALS:
+            watch._previous[signum] = signal.signal(signum, _note_signal)
+        watch._thread.start()
+        return watch
+
+    def _watch(self) -> None:
+        while True:
+            try:
+                data = self._reader.recv(64)
+            except OSError:
+                return
+            if not data:
+                return
+            for signum in data:
+                if signum in STOP_SIGNALS:
+                    self.stop.request(signal.Signals(signum).name)
+
+    def ignore(self) -> None:
+        """Ignore SIGINT and SIGTERM from now on: a stop is under way."""
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
+
+    def close(self, restore: bool = False) -> None:
+        """
+        Stop watching.
+
+        :param restore: also put the previous handlers back (a start that failed); else
+            the signals stay ignored until the process, which is ending, exits (Python's
+            exit would otherwise reset them to their default, and a late signal would kill
+            a process that stopped cleanly)
+        """
+        if restore:
+            for signum, handler in self._previous.items():
+                signal.signal(signum, handler)
+        signal.set_wakeup_fd(self._previous_fd)
+        self._writer.close()
+        self._thread.join(timeout=1.0)
+        self._reader.close()
+
+
+def _note_signal(signum: int, frame: Any) -> None:
+    """Stand in for Python's handler, which would raise KeyboardInterrupt (see _SignalWatch)."""
+
+
+def spin(node: Node, stop: Optional[StopRequest] = None) -> None:
+    """
+    Execute the node's callbacks until a stop is requested or the context shuts down.
 
     The node's read-only ``executor`` parameter, when declared, picks the executor.
 
     :param node: the node
+    :param stop: the stop request to wait for; without one, rclpy's signal handling
+        applies (its signal handlers shut the context down)
     :raises ExternalShutdownException: the context was shut down (SIGINT/SIGTERM)
-    :raises ConfigError: ``executor`` is ``events`` and this rclpy has no EventsExecutor
+    :raises ConfigError: ``executor`` is ``events`` and this rclpy has no EventsExecutor,
+        or the node uses guard conditions, which it does not support
     """
     try:
-        _spin(node)
+        _spin(node, stop)
     except RuntimeError:
         # rclpy's shutdown race (ros2/rclpy#398): a signal shuts the context down between
         # the executor's ok() check and its wait set, which then raises RCLError. A stop.
@@ -275,24 +401,48 @@ def spin(node: Node) -> None:
             raise
 
 
-def _spin(node: Node) -> None:
-    """Run the executor the ``executor`` parameter names (see :func:`spin`)."""
-    kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
-    if kind != 'events':
-        rclpy.spin(node)
-        return
+def _events_executor(node: Node) -> Any:
+    """Return an EventsExecutor spinning the node (see :func:`spin`)."""
     try:  # experimental: not in every Jazzy rclpy, so imported only when asked for
         from rclpy.experimental import EventsExecutor
     except ImportError:
         raise ConfigError("parameter 'executor' is events, but this rclpy has no "
                           'rclpy.experimental.EventsExecutor: use single_threaded') from None
+    if list(node.guards):
+        raise ConfigError("parameter 'executor' is events, but this node wakes its executor "
+                          "with a guard condition, which rclpy's EventsExecutor does not "
+                          'support: use single_threaded')
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
+    return executor
+
+
+def _spin(node: Node, stop: Optional[StopRequest]) -> None:
+    """Run the executor the ``executor`` parameter names (see :func:`spin`)."""
+    kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
+    if kind == 'events':
+        executor = _events_executor(node)
+    elif stop is None:
+        rclpy.spin(node)
+        return
+    else:
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+    if stop is None:
+        stop = StopRequest()
+    # A node that ends its run shuts its context down: that ends the wait too.
+    node.context.on_shutdown(lambda: stop.request('context shut down'))
     try:
-        # EventsExecutor.spin() of this Jazzy build runs no timers; spin_once() does. Each
-        # call blocks until work arrives, so this loop does not poll.
-        while node.context.ok():
-            executor.spin_once(timeout_sec=1.0)
+        while node.context.ok() and not stop.requested:
+            if kind == 'events':
+                # Its spin() runs no timers in this Jazzy build and its wake() does not end
+                # a spin_once(); completing a future from the signal thread can deadlock
+                # it (its done callback waits for a lock the spinning thread holds while
+                # it waits for the GIL). So it returns at the latest every STOP_POLL.
+                executor.spin_once(timeout_sec=STOP_POLL)
+            else:
+                # Blocks until work arrives; the stop's future wakes it (guard condition).
+                executor.spin_until_future_complete(stop.future)
     finally:
         executor.shutdown()
 
@@ -304,7 +454,11 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     Run one node the Jazzy way and return the exit status.
 
     ``--help`` prints the parameters; a refused parameter or parameter file prints one
-    error line and returns :data:`EXIT_CONFIG_ERROR`.
+    error line and returns :data:`EXIT_CONFIG_ERROR`. SIGINT and SIGTERM stop the node
+    cleanly (status 0, no traceback), under either executor: the running callback
+    finishes, the executor returns, further signals are ignored, then the node is
+    destroyed (the recorder closes its bag there) and the context shut down. It is a
+    process's ``main()``: SIGINT and SIGTERM stay ignored once it returns.
 
     :param node_factory: builds the node (after ``rclpy.init``)
     :param args: command line, ``sys.argv`` when None
@@ -314,29 +468,41 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     :returns: process exit status
     """
     argv = list(sys.argv if args is None else args)
+    watch = None
     try:
         user_args = rclpy.utilities.remove_ros_args(argv)[1:]
         if '-h' in user_args or '--help' in user_args:
             print_help(name, summary, specs)
             return 0
-        rclpy.init(args=argv)
+        # Before rclpy.init, so that a signal during the start-up is a stop as well.
+        watch = _SignalWatch.install()
+        rclpy.init(args=argv, signal_handler_options=None if watch is None
+                   else SignalHandlerOptions.NO)
     except Exception as exc:  # bad --ros-args or an unreadable parameter file
+        if watch is not None:
+            watch.close(restore=True)
         print('[{}] error: cannot start: {}'.format(name, _one_line(exc)), file=sys.stderr)
         return EXIT_CONFIG_ERROR
     node = None
     status = 0
     try:
         node = node_factory()
-        spin(node)
+        spin(node, None if watch is None else watch.stop)
     except ConfigError as exc:
         print('[{}] error: {}'.format(name, exc), file=sys.stderr)
         status = EXIT_CONFIG_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if watch is not None:
+            watch.ignore()
         if node is not None:
+            # A node that ended its own run in failure (sim_plant's diverged model) says so.
+            status = status or getattr(node, 'exit_status', 0)
             node.destroy_node()
         rclpy.try_shutdown()
+        if watch is not None:
+            watch.close()
     return status
 
 

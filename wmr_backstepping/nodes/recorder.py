@@ -21,7 +21,10 @@ the receive time is the simulated time then in effect, as ``ros2 bag record
 --use-sim-time`` writes: the last ``/clock`` received before the message (when ``/clock``
 is recorded; otherwise the node clock when the message is taken).
 SIGINT, SIGTERM or an rclpy shutdown take what is still queued, close the bag and write
-``metadata.yaml``.
+``metadata.yaml`` (in ``destroy_node``, which :func:`~wmr_backstepping.nodes.common.run_node`
+calls with the context still valid and further signals ignored: a terminal's Ctrl-C under
+``ros2 launch`` sends two). A start that fails once the bag is open closes it too. After
+SIGKILL the bag lacks its summary and ``metadata.yaml``: ``bag_reindex BAG`` repairs it.
 """
 
 import bisect
@@ -231,20 +234,25 @@ class Recorder(Node):
                                   flush_period=params['flush_period'])
         except (BagError, ValueError) as exc:
             raise ConfigError('cannot record: {}'.format(exc)) from None
-        # Hidden (leading underscore) and free of the command line's parameters and remaps:
-        # it only holds the subscriptions, on names this node has resolved already.
-        self._tap = Node('_{}_tap'.format(self.get_name()), namespace=self.get_namespace(),
-                         context=self.context, use_global_arguments=False,
-                         start_parameter_services=False, enable_rosout=False)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all, clock=steady)
-        self._graph_timer = self.create_timer(GRAPH_CHECK_PERIOD, self._check_graph,
-                                              clock=steady)
-        self._flush_timer = self.create_timer(params['flush_period'] / 2.0,
-                                              self._bag.flush_if_due, clock=steady)
-        self.get_logger().info('recording {} to {}'.format(
-            ', '.join(self._wanted), self._bag.mcap_path))
-        self._check_graph()
+        try:
+            # Hidden (leading underscore) and free of the command line's parameters and
+            # remaps: it only holds the subscriptions, on names this node has resolved.
+            self._tap = Node('_{}_tap'.format(self.get_name()),
+                             namespace=self.get_namespace(), context=self.context,
+                             use_global_arguments=False, start_parameter_services=False,
+                             enable_rosout=False)
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all, clock=steady)
+            self._graph_timer = self.create_timer(GRAPH_CHECK_PERIOD, self._check_graph,
+                                                  clock=steady)
+            self._flush_timer = self.create_timer(params['flush_period'] / 2.0,
+                                                  self._bag.flush_if_due, clock=steady)
+            self.get_logger().info('recording {} to {}'.format(
+                ', '.join(self._wanted), self._bag.mcap_path))
+            self._check_graph()
+        except BaseException:
+            self.close()  # nobody destroys a node that was never built: finish the bag
+            raise
 
     @property
     def bag(self) -> BagWriter:

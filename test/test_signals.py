@@ -1,0 +1,273 @@
+"""
+Clean stops: every node exits 0, without a traceback, on SIGINT, SIGTERM and a double SIGINT.
+
+A terminal's Ctrl-C under ``ros2 launch`` signals the whole process group, and launch
+forwards SIGINT to each node as well: every node gets SIGINT twice, the second one while
+it shuts down. ``ros2 launch`` and the launcher stop a node with SIGINT, a supervisor or
+``docker stop`` with SIGTERM. Each case runs the whole graph (the nodes talk to each other,
+so callbacks are running when the signal comes) on a private ROS domain, under both
+executors; the recorder's bag must then be finished: ``metadata.yaml`` and the MCAP
+summary and footer written, so that ``rosbags`` reads it.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+from mcap.reader import make_reader
+import pytest
+from rosbags.highlevel import AnyReader
+
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.tools.demo import recorder_command
+from wmr_backstepping.tools.launcher import GRAPHS, node_command
+
+#: Every executable that runs a node, each with the arguments it needs to start here. The
+#: bridge runs on ``loop://`` (no hardware) in its own namespace, beside the plant; it uses
+#: a guard condition, which the events executor refuses (see the test of that refusal).
+NODES = {
+    'trajectory_generator': [],
+    'kinematic_controller': [],
+    'dynamic_controller': [],
+    'sim_plant': [],
+    'arduino_bridge': ['-p', 'port:=loop://', '-r', '__ns:=/hw'],
+    'recorder': [],
+}
+
+#: Nodes that cannot run under the events executor.
+NOT_EVENTS = ('arduino_bridge',)
+
+#: How a node is stopped: the signals sent, with the pause before each [s].
+STOPS = {
+    'sigint': [(0.0, signal.SIGINT)],
+    'sigterm': [(0.0, signal.SIGTERM)],
+    # A terminal's Ctrl-C under ros2 launch: directly, then forwarded by launch.
+    'sigint_twice': [(0.0, signal.SIGINT), (0.05, signal.SIGINT)],
+    # Signals all through the shutdown: an impatient user, then a supervisor's SIGTERM.
+    'sigint_burst': [(0.0, signal.SIGINT), (0.005, signal.SIGINT), (0.01, signal.SIGINT),
+                     (0.02, signal.SIGTERM), (0.1, signal.SIGINT), (0.2, signal.SIGINT)],
+}
+
+EXECUTORS = ('single_threaded', 'events')
+
+#: Topics of the recorded paper scenario that the bag must hold (the recorder subscribes to
+#: each once it has seen its publisher: the stop waits for that).
+GRAPH_TOPICS = ('/odom', '/cmd_vel', '/velocity_reference', '/force_estimate', '/clock')
+
+#: Words that must never appear in a node's output on a stop.
+FORBIDDEN = ('Traceback', 'KeyboardInterrupt', 'FATAL', 'Error occurred at')
+
+#: Start-up of the whole graph on two busy cores, and its stop [s].
+UP_TIMEOUT = 40.0
+STOP_TIMEOUT = 20.0
+
+
+def _start(argv, domain, log_path, cwd):
+    with open(log_path, 'wb') as log:
+        return subprocess.Popen(argv, env=environment(domain), stdout=log,
+                                stderr=subprocess.STDOUT, cwd=str(cwd),
+                                start_new_session=True)
+
+
+def _text(path: Path) -> str:
+    return path.read_text(encoding='utf-8', errors='replace')
+
+
+def _records(log: str, topics) -> bool:
+    """Tell whether the recorder's log says it records every one of these topics."""
+    return all('recording {} ('.format(topic) in log for topic in topics)
+
+
+def _report(processes, logs, statuses=None):
+    return '\n'.join('--- {} ({})\n{}'.format(
+        name, process.poll() if statuses is None else statuses[name], _text(logs[name])[-2000:])
+        for name, process in processes.items())
+
+
+def _wait_up(observer, processes, logs):
+    """Wait until every node is in the graph and the recorder records odom."""
+    wanted = set(processes) | {'_recorder_tap'}
+    deadline = time.monotonic() + UP_TIMEOUT
+    while time.monotonic() < deadline:
+        assert all(p.poll() is None for p in processes.values()), _report(processes, logs)
+        names = set(observer.node.get_node_names())
+        if wanted <= names and _records(_text(logs['recorder']), ['/odom']):
+            return
+        time.sleep(0.1)
+    raise AssertionError('graph not up within {:.0f} s: {}\n{}'.format(
+        UP_TIMEOUT, sorted(observer.node.get_node_names()), _report(processes, logs)))
+
+
+def _send(processes, stop):
+    for pause, signum in STOPS[stop]:
+        time.sleep(pause)
+        for process in processes.values():
+            try:
+                os.kill(process.pid, signum)
+            except ProcessLookupError:
+                pass
+
+
+def _wait_all(processes, timeout):
+    deadline = time.monotonic() + timeout
+    statuses = {}
+    for name, process in processes.items():
+        try:
+            statuses[name] = process.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            statuses[name] = 'still running after {:.0f} s'.format(timeout)
+    return statuses
+
+
+def _assert_finished_bag(bag: Path):
+    """Check that a bag was closed: metadata.yaml, MCAP summary, readable by rosbags."""
+    assert (bag / 'metadata.yaml').is_file(), sorted(p.name for p in bag.iterdir())
+    files = sorted(bag.glob('*.mcap'))
+    assert len(files) == 1
+    with open(files[0], 'rb') as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics is not None
+    with AnyReader([bag]) as reader:
+        topics = {connection.topic for connection in reader.connections}
+        count = sum(1 for _ in reader.messages())
+    assert '/odom' in topics
+    assert count == summary.statistics.message_count > 0
+    return topics
+
+
+@pytest.mark.parametrize('executor', EXECUTORS)
+@pytest.mark.parametrize('stop', sorted(STOPS))
+def test_every_node_stops_cleanly(tmp_path, executor, stop):
+    offset = 80 + EXECUTORS.index(executor) * len(STOPS) + sorted(STOPS).index(stop)
+    domain = domain_id(offset)
+    bag = tmp_path / 'bag'
+    observer = Observer(domain, 'signals_observer')
+    processes, logs = {}, {}
+    try:
+        for name, extra in NODES.items():
+            if executor == 'events' and name in NOT_EVENTS:
+                continue
+            argv = python_module('wmr_backstepping.nodes.' + name, '--ros-args',
+                                 '-p', 'executor:=' + executor, *extra)
+            if name == 'recorder':
+                argv += ['-p', 'output:={}'.format(bag)]
+            logs[name] = tmp_path / (name + '.log')
+            processes[name] = _start(argv, domain, logs[name], tmp_path)
+        _wait_up(observer, processes, logs)
+        time.sleep(0.5)  # timers and subscriptions busy: callbacks run when the signal comes
+        _send(processes, stop)
+        statuses = _wait_all(processes, STOP_TIMEOUT)
+    finally:
+        for process in processes.values():
+            kill_tree(process)
+        observer.close()
+    outputs = {name: _text(path) for name, path in logs.items()}
+    report = _report(processes, logs, statuses)
+    assert statuses == dict.fromkeys(processes, 0), report
+    for name, output in outputs.items():
+        assert not [word for word in FORBIDDEN if word in output], report
+    assert 'closed {}'.format(bag) in outputs['recorder'], report
+    _assert_finished_bag(bag)
+
+
+def test_events_executor_refuses_a_node_with_guard_conditions(tmp_path):
+    # The events executor of this rclpy supports no guard conditions, which the bridge's
+    # I/O thread uses to wake the executor: one error line when it would start spinning
+    # (after the node's own start-up log), not a traceback at the first spin.
+    result = subprocess.run(python_module(
+        'wmr_backstepping.nodes.arduino_bridge', '--ros-args', '-p', 'port:=loop://',
+        '-p', 'executor:=events'), env=environment(domain_id(92)), capture_output=True,
+        text=True, timeout=60, cwd=str(tmp_path))
+    output = result.stdout + result.stderr
+    assert result.returncode == 2, output
+    assert not [word for word in FORBIDDEN if word in output], output
+    errors = [line for line in output.splitlines() if 'error' in line.lower()]
+    assert len(errors) == 1, output
+    assert errors[0].startswith('[arduino_bridge] error: ')
+    assert "'executor'" in errors[0] and 'guard condition' in errors[0] and \
+        'single_threaded' in errors[0]
+
+
+def test_ctrl_c_on_the_recorded_graph_in_one_process_group(tmp_path):
+    """
+    Stop the recorded paper scenario the way a terminal stops ``ros2 launch``.
+
+    The nodes and the recorder share one process group; Ctrl-C sends SIGINT to the group
+    and launch forwards another: each process gets two, 50 ms apart.
+    """
+    domain = domain_id(90)
+    params = [str(find_config('paper_circle.yaml'))]
+    bag = tmp_path / 'bag'
+    commands = {name: node_command(name, params) for name in GRAPHS['sim']}
+    recorder = recorder_command(params, bag)
+    commands[recorder[0]] = recorder[1:]
+    processes, logs = {}, {}
+    group = None
+    try:
+        for name, argv in commands.items():
+            logs[name] = tmp_path / (name + '.log')
+            with open(logs[name], 'wb') as log:
+                process = subprocess.Popen(
+                    argv, env=environment(domain), stdout=log, stderr=subprocess.STDOUT,
+                    cwd=str(tmp_path), process_group=0 if group is None else group)
+            group = process.pid if group is None else group
+            processes[name] = process
+        deadline = time.monotonic() + UP_TIMEOUT
+        while 'controllers connected' not in _text(logs['sim_plant']) or \
+                not _records(_text(logs['recorder']), GRAPH_TOPICS):
+            assert time.monotonic() < deadline, _text(logs['sim_plant'])[-2000:]
+            assert all(p.poll() is None for p in processes.values()), {
+                name: _text(path)[-1000:] for name, path in logs.items()}
+            time.sleep(0.1)
+        time.sleep(1.0)  # the lock-step loop running: odom, cmd_vel, /clock in flight
+        os.killpg(group, signal.SIGINT)
+        time.sleep(0.05)
+        os.killpg(group, signal.SIGINT)
+        statuses = _wait_all(processes, STOP_TIMEOUT)
+    finally:
+        for process in processes.values():
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
+    outputs = {name: _text(path) for name, path in logs.items()}
+    report = _report(processes, logs, statuses)
+    assert statuses == dict.fromkeys(processes, 0), report
+    assert not [word for output in outputs.values() for word in FORBIDDEN if word in output], \
+        report
+    topics = _assert_finished_bag(bag)
+    assert set(GRAPH_TOPICS) <= topics
+
+
+def test_ctrl_c_on_the_demo(tmp_path):
+    """SIGINT to the demo's process group: every node stops, the bag is finished."""
+    domain = domain_id(91)
+    out = tmp_path / 'out'
+    argv = python_module('wmr_backstepping.tools.demo', '--duration', '300', '--out', str(out))
+    log_path = tmp_path / 'demo.log'
+    process = _start(argv, domain, log_path, tmp_path)
+    try:
+        deadline = time.monotonic() + UP_TIMEOUT
+        while 'controllers connected' not in _text(log_path) or \
+                not _records(_text(log_path), GRAPH_TOPICS):
+            assert time.monotonic() < deadline and process.poll() is None, \
+                _text(log_path)[-3000:]
+            time.sleep(0.1)
+        time.sleep(1.0)
+        os.killpg(process.pid, signal.SIGINT)  # a terminal's Ctrl-C
+        status = process.wait(timeout=STOP_TIMEOUT + 10)
+    finally:
+        kill_tree(process)
+    output = _text(log_path)
+    # The demo reports the interrupted run (130) and its nodes' output, prefixed.
+    assert status == 130, output[-3000:]
+    assert not [word for word in FORBIDDEN if word in output], output[-5000:]
+    pids = started_pids(output)
+    assert len(pids) == 5, output[-3000:]
+    assert_gone(pids)
+    assert '[recorder' in output and 'closed {}'.format(out / 'bag') in output, output[-3000:]
+    topics = _assert_finished_bag(out / 'bag')
+    assert set(GRAPH_TOPICS) <= topics
