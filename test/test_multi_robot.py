@@ -200,6 +200,8 @@ def test_every_robot_tracks_its_own_trajectory_as_the_pure_simulator(robots_run)
         assert errors[t >= 55.0].max() < 0.005, 'robot{}'.format(k)
         window = (t >= 20.0) & (t <= 50.0)
         assert np.sqrt(np.mean(errors[window] ** 2)) < 0.005, 'robot{}'.format(k)
+        last = t >= DURATION - 40.0  # the bar: the last 40 s, the step included
+        assert np.sqrt(np.mean(errors[last] ** 2)) < 0.005, 'robot{}'.format(k)
         force = recording.forces(k)
         late = force[:, 0] >= 55.0
         assert late.sum() > 0.9 * 5.0 / PERIOD, 'robot{}: {} estimates'.format(k, late.sum())
