@@ -410,6 +410,32 @@ def test_plant_ends_the_launch_and_piped_logs_have_no_colour_codes(tmp_path):
     assert b'\x1b[' not in launch.raw, launch.output
 
 
+def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_path):
+    # Ctrl-C in a terminal: SIGINT to the whole process group, and launch forwards another.
+    env = cli_environment(68, tmp_path)
+    params = scenario_file(tmp_path, duration=120.0)  # still running at the Ctrl-C
+    bag = tmp_path / 'run'
+    with Launch(['sim.launch.py', 'params_file:={}'.format(params), 'record:=true',
+                 'bag:={}'.format(bag)], env) as launch:
+        deadline = time.monotonic() + DEADLINE
+        while 'inputs present: tracking' not in launch.output and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert 'inputs present: tracking' in launch.output, launch.output
+        time.sleep(2.0)  # a few seconds recorded
+        os.killpg(launch.process.pid, signal.SIGINT)
+        status = launch.wait()
+    output = launch.output
+    assert status == 0, output
+    for bad in ('Traceback', 'KeyboardInterrupt', 'FATAL'):
+        assert bad not in output, output
+    assert output.count('process has finished cleanly') == 5, output  # four nodes, recorder
+    assert_gone(launch.node_pids())
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as reader:  # metadata.yaml and the MCAP summary are there
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts.get('/odom', 0) > 100 and counts.get('/cmd_vel', 0) > 100, counts
+
+
 def test_robots_argument_runs_several_robots_under_one_plant(tmp_path):
     env = cli_environment(67, tmp_path)
     params = scenario_file(tmp_path, duration=2.0, real_time=False)
