@@ -24,7 +24,8 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
-from wmr_backstepping.launch_graph import graph_actions
+from wmr_backstepping.launch_graph import (
+    graph_actions, parameter_file_argument, shared_arguments)
 
 PACKAGE = 'wmr_backstepping'
 NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller',
@@ -43,22 +44,11 @@ def generate_launch_description() -> LaunchDescription:
     default_params = os.path.join(get_package_share_directory(PACKAGE), 'config',
                                   'hardware.yaml')
     return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value=default_params,
-                              description='ROS 2 parameter file configuring every node'),
+        *parameter_file_argument(default_params),
         DeclareLaunchArgument('port', default_value='',
                               description='serial device, socket://host:port or loop:// of '
                               "the robot; empty: the parameter file's (/dev/ttyACM0 in "
                               'hardware.yaml)'),
-        DeclareLaunchArgument('mode', default_value='',
-                              description='dynamic_controller mode (backstepping, '
-                              'inverse_dynamics, adaptive_inverse_dynamics, kinematic); '
-                              "empty: the parameter file's"),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of every node; empty: none'),
-        DeclareLaunchArgument('record', default_value='false',
-                              description='also record the topics to a rosbag2 MCAP bag'),
-        DeclareLaunchArgument('bag', default_value='',
-                              description='bag folder for record:=true; empty: the parameter '
-                              "file's recorder output, else rosbag2_<date>-<time>"),
+        *shared_arguments(),
         OpaqueFunction(function=_actions),
     ])

@@ -52,3 +52,36 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError(
             'test module(s) without a tier: {}; add each to TIERS in test/conftest.py'.format(
                 ', '.join(sorted(unmapped))))
+
+
+@pytest.fixture
+def make_plant(request):
+    """
+    Build SimPlant nodes on a private context (no spinning: methods are called).
+
+    The module's ``PLANT_DOMAIN_OFFSET`` picks the private domain (graph_helpers.domain_id).
+
+    :param request: pytest's request (the module asking)
+    :returns: a builder taking parameter overrides as keywords
+    """
+    import rclpy  # here, not at the top: the core tier needs no rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from graph_helpers import domain_id
+    from wmr_backstepping.nodes.sim_plant import SimPlant
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id(request.module.PLANT_DOMAIN_OFFSET))
+    nodes = []
+
+    def build(**parameters):
+        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+        node = SimPlant(context=context, parameter_overrides=overrides)
+        nodes.append(node)
+        return node
+
+    yield build
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown(context=context)

@@ -12,9 +12,6 @@ from graph_helpers import (
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -22,7 +19,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds
-from wmr_backstepping.nodes.sim_plant import SimPlant
 from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools.launcher import robot_sections, ROBOT_SPACING, write_robot_files
 
@@ -215,23 +211,8 @@ def test_the_wall_time_stays_bounded(robots_run):
 
 # -- the plant in-process: channels, refused configurations, the lock-step rule -----------
 
-@pytest.fixture
-def make_plant():
-    """Build SimPlant nodes on a private context (no spinning: methods are called)."""
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id(59))
-    nodes = []
-
-    def build(**parameters):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        node = SimPlant(context=context, parameter_overrides=overrides)
-        nodes.append(node)
-        return node
-
-    yield build
-    for node in nodes:
-        node.destroy_node()
-    rclpy.try_shutdown(context=context)
+#: The private ROS domain of this module's in-process plants (conftest's make_plant).
+PLANT_DOMAIN_OFFSET = 59
 
 
 def _answer(stamp) -> TwistStamped:

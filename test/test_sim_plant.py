@@ -10,30 +10,13 @@ from graph_helpers import (
 import pytest
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from wmr_backstepping.nodes.common import ConfigError, spin
-from wmr_backstepping.nodes.sim_plant import SimPlant
 
 
-@pytest.fixture
-def make_plant():
-    """Build SimPlant nodes on a private context (no spinning: methods are called)."""
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id(40))
-    nodes = []
-
-    def build(**parameters):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        node = SimPlant(context=context, parameter_overrides=overrides)
-        nodes.append(node)
-        return node
-
-    yield build
-    for node in nodes:
-        node.destroy_node()
-    rclpy.try_shutdown(context=context)
+#: The private ROS domain of this module's in-process plants (conftest's make_plant).
+PLANT_DOMAIN_OFFSET = 40
 
 
 def test_lock_step_needs_a_stamped_cmd_vel(make_plant):

@@ -13,7 +13,7 @@ import tempfile
 from typing import Dict, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
@@ -174,3 +174,31 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
         target_action=node, on_exit=_on_exit(name, name == ends_run)))
         for name, node in started.items()]
     return actions + list(started.values())
+
+
+def parameter_file_argument(default_params: str) -> list:
+    """
+    Declare ``params_file``.
+
+    :param default_params: the shipped scenario file of the launch
+    :returns: the declaration, as a list to unpack
+    """
+    return [DeclareLaunchArgument('params_file', default_value=default_params,
+                                  description='ROS 2 parameter file configuring every node')]
+
+
+def shared_arguments() -> list:
+    """Declare the arguments both launch files take: mode, namespace, record, bag."""
+    return [
+        DeclareLaunchArgument('mode', default_value='',
+                              description='dynamic_controller mode (backstepping, '
+                              'inverse_dynamics, adaptive_inverse_dynamics, kinematic); '
+                              "empty: the parameter file's"),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of every node; empty: none'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='also record the topics to a rosbag2 MCAP bag'),
+        DeclareLaunchArgument('bag', default_value='',
+                              description='bag folder for record:=true; empty: the parameter '
+                              "file's recorder output, else rosbag2_<date>-<time>"),
+    ]
