@@ -22,8 +22,9 @@ SOURCES := $(shell find wmr_backstepping config launch urdf -type f \( -name '*.
 
 # Debian packages the tests need: make, gcc and libc6-dev for the firmware's native protocol
 # test, gcc-avr, avr-libc, arduino-core-avr and arduino-mk for its AVR builds, cmake and g++
-# to build tf2_msgs from its definition (a venv of PyPI wheels has none).
-TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++
+# to build tf2_msgs from its definition (a venv of PyPI wheels has none), libsimavr-dev to
+# run the compiled firmware in an AVR simulator.
+TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++ libsimavr-dev
 # The packages of $(1) that dpkg does not list as installed (expanded only by system-deps).
 missing_debs = $(strip $(shell for p in $(1); do \
 	dpkg-query -W -f='$${db:Status-Abbrev}' $$p 2>/dev/null | grep -q '^ii' || echo $$p; done))

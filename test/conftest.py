@@ -21,11 +21,11 @@ TIERS = {
         # the venv installs, no rclpy context, no DDS, about 10 s.
         'test_package'),
     'node': ('test_sim_plant', 'test_trajectory_generator'),
-    'graph': ('test_analysis', 'test_arduino_bridge', 'test_lock_step', 'test_nodes',
-              'test_recorder', 'test_signals', 'test_multi_robot'),
+    'graph': ('test_analysis', 'test_arduino_bridge', 'test_bridge_faults', 'test_lock_step',
+              'test_nodes', 'test_recorder', 'test_signals', 'test_multi_robot'),
     # the real ros2 CLI and ros2 launch (a ROS install's or the ros2-cli-kit's).
     'cli': ('test_cli',),
-    'firmware': ('test_firmware',),
+    'firmware': ('test_firmware', 'test_firmware_sim'),
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}
