@@ -5,14 +5,20 @@
 #   make -C firmware leonardo   ATmega32u4  -> $(BUILD_DIR)/leonardo/wmr_firmware.hex
 #   make -C firmware yun        ATmega32u4  -> $(BUILD_DIR)/yun/wmr_firmware.hex
 #   make -C firmware test       native C unit test
+#   make -C firmware sim        simavr harness -> $(BUILD_DIR)/sim/wmr_sim (libsimavr-dev)
+#   make -C firmware uno-test   Uno test build (counters and clock start near their wrap)
+#   make -C firmware run-sim    the Uno build in the harness, paced to real time
 BUILD_DIR ?= $(CURDIR)/build
 VECTORS ?= $(CURDIR)/../test/vectors/serial_protocol.json
 CC ?= cc
 NATIVE_CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O1
+SIM_CFLAGS ?= -std=gnu99 -Wall -Wextra -Werror -O2 -I/usr/include/simavr -I/usr/include/simavr/parts
+SIM_LIBS ?= -lsimavr -lutil -lm
+SIM_ARGS ?=
 
 BOARDS = uno leonardo yun
 
-.PHONY: all boards test clean $(BOARDS)
+.PHONY: all boards test sim run-sim uno-test clean $(BOARDS)
 
 all: boards test
 
@@ -27,6 +33,20 @@ $(BUILD_DIR)/native/test_wmr_protocol: test/test_wmr_protocol.c wmr_firmware/wmr
 
 test: $(BUILD_DIR)/native/test_wmr_protocol
 	$< $(VECTORS)
+
+$(BUILD_DIR)/sim/wmr_sim: sim/wmr_sim.c
+	mkdir -p $(dir $@)
+	$(CC) $(SIM_CFLAGS) -o $@ $< $(SIM_LIBS)
+
+sim: $(BUILD_DIR)/sim/wmr_sim
+
+# Never flashed: for test/test_firmware_sim.py only.
+uno-test:
+	$(MAKE) -C wmr_firmware BOARD_TAG=uno OBJDIR=$(BUILD_DIR)/uno-test TARGET=wmr_firmware \
+		WMR_TEST_FLAGS=-DWMR_TEST_WRAP
+
+run-sim: uno sim
+	$(BUILD_DIR)/sim/wmr_sim $(SIM_ARGS) $(BUILD_DIR)/uno/wmr_firmware.elf
 
 clean:
 	rm -rf $(BUILD_DIR)

@@ -9,4 +9,6 @@ ARDUINO_LIBS =
 CPPFLAGS += -DDECIMAL_DIG=__DECIMAL_DIG__
 # The IDE's board macro (ARDUINO_AVR_UNO, _LEONARDO, _YUN); arduino-mk 1.5 omits it.
 CPPFLAGS += -DARDUINO_AVR_$(shell echo $(BOARD_TAG) | tr a-z A-Z)
+# Test-only builds (../Makefile uno-test): e.g. -DWMR_TEST_WRAP.
+CPPFLAGS += $(WMR_TEST_FLAGS)
 include $(ARDMK_DIR)/Arduino.mk

@@ -51,7 +51,9 @@
 #error "wmr_firmware supports ATmega32u4 (Leonardo, Yun) and ATmega328P (Uno)"
 #endif
 
-/* Motors: PWM on Timer0 (D5, D6) on both MCUs, direction on D4 and D7. */
+/* Motors: PWM on D5 and D6, direction on D4 and D7.  Uno (328P): D5 = OC0B and
+ * D6 = OC0A, both Timer0 (976 Hz).  Leonardo/Yun (32u4): D5 = OC3A (Timer3) and
+ * D6 = OC4D (Timer4, which simavr does not model: see README). */
 #define MOTOR_LEFT_PWM_PIN 5
 #define MOTOR_LEFT_DIR_PIN 4
 #define MOTOR_RIGHT_PWM_PIN 6

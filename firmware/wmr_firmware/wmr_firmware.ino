@@ -24,13 +24,14 @@ static uint16_t * const BOOT_ID_ADDRESS = (uint16_t *)0;
 /* x4 decoding: index (previous AB << 2) | current AB; impossible jumps count 0. */
 static const int8_t QUADRATURE_STEP[16] = {0, 1, -1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 0, -1, 1, 0};
 
-static volatile int32_t encoder_counts[2];
+/* Unsigned: they wrap modulo 2^32 with defined behaviour; the host unwraps them. */
+static volatile uint32_t encoder_counts[2];
 static volatile uint8_t encoder_state[2];
 
 struct WheelPid {
   float integral;
   float last_measured;
-  int32_t last_counts;
+  uint32_t last_counts;
   float pwm;
 };
 
@@ -61,13 +62,15 @@ ISR(ENC_PCINT_VECT)
   uint8_t pins = ENC_PIN_REG;
   uint8_t left = channel_bits(pins, ENC_LEFT_A_BIT, ENC_LEFT_B_BIT);
   uint8_t right = channel_bits(pins, ENC_RIGHT_A_BIT, ENC_RIGHT_B_BIT);
-  encoder_counts[0] += ENC_LEFT_SIGN * QUADRATURE_STEP[(encoder_state[0] << 2) | left];
-  encoder_counts[1] += ENC_RIGHT_SIGN * QUADRATURE_STEP[(encoder_state[1] << 2) | right];
+  int8_t left_step = (int8_t)(ENC_LEFT_SIGN * QUADRATURE_STEP[(encoder_state[0] << 2) | left]);
+  int8_t right_step = (int8_t)(ENC_RIGHT_SIGN * QUADRATURE_STEP[(encoder_state[1] << 2) | right]);
+  encoder_counts[0] += (uint32_t)(int32_t)left_step;
+  encoder_counts[1] += (uint32_t)(int32_t)right_step;
   encoder_state[0] = left;
   encoder_state[1] = right;
 }
 
-static void read_counts(int32_t *left, int32_t *right, uint32_t *time_us, bool zero)
+static void read_counts(uint32_t *left, uint32_t *right, uint32_t *time_us, bool zero)
 {
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
     *time_us = micros();
@@ -128,7 +131,11 @@ static void send_report(bool zero_after)
 {
   wmr_msg_t msg;
   msg.type = WMR_MSG_ENCODER;
-  read_counts(&msg.u.encoder.left, &msg.u.encoder.right, &msg.u.encoder.time_us, zero_after);
+  uint32_t left, right;
+  read_counts(&left, &right, &msg.u.encoder.time_us, zero_after);
+  /* The wire carries the two's complement of the wrapping counters. */
+  msg.u.encoder.left = (int32_t)left;
+  msg.u.encoder.right = (int32_t)right;
   msg.u.encoder.status = status_flags() | (zero_after ? WMR_STATUS_COUNTERS_ZEROED : 0);
   msg.u.encoder.rx_errors = rx_errors;
   if (zero_after) {
@@ -218,7 +225,7 @@ static void handle(const wmr_msg_t *msg)
 
 static void pid_step()
 {
-  int32_t counts[2];
+  uint32_t counts[2];
   uint32_t unused_time;
   bool any_saturated = false;
   if (!watchdog_tripped && millis() - last_rx_ms > watchdog_ms) {
@@ -229,7 +236,7 @@ static void pid_step()
   for (uint8_t i = 0; i < 2; ++i) {
     WheelPid &wheel = wheels[i];
     float target = (float)targets[i];
-    float measured = (float)(counts[i] - wheel.last_counts) / PID_DT;
+    float measured = (float)(int32_t)(counts[i] - wheel.last_counts) / PID_DT;
     wheel.last_counts = counts[i];
     if (targets[i] == 0) {
       /* Zero target: motor off rather than a PID fighting encoder noise. */
@@ -256,8 +263,21 @@ static void pid_step()
   apply_pwm();
 }
 
+#ifdef WMR_TEST_WRAP
+/* Test builds only: start the counters and the clock a few seconds before they wrap. */
+extern volatile unsigned long timer0_overflow_count;
+extern volatile unsigned long timer0_millis;
+#endif
+
 void setup()
 {
+#ifdef WMR_TEST_WRAP
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+    timer0_overflow_count = 4191374UL;  /* micros() = 2^32 - 3 s */
+    timer0_millis = 4291967UL;
+    encoder_counts[0] = encoder_counts[1] = 0x7FFFFFFFUL - 3000UL;
+  }
+#endif
   boot_id = (uint16_t)(eeprom_read_word(BOOT_ID_ADDRESS) + 1);
   if (boot_id == 0) {
     boot_id = 1;

@@ -1,0 +1,243 @@
+"""
+The compiled Uno firmware executed in simavr, against the host's link as it runs on a robot.
+
+``make -C firmware uno sim`` builds the ELF and the harness (``firmware/sim``) under a
+temporary BUILD_DIR; :class:`SimulatedMcu` runs them, the UART on a pty, the motor pins
+driving a simulated wheel and quadrature edges fed back on the encoder pins.  Needs
+libsimavr-dev besides the AVR toolchain; a missing package fails in one line naming it.
+Free-running (3-5x real time) where timing is not under test.
+"""
+
+import math
+import subprocess
+import time
+
+import pytest
+import serial
+from test_firmware import _require, AVR, FIRMWARE, NATIVE
+
+from wmr_backstepping.hardware import protocol
+from wmr_backstepping.hardware.link import LinkState, SerialLink
+from wmr_backstepping.hardware.protocol import StatusFlag
+from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
+
+SIM = {'libsimavr-dev': '/usr/include/simavr/sim_avr.h'}
+COUNTS_PER_RAD = 2400 / (2.0 * math.pi)
+
+
+@pytest.fixture(scope='module')
+def build_dir(tmp_path_factory):
+    """Build the Uno firmware and the harness once for the module."""
+    _require({**NATIVE, **AVR, **SIM})
+    build = tmp_path_factory.mktemp('firmware_build')
+    result = subprocess.run(['make', '-C', str(FIRMWARE), f'BUILD_DIR={build}', 'uno', 'uno-test',
+                             'sim'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return build
+
+
+@pytest.fixture
+def mcu(build_dir):
+    """Start a free-running simulated Uno; killed after the test."""
+    with SimulatedMcu(build_dir=build_dir, free_running=True) as simulated:
+        yield simulated
+
+
+def _hold(link, left, right, duration):
+    """Keep sending the targets for ``duration`` wall seconds."""
+    end = time.monotonic() + duration
+    while time.monotonic() < end:
+        link.set_wheel_speeds(left, right)
+        time.sleep(0.02)
+
+
+def _drain(link):
+    samples = []
+    while True:
+        sample = link.get_sample(timeout=0.0)
+        if sample is None:
+            return samples
+        samples.append(sample)
+
+
+def _frames(port, duration):
+    """Read the MCU's frames for ``duration`` wall seconds."""
+    parser = protocol.FrameParser()
+    packets = []
+    end = time.monotonic() + duration
+    while time.monotonic() < end:
+        packets += parser.feed(port.read(4096))
+        time.sleep(0.005)
+    return packets
+
+
+def test_handshake_version_and_report_rate_in_real_time(build_dir):
+    with SimulatedMcu(build_dir=build_dir) as mcu:
+        link = SerialLink(mcu.url, queue_size=100000).start()
+        try:
+            started = time.monotonic()
+            assert link.wait_for_state(LinkState.OK, 2.0), link.stats()
+            assert time.monotonic() - started < 0.5
+            stats = link.stats()
+            assert stats.firmware == '1.0 (UNO)'
+            assert stats.boot_id == 1
+            time.sleep(2.5)
+            samples = _drain(link)
+            stats = link.stats()
+            assert 47.0 < stats.frame_rate < 53.0, stats
+            assert stats.frames_bad == 0 and stats.frames_dropped == 0, stats
+            # MCU stamps: one report every 20 ms of the MCU's clock.
+            steps = sorted(b.time - a.time for a, b in zip(samples[5:], samples[6:]))
+            assert abs(steps[len(steps) // 2] - 0.020) < 2e-4, steps
+            assert not samples[-1].status & StatusFlag.BOOT
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize('left, right', [(1500, -1500), (4000, 2500), (-6000, 7000)])
+def test_wheels_follow_the_targets(mcu, left, right):
+    link = SerialLink(mcu.url, queue_size=100000).start()
+    try:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        _hold(link, left, right, 1.0)  # settle (about 4 s of MCU time)
+        before = mcu.truth()
+        _drain(link)
+        _hold(link, left, right, 0.8)
+        after = mcu.truth()
+        samples = _drain(link)
+        elapsed = after['t'] - before['t']
+        for name, target in (('left', left), ('right', right)):
+            speed = (after[name] - before[name]) / elapsed * COUNTS_PER_RAD
+            assert speed == pytest.approx(target, rel=0.02), (name, speed, after)
+        # The host's counts are those on the pins (no edge lost by the ISR).
+        host_rate = (samples[-1].left - samples[0].left) / (samples[-1].time - samples[0].time)
+        assert host_rate == pytest.approx(left, rel=0.02)
+        assert abs(samples[-1].left - after['left_counts']) < abs(left) * 0.05 + 10
+        assert abs(samples[-1].right - after['right_counts']) < abs(right) * 0.05 + 10
+    finally:
+        link.close()
+
+
+def test_mcu_reset_is_seen_and_odometry_stays_continuous(mcu):
+    link = SerialLink(mcu.url, queue_size=100000).start()
+    try:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        _hold(link, 3000, 3000, 1.0)
+        _drain(link)
+        _hold(link, 3000, 3000, 0.3)
+        mcu.reset()
+        _hold(link, 3000, 3000, 1.5)
+        samples = _drain(link)
+        truth = mcu.truth()
+        stats = link.stats()
+        assert stats.mcu_resets == 1, stats
+        assert stats.boot_id == 2
+        assert truth['resets'] == 1
+        assert link.state == LinkState.OK
+        assert samples[-1].epoch == 1
+        # Continuous: forward all the way, no step above the speed over the interval.
+        for a, b in zip(samples, samples[1:]):
+            assert b.time > a.time
+            assert -5 <= b.left - a.left <= 3000 * (b.time - a.time) * 1.3 + 10, (a, b)
+        # Driving again after the reboot, at the target.
+        tail = samples[-20:]
+        rate = (tail[-1].left - tail[0].left) / (tail[-1].time - tail[0].time)
+        assert rate == pytest.approx(3000, rel=0.03)
+        # Only the motion during the reboot (motors off, wheel coasting) is unseen.
+        assert 0 <= truth['left_counts'] - samples[-1].left < 600, (truth, samples[-1])
+    finally:
+        link.close()
+
+
+def test_reconnect_without_reset_continues(mcu):
+    link = SerialLink(mcu.url, queue_size=100000).start()
+    assert link.wait_for_state(LinkState.OK, 2.0)
+    _hold(link, 2000, 2000, 0.5)
+    link.close()
+    first = _drain(link)[-1]
+    link = SerialLink(mcu.url, queue_size=100000).start()
+    try:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        assert link.stats().boot_id == 1
+        sample = link.get_sample(timeout=1.0)
+        assert not sample.status & StatusFlag.BOOT
+        assert sample.raw_left >= first.raw_left  # same counters, not restarted
+    finally:
+        link.close()
+
+
+def test_host_silence_stops_the_motors_after_the_watchdog_period(build_dir):
+    with SimulatedMcu(build_dir=build_dir) as mcu, \
+            serial.serial_for_url(mcu.url, baudrate=115200, timeout=0) as port:
+        port.write(protocol.encode(protocol.Hello(), 0))
+        for seq in range(1, 16):
+            time.sleep(0.1)
+            port.write(protocol.encode(protocol.SetSpeed(left=3000, right=3000), seq))
+        port.flush()
+        last_sent = mcu.truth()  # within ~1 ms of the frame's arrival
+        assert last_sent['left_duty'] > 0.1
+        stopped = None
+        while stopped is None and mcu.truth()['t'] < last_sent['t'] + 1.5:
+            truth = mcu.truth()
+            if truth['left_duty'] == 0.0 and truth['right_duty'] == 0.0:
+                stopped = truth['t']
+            time.sleep(0.005)
+        assert stopped is not None
+        assert 0.45 < stopped - last_sent['t'] < 0.6, stopped - last_sent['t']
+        reports = [p.message for p in _frames(port, 0.2)
+                   if isinstance(p.message, protocol.EncoderReport)]
+        assert reports and reports[-1].status & StatusFlag.WATCHDOG
+
+
+def test_bad_frames_are_counted_and_never_move_the_wheels(mcu):
+    with serial.serial_for_url(mcu.url, baudrate=115200, timeout=0) as port:
+        port.write(protocol.encode(protocol.Hello(), 0))
+        time.sleep(0.2)
+        good = protocol.encode(protocol.SetSpeed(left=5000, right=5000), 1)
+        corrupted = bytearray(good)
+        corrupted[5] ^= 0x01                                       # CRC mismatch
+        bad = [bytes(corrupted),
+               b'\x00' + bytes(range(1, 60)) + b'\x00',            # over-long block
+               protocol.encode_frame(0x42, 2, b'\x01\x02'),        # unknown type
+               protocol.encode_frame(0x02, 3, b'\x01\x02\x03'),    # wrong payload size
+               protocol.encode(protocol.Ack(cmd_type=1, cmd_seq=0, result=0), 4)]  # wrong way
+        before = [p.message for p in _frames(port, 0.2)
+                  if isinstance(p.message, protocol.EncoderReport)][-1]
+        for frame in bad:
+            port.write(frame)
+            time.sleep(0.02)
+        reports = [p.message for p in _frames(port, 0.5)
+                   if isinstance(p.message, protocol.EncoderReport)]
+        truth = mcu.truth()
+        assert (reports[-1].rx_errors - before.rx_errors) & 0xFF == len(bad), reports[-1]
+        assert truth['left_counts'] == 0 and truth['right_counts'] == 0, truth
+        assert truth['left_duty'] == 0.0 and truth['right_duty'] == 0.0
+
+
+def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
+    # The uno-test build starts its counters 3000 counts below 2^31 and its clock 3 s
+    # below 2^32 us: both wrap within seconds of driving forward.
+    elf = build_dir / 'uno-test' / 'wmr_firmware.elf'
+    with SimulatedMcu(build_dir=build_dir, elf=elf, free_running=True) as mcu:
+        link = SerialLink(mcu.url, queue_size=100000).start()
+        try:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            _hold(link, 3000, 3000, 2.0)  # about 8 s of MCU time
+            samples = _drain(link)
+            truth = mcu.truth()
+        finally:
+            link.close()
+    raw_left = [s.raw_left for s in samples]
+    raw_time = [s.raw_time_us for s in samples]
+    assert max(raw_left) > 2 ** 31 - 100 and min(raw_left) < -(2 ** 31) + 100  # wrapped
+    assert any(b < a for a, b in zip(raw_time, raw_time[1:]))  # the clock wrapped
+    for a, b in zip(samples, samples[1:]):
+        assert 0.0 < b.time - a.time < 0.1, (a, b)
+        assert 0 <= b.left - a.left <= 3000 * (b.time - a.time) * 1.3 + 10, (a, b)
+        assert 0 <= b.right - a.right <= 3000 * (b.time - a.time) * 1.3 + 10, (a, b)
+    tail = samples[-50:]
+    rate = (tail[-1].left - tail[0].left) / (tail[-1].time - tail[0].time)
+    assert rate == pytest.approx(3000, rel=0.02)  # the PID sees no jump either
+    # The wheel stood still at the first report: the host's total is the pins' total.
+    assert samples[-1].left - samples[0].left == pytest.approx(truth['left_counts'], abs=200)
