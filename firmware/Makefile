@@ -7,6 +7,7 @@
 #   make -C firmware test       native C unit test
 #   make -C firmware sim        simavr harness -> $(BUILD_DIR)/sim/wmr_sim (libsimavr-dev)
 #   make -C firmware uno-test   Uno test build (counters and clock start near their wrap)
+#   make -C firmware uno-hang   Uno test build (the loop hangs 3 s after start while driving)
 #   make -C firmware run-sim    the Uno build in the harness, paced to real time
 BUILD_DIR ?= $(CURDIR)/build
 VECTORS ?= $(CURDIR)/../test/vectors/serial_protocol.json
@@ -18,7 +19,7 @@ SIM_ARGS ?=
 
 BOARDS = uno leonardo yun
 
-.PHONY: all boards test sim run-sim uno-test clean $(BOARDS)
+.PHONY: all boards test sim run-sim uno-test uno-hang clean $(BOARDS)
 
 all: boards test
 
@@ -44,6 +45,10 @@ sim: $(BUILD_DIR)/sim/wmr_sim
 uno-test:
 	$(MAKE) -C wmr_firmware BOARD_TAG=uno OBJDIR=$(BUILD_DIR)/uno-test TARGET=wmr_firmware \
 		WMR_TEST_FLAGS=-DWMR_TEST_WRAP
+
+uno-hang:
+	$(MAKE) -C wmr_firmware BOARD_TAG=uno OBJDIR=$(BUILD_DIR)/uno-hang TARGET=wmr_firmware \
+		WMR_TEST_FLAGS=-DWMR_TEST_HANG
 
 run-sim: uno sim
 	$(BUILD_DIR)/sim/wmr_sim $(SIM_ARGS) $(BUILD_DIR)/uno/wmr_firmware.elf

@@ -31,7 +31,7 @@ def build_dir(tmp_path_factory):
     _require({**NATIVE, **AVR, **SIM})
     build = tmp_path_factory.mktemp('firmware_build')
     result = subprocess.run(['make', '-C', str(FIRMWARE), f'BUILD_DIR={build}', 'uno', 'uno-test',
-                             'sim'],
+                             'uno-hang', 'sim'],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return build
@@ -241,3 +241,29 @@ def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
     assert rate == pytest.approx(3000, rel=0.02)  # the PID sees no jump either
     # The wheel stood still at the first report: the host's total is the pins' total.
     assert samples[-1].left - samples[0].left == pytest.approx(truth['left_counts'], abs=200)
+
+
+def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_the_motors_stop(build_dir):
+    # The uno-hang build hangs its loop 3 s after start while driving: the AVR watchdog
+    # (250 ms) resets the MCU, whose pins come up low: the motors stop, the host frames
+    # keep coming but nothing answers them before the reset.
+    elf = build_dir / 'uno-hang' / 'wmr_firmware.elf'
+    with SimulatedMcu(build_dir=build_dir, elf=elf) as mcu, \
+            serial.serial_for_url(mcu.url, baudrate=115200, timeout=0) as port:
+        port.write(protocol.encode(protocol.Hello(), 0))
+        seq = 1
+        driving = None
+        while mcu.truth()['t'] < 6.0:
+            port.write(protocol.encode(protocol.SetSpeed(left=3000, right=3000), seq))
+            seq += 1
+            truth = mcu.truth()
+            if driving is None and truth['left_duty'] > 0.1:
+                driving = truth['t']
+            if truth['resets'] >= 1:
+                break
+            time.sleep(0.05)
+        assert driving is not None and driving < 3.0  # it drove before it hung
+        after = mcu.truth()
+        assert after['resets'] == 1, after  # the watchdog reset it once
+        assert 3.0 < after['t'] < 3.0 + 0.25 + 0.3, after['t']  # within its period
+        assert after['left_duty'] == 0.0 and after['right_duty'] == 0.0

@@ -5,10 +5,12 @@
  * - a PID speed loop per wheel at a fixed 100 Hz, error in counts/s, output PWM;
  * - encoder reports stamped with the MCU clock, at the configured period;
  * - a host-silence watchdog: no valid frame for watchdog_ms -> motors off;
+ * - the hardware watchdog: a loop that hangs for WDT_TIMEOUT resets the MCU (motors off);
  * - the wmr protocol (docs/serial_protocol.md) through wmr_protocol.c.
  */
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
+#include <avr/wdt.h>
 #include <util/atomic.h>
 
 #include "board_config.h"
@@ -271,6 +273,9 @@ extern volatile unsigned long timer0_millis;
 
 void setup()
 {
+  /* After a watchdog reset the watchdog stays on at its shortest period: off first. */
+  MCUSR = 0;
+  wdt_disable();
 #ifdef WMR_TEST_WRAP
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
     timer0_overflow_count = 4191374UL;  /* micros() = 2^32 - 3 s */
@@ -304,11 +309,21 @@ void setup()
   last_rx_ms = millis();
   next_pid_us = micros() + PID_PERIOD_US;
   next_sample_us = micros() + 1000UL * sample_period_ms;
+  /* The loop runs every few tens of microseconds; one that stops for 250 ms is hung. */
+  wdt_enable(WDTO_250MS);
 }
 
 void loop()
 {
   wmr_msg_t msg;
+  wdt_reset();
+#ifdef WMR_TEST_HANG
+  /* Test builds only: hang with the motors driving, 3 s after the start. */
+  if (millis() > 3000UL && (targets[0] != 0 || targets[1] != 0)) {
+    for (;;) {
+    }
+  }
+#endif
   while (WMR_SERIAL.available() > 0) {
     if (wmr_parser_feed(&parser, (uint8_t)WMR_SERIAL.read(), &msg)) {
       handle(&msg);
