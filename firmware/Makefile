@@ -8,6 +8,7 @@
 #   make -C firmware sim        simavr harness -> $(BUILD_DIR)/sim/wmr_sim (libsimavr-dev)
 #   make -C firmware uno-test   Uno test build (counters and clock start near their wrap)
 #   make -C firmware uno-hang   Uno test build (the loop hangs 3 s after start while driving)
+#   make -C firmware uno-late   Uno test build (every 8th PID tick comes 15 ms late)
 #   make -C firmware run-sim    the Uno build in the harness, paced to real time
 BUILD_DIR ?= $(CURDIR)/build
 VECTORS ?= $(CURDIR)/../test/vectors/serial_protocol.json
@@ -19,7 +20,7 @@ SIM_ARGS ?=
 
 BOARDS = uno leonardo yun
 
-.PHONY: all boards test sim run-sim uno-test uno-hang clean $(BOARDS)
+.PHONY: all boards test sim run-sim uno-test uno-hang uno-late clean $(BOARDS)
 
 all: boards test
 
@@ -49,6 +50,10 @@ uno-test:
 uno-hang:
 	$(MAKE) -C wmr_firmware BOARD_TAG=uno OBJDIR=$(BUILD_DIR)/uno-hang TARGET=wmr_firmware \
 		WMR_TEST_FLAGS=-DWMR_TEST_HANG
+
+uno-late:
+	$(MAKE) -C wmr_firmware BOARD_TAG=uno OBJDIR=$(BUILD_DIR)/uno-late TARGET=wmr_firmware \
+		WMR_TEST_FLAGS=-DWMR_TEST_LATE_TICK
 
 run-sim: uno sim
 	$(BUILD_DIR)/sim/wmr_sim $(SIM_ARGS) $(BUILD_DIR)/uno/wmr_firmware.elf

@@ -31,7 +31,7 @@ def build_dir(tmp_path_factory):
     _require({**NATIVE, **AVR, **SIM})
     build = tmp_path_factory.mktemp('firmware_build')
     result = subprocess.run(['make', '-C', str(FIRMWARE), f'BUILD_DIR={build}', 'uno', 'uno-test',
-                             'uno-hang', 'sim'],
+                             'uno-hang', 'uno-late', 'sim'],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return build
@@ -267,3 +267,24 @@ def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_the_motors_stop(build
         assert after['resets'] == 1, after  # the watchdog reset it once
         assert 3.0 < after['t'] < 3.0 + 0.25 + 0.3, after['t']  # within its period
         assert after['left_duty'] == 0.0 and after['right_duty'] == 0.0
+
+
+def test_late_pid_ticks_still_hold_the_wheel_speed(build_dir):
+    # The uno-late build delays every 8th PID tick by 15 ms: a PID that divides the counts
+    # by the nominal 10 ms reads 2.5 times the speed on those ticks and settles about 16 %
+    # slow; with the measured interval the wheels hold their targets.
+    elf = build_dir / 'uno-late' / 'wmr_firmware.elf'
+    with SimulatedMcu(build_dir=build_dir, elf=elf, free_running=True) as mcu:
+        link = SerialLink(mcu.url, queue_size=100000).start()
+        try:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            _hold(link, 3000, -2000, 1.0)  # settle
+            before = mcu.truth()
+            _hold(link, 3000, -2000, 0.8)
+            after = mcu.truth()
+        finally:
+            link.close()
+    elapsed = after['t'] - before['t']
+    for name, target in (('left', 3000), ('right', -2000)):
+        speed = (after[name] - before[name]) / elapsed * COUNTS_PER_RAD
+        assert speed == pytest.approx(target, rel=0.03), (name, speed)

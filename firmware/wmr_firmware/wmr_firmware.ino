@@ -2,7 +2,8 @@
  * wmr_firmware: differential-drive base for wmr_backstepping.
  *
  * - quadrature decoding (x4) of both wheel encoders in a pin-change interrupt;
- * - a PID speed loop per wheel at a fixed 100 Hz, error in counts/s, output PWM;
+ * - a PID speed loop per wheel at 100 Hz on the measured interval, error in counts/s,
+ *   output PWM;
  * - encoder reports stamped with the MCU clock, at the configured period;
  * - a host-silence watchdog: no valid frame for watchdog_ms -> motors off;
  * - the hardware watchdog: a loop that hangs for WDT_TIMEOUT resets the MCU (motors off);
@@ -225,20 +226,30 @@ static void handle(const wmr_msg_t *msg)
   }
 }
 
+static uint32_t last_pid_us;  /* when pid_step last read the counters */
+
 static void pid_step()
 {
   uint32_t counts[2];
-  uint32_t unused_time;
+  uint32_t read_us;
   bool any_saturated = false;
   if (!watchdog_tripped && millis() - last_rx_ms > watchdog_ms) {
     watchdog_tripped = true;
     stop_motors();
   }
-  read_counts(&counts[0], &counts[1], &unused_time, false);
+  read_counts(&counts[0], &counts[1], &read_us, false);
+  /* The interval the counts were gathered over: after a late tick it is longer than
+   * PID_PERIOD_US (the schedule then skips a tick), and dividing by the nominal period
+   * would read a speed too high and settle slow. */
+  float dt = (float)(uint32_t)(read_us - last_pid_us) * 1e-6f;
+  last_pid_us = read_us;
+  if (dt <= 0.0f) {
+    dt = PID_DT;
+  }
   for (uint8_t i = 0; i < 2; ++i) {
     WheelPid &wheel = wheels[i];
     float target = (float)targets[i];
-    float measured = (float)(int32_t)(counts[i] - wheel.last_counts) / PID_DT;
+    float measured = (float)(int32_t)(counts[i] - wheel.last_counts) / dt;
     wheel.last_counts = counts[i];
     if (targets[i] == 0) {
       /* Zero target: motor off rather than a PID fighting encoder noise. */
@@ -248,13 +259,13 @@ static void pid_step()
       continue;
     }
     float error = target - measured;
-    float derivative = (measured - wheel.last_measured) / PID_DT;
+    float derivative = (measured - wheel.last_measured) / dt;
     wheel.last_measured = measured;
     float unclamped = gains.kf * target + gains.kp * error + wheel.integral - gains.kd * derivative;
     float output = unclamped > MAX_PWM ? MAX_PWM : (unclamped < -MAX_PWM ? -MAX_PWM : unclamped);
     if (output == unclamped || (output > 0.0f) != (error > 0.0f)) {
       /* Conditional integration: no wind-up while saturated. */
-      float integral = wheel.integral + gains.ki * error * PID_DT;
+      float integral = wheel.integral + gains.ki * error * dt;
       wheel.integral = integral > MAX_PWM ? MAX_PWM : (integral < -MAX_PWM ? -MAX_PWM : integral);
     } else {
       any_saturated = true;
@@ -308,6 +319,7 @@ void setup()
   WMR_SERIAL.begin(WMR_BAUD);
   last_rx_ms = millis();
   next_pid_us = micros() + PID_PERIOD_US;
+  last_pid_us = micros();
   next_sample_us = micros() + 1000UL * sample_period_ms;
   /* The loop runs every few tens of microseconds; one that stops for 250 ms is hung. */
   wdt_enable(WDTO_250MS);
@@ -333,12 +345,25 @@ void loop()
   rx_errors = (uint8_t)(rx_errors + (uint8_t)(errors - parser_errors_seen));
   parser_errors_seen = errors;
 
+#ifdef WMR_TEST_LATE_TICK
+  /* Test builds only: after every 8th tick the loop is busy for 25 ms (a long interrupt,
+   * a slow exchange): the next tick comes 15 ms late, one tick of the schedule skipped. */
+  static uint8_t ticks = 0;
+  if (ticks >= 8) {
+    ticks = 0;
+    delayMicroseconds(12500);
+    delayMicroseconds(12500);
+  }
+#endif
   uint32_t now = micros();
   if ((int32_t)(now - next_pid_us) >= 0) {
     next_pid_us += PID_PERIOD_US;
     if ((int32_t)(now - next_pid_us) >= 0) {
       next_pid_us = now + PID_PERIOD_US;  /* fell behind: skip, do not burst */
     }
+#ifdef WMR_TEST_LATE_TICK
+    ++ticks;
+#endif
     pid_step();
   }
   if ((int32_t)(now - next_sample_us) >= 0) {
