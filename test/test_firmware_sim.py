@@ -9,12 +9,17 @@ Free-running (3-5x real time) where timing is not under test.
 """
 
 import math
+import signal
 import subprocess
 import time
 
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+import numpy as np
 import pytest
 import serial
 from test_firmware import _require, AVR, FIRMWARE, NATIVE
+from test_nodes import Recording
 
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.link import LinkState, SerialLink
@@ -288,3 +293,46 @@ def test_late_pid_ticks_still_hold_the_wheel_speed(build_dir):
     for name, target in (('left', 3000), ('right', -2000)):
         speed = (after[name] - before[name]) / elapsed * COUNTS_PER_RAD
         assert speed == pytest.approx(target, rel=0.03), (name, speed)
+
+
+def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from_a_load(
+        build_dir, tmp_path):
+    # trajectory_generator, both controllers and arduino_bridge against the simulated Uno,
+    # config/hardware.yaml unchanged but for the port; in real time. At MCU t = 20 s a load
+    # torque on both wheels (20 % of stall: the robot pushing against something) acts through
+    # the wheel model, not in software: the estimate settles and the error stays small.
+    domain = domain_id(45)
+    with SimulatedMcu(build_dir=build_dir) as mcu:
+        mcu.set_load(0.1, 0.1, at=20.0)
+        observer = Observer(domain)
+        recording = Recording(observer)
+        argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
+                             '--set', 'arduino_bridge:port:=' + mcu.url)
+        process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                                   stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                                   cwd=str(tmp_path))
+        try:
+            output, _ = process.communicate(timeout=150)
+        finally:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+            kill_tree(process)
+            observer.close()
+        truth = mcu.truth()
+    assert process.returncode == 0, output[-3000:]
+    assert 'scenario complete' in output, output[-3000:]
+    assert_gone(started_pids(output))
+    times, errors = recording.distance_error()
+    assert times.max() - times.min() >= 35.0, output[-3000:]
+    late = times >= times.max() - 15.0
+    assert float(np.sqrt(np.mean(errors[late] ** 2))) < 0.02, output[-3000:]
+    assert errors[times >= times.max() - 5.0].max() < 0.02
+    # The robot went round the circle (the firmware drove the wheel model, not a stub):
+    # any point of the circle is >= 1.6 m from the start (2, 3) (odometry's frame).
+    assert math.hypot(truth['x'], truth['y']) > 1.0
+    # The firmware's wheel-speed PID takes most of the load itself (as on a real base with
+    # an inner speed loop), so the force the estimator sees is small; it settles.
+    force = np.array(sorted(recording.force))
+    settled = force[force[:, 0] > force[-1, 0] - 5.0, 1]
+    assert len(settled) > 100 and np.all(np.isfinite(settled))
+    assert np.std(settled) < 0.05, np.std(settled)
