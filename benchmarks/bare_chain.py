@@ -1,9 +1,14 @@
 """
 The floor of the lock-step topic contract: the graph's four processes with no computation.
 
-``python benchmarks/bare_chain.py [--duration S] [--executor E]`` starts four bare rclpy
-processes with the graph's node names, topics, message types, QoS, rates and executor,
-and prints the same timing statistics as ``sim_plant`` (``stats_file``). One step:
+``python benchmarks/bare_chain.py [--duration S] [--executor E] [--robots N]`` starts four
+bare rclpy processes with the graph's node names, topics, message types, QoS, rates and
+executor, and prints the same timing statistics as ``sim_plant`` (``stats_file``). With
+``--robots N`` > 1 it is the floor of ``wmr_launch sim --robots N``: one plant process
+holding N robot channels (topics ``robotK/odom``, ``robotK/cmd_vel``, ...; one ``/clock``)
+that advances once every robot's ``cmd_vel`` of the instant has arrived (each robot its own
+expiry and resend), and per robot the three other processes in the namespace ``/robotK``.
+One step:
 
 - ``sim_plant`` (wall clock) publishes ``odom`` stamped with its instant, then, on
   the 20 ms grid, ``/clock`` (published for the next instant before it advances),
@@ -68,12 +73,25 @@ def _stamped(message_type, frame_id: str):
     return message
 
 
-def make_plant(duration: float, stats_file: str):
+def robot_names(robots: int) -> List[str]:
+    """
+    Return the robots' names, as ``wmr_launch sim --robots N`` gives them.
+
+    :param robots: how many robots
+    :returns: ``['']`` (no prefix, no namespace) for one, else ``robot1`` ... ``robotN``
+    """
+    if robots <= 1:
+        return ['']
+    return ['robot{}'.format(k) for k in range(1, robots + 1)]
+
+
+def make_plant(duration: float, stats_file: str, robots: int = 1):
     """
     Build the bare plant: the handshake, the publications on their grids, no model.
 
     :param duration: simulated time after which it writes the statistics and shuts down [s]
     :param stats_file: where the statistics go (JSON, the keys of ``sim_plant``'s)
+    :param robots: robot channels (topics ``robotK/...`` when more than one)
     :returns: the node
     """
     from geometry_msgs.msg import TwistStamped, WrenchStamped
@@ -84,36 +102,32 @@ def make_plant(duration: float, stats_file: str):
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import JointState
 
-    class BarePlant(Node):
-        """The lock-step plant without a plant."""
+    from wmr_backstepping.nodes.sim_plant import ODOM_QOS  # the graph's odom QoS
 
-        def __init__(self) -> None:
-            super().__init__('sim_plant')
-            self.steps = int(round(duration * _NS / PERIOD_NS))
-            self.step = 0
-            self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, 10)
-            from wmr_backstepping.nodes.sim_plant import ODOM_QOS  # the graph's odom QoS
-            self.odom_pub = self.create_publisher(Odometry, 'odom', ODOM_QOS)
-            self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
-            self.disturbance_pub = self.create_publisher(WrenchStamped, 'disturbance', 10)
-            self.clock_pub = self.create_publisher(
-                ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-            self.odom = _stamped(Odometry, 'odom')
-            self.odom.child_frame_id = 'base_link'
+    class BareChannel:
+        """One robot of the bare plant: its topics, messages and handshake."""
+
+        def __init__(self, node: Node, name: str) -> None:
+            prefix = name + '/' if name else ''
+            self.node = node
+            self.odom_topic = prefix + 'odom'
+            self.cmd_vel_topic = prefix + 'cmd_vel'
+            node.create_subscription(TwistStamped, self.cmd_vel_topic, self._on_cmd, 10)
+            self.odom_pub = node.create_publisher(Odometry, self.odom_topic, ODOM_QOS)
+            self.joint_pub = node.create_publisher(JointState, prefix + 'joint_states', 10)
+            self.disturbance_pub = node.create_publisher(
+                WrenchStamped, prefix + 'disturbance', 10)
+            self.odom = _stamped(Odometry, prefix + 'odom')
+            self.odom.child_frame_id = prefix + 'base_link'
             self.joints = JointState(name=['left_wheel_joint', 'right_wheel_joint'],
                                      position=[0.0, 0.0], velocity=[0.0, 0.0])
-            self.disturbance = _stamped(WrenchStamped, 'base_link')
-            self.clock = ClockMsg()
-            self.clock_step = -1
+            self.disturbance = _stamped(WrenchStamped, prefix + 'base_link')
             self.awaited: Optional[tuple] = None
             self.sent_wall = 0.0
-            self.started_wall: Optional[float] = None
-            self.finished_wall: Optional[float] = None
-            self.first_answer_wall: Optional[float] = None
+            self.answered = False
             self.latencies: List[float] = []
             self.expiries: List[float] = []  # instants whose answer did not come [s]
             self.stale = 0
-            self.create_timer(0.01, self._watch, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         def _on_cmd(self, msg) -> None:
             wall = time.monotonic()
@@ -122,10 +136,60 @@ def make_plant(duration: float, stats_file: str):
                 self.stale += 1
                 return
             self.awaited = None
+            self.answered = True
             self.latencies.append(wall - self.sent_wall)
+            self.node.answered(wall)
+
+        def publish_odom(self, sec: int, nanosec: int) -> None:
+            stamp = self.odom.header.stamp
+            stamp.sec, stamp.nanosec = sec, nanosec
+            self.odom_pub.publish(self.odom)
+            self.awaited = (sec, nanosec)
+            self.sent_wall = time.monotonic()
+
+        def publish_sensors(self, sec: int, nanosec: int) -> None:
+            for message, publisher in ((self.disturbance, self.disturbance_pub),
+                                       (self.joints, self.joint_pub)):
+                message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
+                publisher.publish(message)
+
+        def ready(self) -> bool:
+            # The graph's sim_plant: odom's writer matches every reader the graph shows.
+            subscribers = self.node.get_subscriptions_info_by_topic(self.odom_topic)
+            return bool(subscribers) and self.node.count_publishers(self.cmd_vel_topic) > 0 \
+                and self.odom_pub.get_subscription_count() >= len(subscribers)
+
+        def expired(self, wall: float) -> bool:
+            timeout = TIMEOUT if self.answered else FIRST_TIMEOUT
+            if self.awaited is None or wall - self.sent_wall <= timeout:
+                return False
+            self.expiries.append(self.awaited[0] + self.awaited[1] / _NS)
+            self.sent_wall = wall
+            return True
+
+    class BarePlant(Node):
+        """The lock-step plant without a plant, for one robot or several."""
+
+        def __init__(self) -> None:
+            super().__init__('sim_plant')
+            self.steps = int(round(duration * _NS / PERIOD_NS))
+            self.step = 0
+            self.channels = [BareChannel(self, name) for name in robot_names(robots)]
+            self.clock_pub = self.create_publisher(
+                ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.clock = ClockMsg()
+            self.clock_step = -1
+            self.started_wall: Optional[float] = None
+            self.finished_wall: Optional[float] = None
+            self.first_answer_wall: Optional[float] = None
+            self.create_timer(0.01, self._watch, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        def answered(self, wall: float) -> None:
             if self.first_answer_wall is None:
                 self.first_answer_wall = wall
-            self._advance()
+            # The last robot's answer of the instant moves them all (as sim_plant).
+            if not any(channel.awaited is not None for channel in self.channels):
+                self._advance()
 
         def _advance(self) -> None:
             if self.finished_wall is not None:
@@ -139,17 +203,12 @@ def make_plant(duration: float, stats_file: str):
 
         def _publish_measurement(self) -> None:
             sec, nanosec = divmod(self.step * PERIOD_NS, _NS)
-            stamp = self.odom.header.stamp
-            stamp.sec, stamp.nanosec = sec, nanosec
-            self.odom_pub.publish(self.odom)
-            self.awaited = (sec, nanosec)
-            self.sent_wall = time.monotonic()
+            for channel in self.channels:  # odom first: it is what the controllers answer
+                channel.publish_odom(sec, nanosec)
             self._publish_clock(self.step)
             if self.step % EVERY == 0:
-                for message, publisher in ((self.disturbance, self.disturbance_pub),
-                                           (self.joints, self.joint_pub)):
-                    message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
-                    publisher.publish(message)
+                for channel in self.channels:
+                    channel.publish_sensors(sec, nanosec)
 
         def _publish_clock(self, step: int) -> None:
             if step > self.clock_step and step % EVERY == 0:
@@ -157,41 +216,40 @@ def make_plant(duration: float, stats_file: str):
                 self.clock.clock.sec, self.clock.clock.nanosec = divmod(step * PERIOD_NS, _NS)
                 self.clock_pub.publish(self.clock)
 
-        def _ready(self) -> bool:
-            # The graph's sim_plant: odom's writer matches every reader the graph shows.
-            subscribers = self.get_subscriptions_info_by_topic('odom')
-            return bool(subscribers) and self.count_publishers('cmd_vel') > 0 and \
-                self.odom_pub.get_subscription_count() >= len(subscribers)
-
         def _watch(self) -> None:
             if self.finished_wall is not None:
                 return
             if self.started_wall is None:
-                if self._ready():
+                if all(channel.ready() for channel in self.channels):
                     self.started_wall = time.monotonic()
                     self._publish_measurement()
                 return
-            timeout = TIMEOUT if self.first_answer_wall is not None else FIRST_TIMEOUT
-            if self.awaited is not None and time.monotonic() - self.sent_wall > timeout:
-                # As the graph's plant: the same odom (and /clock) again, the wait anew.
-                self.expiries.append(self.awaited[0] + self.awaited[1] / _NS)
-                self.sent_wall = time.monotonic()
-                if self.clock_step >= 0:
+            clock_sent = False
+            for channel in self.channels:
+                if not channel.expired(time.monotonic()):
+                    continue
+                # As the graph's plant: that odom (and /clock, once) again, the wait anew.
+                if self.clock_step >= 0 and not clock_sent:
                     self.clock_pub.publish(self.clock)
-                self.odom_pub.publish(self.odom)
+                    clock_sent = True
+                channel.odom_pub.publish(channel.odom)
 
         def _finish(self) -> None:
             self.finished_wall = time.monotonic()
             wall = self.finished_wall - self.started_wall
             simulated = self.step * PERIOD_NS / _NS
             running = self.finished_wall - (self.first_answer_wall or self.finished_wall)
+            count = len(self.channels)
+            expiries = sorted(t for channel in self.channels for t in channel.expiries)
             stats = {'simulated_s': simulated, 'wall_s': wall,
                      'real_time_factor': simulated / wall,
                      'steady_real_time_factor': (simulated - PERIOD_NS / _NS) / running
                      if running > 0 else float('inf'), 'steps': self.step,
-                     'lock_step_timeouts': len(self.expiries), 'timeout_instants': self.expiries,
-                     'stale_commands': self.stale,
-                     'odom_to_cmd_vel': percentiles(self.latencies)}
+                     'robots': count, 'robot_steps_per_s': count * self.step / wall,
+                     'lock_step_timeouts': len(expiries), 'timeout_instants': expiries,
+                     'stale_commands': sum(channel.stale for channel in self.channels),
+                     'odom_to_cmd_vel': percentiles(
+                         [x for channel in self.channels for x in channel.latencies])}
             with open(stats_file, 'w', encoding='utf-8') as stream:
                 json.dump(stats, stream, indent=2)
             self.context.try_shutdown()
@@ -199,10 +257,11 @@ def make_plant(duration: float, stats_file: str):
     return BarePlant()
 
 
-def make_trajectory():
+def make_trajectory(namespace: str = ''):
     """
     Build the bare trajectory generator: a 5-point reference once per clock value.
 
+    :param namespace: the node's namespace (a robot's, ``/robotK``; '' = none)
     :returns: the node
     """
     from geometry_msgs.msg import Transform, Twist
@@ -213,7 +272,8 @@ def make_trajectory():
         """A fixed reference, restamped."""
 
         def __init__(self) -> None:
-            super().__init__('trajectory_generator', parameter_overrides=_sim_time_overrides())
+            super().__init__('trajectory_generator', namespace=namespace or None,
+                             parameter_overrides=_sim_time_overrides())
             self.publisher = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
             self.message = _stamped(MultiDOFJointTrajectory, 'odom')
             self.message.joint_names = ['h']
@@ -237,10 +297,11 @@ def make_trajectory():
     return BareTrajectory()
 
 
-def make_kinematic():
+def make_kinematic(namespace: str = ''):
     """
     Build the bare kinematic controller: each odom answered at once, same stamp.
 
+    :param namespace: the node's namespace (a robot's, ``/robotK``; '' = none)
     :returns: the node
     """
     from geometry_msgs.msg import TwistStamped
@@ -252,7 +313,8 @@ def make_kinematic():
         """Relay odom -> velocity_reference."""
 
         def __init__(self) -> None:
-            super().__init__('kinematic_controller', parameter_overrides=_sim_time_overrides())
+            super().__init__('kinematic_controller', namespace=namespace or None,
+                             parameter_overrides=_sim_time_overrides())
             self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
             self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference,
                                      10)
@@ -270,10 +332,11 @@ def make_kinematic():
     return BareKinematic()
 
 
-def make_dynamic():
+def make_dynamic(namespace: str = ''):
     """
     Build the bare dynamic controller: each velocity_reference paired with its odom.
 
+    :param namespace: the node's namespace (a robot's, ``/robotK``; '' = none)
     :returns: the node
     """
     from geometry_msgs.msg import TwistStamped, WrenchStamped
@@ -284,7 +347,8 @@ def make_dynamic():
         """Relay (odom, velocity_reference) of one stamp -> cmd_vel, force_estimate."""
 
         def __init__(self) -> None:
-            super().__init__('dynamic_controller', parameter_overrides=_sim_time_overrides())
+            super().__init__('dynamic_controller', namespace=namespace or None,
+                             parameter_overrides=_sim_time_overrides())
             self.cmd_pub = self.create_publisher(TwistStamped, 'cmd_vel', 10)
             self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
             self.create_subscription(Odometry, 'odom', self._on_odom, 10)
@@ -317,7 +381,8 @@ def make_dynamic():
     return BareDynamic()
 
 
-def serve(role: str, executor: str, duration: float, stats_file: str) -> int:
+def serve(role: str, executor: str, duration: float, stats_file: str, robots: int = 1,
+          namespace: str = '') -> int:
     """
     Run one process of the chain until its context shuts down.
 
@@ -326,6 +391,8 @@ def serve(role: str, executor: str, duration: float, stats_file: str) -> int:
         ``single_threaded``
     :param duration: simulated time (the plant) [s]
     :param stats_file: statistics file (the plant)
+    :param robots: robot channels (the plant)
+    :param namespace: the node's namespace (the relays: a robot's, ``/robotK``; '' = none)
     :returns: exit status
     """
     import rclpy
@@ -335,11 +402,11 @@ def serve(role: str, executor: str, duration: float, stats_file: str) -> int:
     node = None
     try:
         if role == 'sim_plant':
-            node = make_plant(duration, stats_file)
+            node = make_plant(duration, stats_file, robots)
         else:
             node = {'trajectory_generator': make_trajectory,
                     'kinematic_controller': make_kinematic,
-                    'dynamic_controller': make_dynamic}[role]()
+                    'dynamic_controller': make_dynamic}[role](namespace)
         if executor == 'events':
             from rclpy.experimental import EventsExecutor
 
@@ -365,15 +432,21 @@ def serve(role: str, executor: str, duration: float, stats_file: str) -> int:
 
 
 def run(duration: float, executor: str = 'events', domain: Optional[int] = None,
-        timeout: Optional[float] = None, env: Optional[Dict[str, str]] = None) -> dict:
+        timeout: Optional[float] = None, env: Optional[Dict[str, str]] = None,
+        robots: int = 1) -> dict:
     """
-    Run the bare chain once in four processes and return the plant's statistics.
+    Run the bare chain once (3 N + 1 processes) and return the plant's statistics.
+
+    With ``robots`` N > 1, as ``wmr_launch sim --robots N``: one plant process with the
+    robot channels ``robot1`` ... ``robotN`` (topics ``robotK/odom``, ..., one ``/clock``)
+    and, per robot, the three relay processes in the namespace ``/robotK``.
 
     :param duration: simulated time [s]
     :param executor: executor of every process
     :param domain: ROS_DOMAIN_ID of the processes (the environment's when None)
-    :param timeout: wall-time limit [s] (10 x ``duration`` + 60 when None)
+    :param timeout: wall-time limit [s] (10 x ``duration`` x ``robots`` + 60 when None)
     :param env: environment of the processes (this process's when None)
+    :param robots: how many robots
     :returns: the statistics (keys of ``sim_plant``'s ``stats_file``)
     :raises RuntimeError: a process failed or the run took too long
     """
@@ -382,19 +455,27 @@ def run(duration: float, executor: str = 'events', domain: Optional[int] = None,
     env = dict(os.environ if env is None else env)
     if domain is not None:
         env['ROS_DOMAIN_ID'] = str(domain)
-    limit = duration * 10 + 60 if timeout is None else timeout
+    limit = duration * 10 * robots + 60 if timeout is None else timeout
+    # Process name -> command-line tail: the relays of every robot, the plant last.
+    commands: Dict[str, List[str]] = {}
+    for name in robot_names(robots):
+        for role in ROLES[:-1]:
+            commands[name + '/' + role if name else role] = \
+                ['--role', role, '--namespace', '/' + name if name else '']
+    commands['sim_plant'] = ['--role', 'sim_plant', '--robots', str(robots)]
     processes: Dict[str, subprocess.Popen] = {}
     with tempfile.TemporaryDirectory(prefix='bare_chain_') as folder:
         stats_file = os.path.join(folder, 'stats.json')
         logs = {}
         try:
-            for role in ROLES:
-                logs[role] = open(os.path.join(folder, role + '.log'), 'w+', encoding='utf-8')
-                processes[role] = subprocess.Popen(
-                    [sys.executable, os.path.abspath(__file__), '--role', role,
-                     '--executor', executor, '--duration', str(duration),
+            for key, tail in commands.items():
+                logs[key] = open(os.path.join(folder, key.replace('/', '.') + '.log'), 'w+',
+                                 encoding='utf-8')
+                processes[key] = subprocess.Popen(
+                    [sys.executable, os.path.abspath(__file__)] + tail +
+                    ['--executor', executor, '--duration', str(duration),
                      '--stats', stats_file],
-                    env=env, stdout=subprocess.DEVNULL, stderr=logs[role],
+                    env=env, stdout=subprocess.DEVNULL, stderr=logs[key],
                     start_new_session=True)
             deadline = time.monotonic() + limit
             while processes['sim_plant'].poll() is None:
@@ -409,11 +490,14 @@ def run(duration: float, executor: str = 'events', domain: Optional[int] = None,
                 stream.close()
         if not os.path.exists(stats_file):
             report = []
-            for role in ROLES:
-                with open(os.path.join(folder, role + '.log'), encoding='utf-8') as stream:
-                    tail = stream.read().strip().splitlines()[-3:]
+            for key in commands:
+                path = os.path.join(folder, key.replace('/', '.') + '.log')
+                tail = []
+                if os.path.exists(path):
+                    with open(path, encoding='utf-8') as stream:
+                        tail = stream.read().strip().splitlines()[-3:]
                 report.append('{} (status {}): {}'.format(
-                    role, processes[role].returncode if role in processes else '-',
+                    key, processes[key].returncode if key in processes else '-',
                     ' / '.join(tail)))
             raise RuntimeError('bare chain produced no statistics: ' + '; '.join(report))
         with open(stats_file, encoding='utf-8') as stream:
@@ -430,18 +514,26 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=30.0, help='simulated seconds')
     parser.add_argument('--executor', choices=('events', 'single_threaded'),
                         default='events', help='executor of every process')
+    parser.add_argument('--robots', type=int, default=1,
+                        help='robots (one plant, three relays per robot in /robotK)')
     parser.add_argument('--role', choices=ROLES, help=argparse.SUPPRESS)
+    parser.add_argument('--namespace', default='', help=argparse.SUPPRESS)
     parser.add_argument('--stats', default='', help=argparse.SUPPRESS)
     options = parser.parse_args()
+    if options.robots < 1:
+        parser.error('--robots must be at least 1')
     if options.role:
-        return serve(options.role, options.executor, options.duration, options.stats)
-    stats = run(options.duration, options.executor)
+        return serve(options.role, options.executor, options.duration, options.stats,
+                     options.robots, options.namespace)
+    stats = run(options.duration, options.executor, robots=options.robots)
     latency = stats['odom_to_cmd_vel']
-    print('bare chain, {}: {:.1f} s simulated in {:.2f} s: real-time factor {:.2f}; odom -> '
-          'cmd_vel p50 {:.3f} ms, p99 {:.3f} ms, max {:.2f} ms ({} steps, {} timeouts)'.format(
-              options.executor, stats['simulated_s'], stats['wall_s'],
-              stats['real_time_factor'], latency['p50_ms'], latency['p99_ms'],
-              latency['max_ms'], latency['count'], stats['lock_step_timeouts']))
+    print('bare chain, {}, {} robot(s): {:.1f} s simulated in {:.2f} s: real-time factor '
+          '{:.2f} ({:.0f} robot-steps/s); odom -> cmd_vel p50 {:.3f} ms, p99 {:.3f} ms, max '
+          '{:.2f} ms ({} answers, {} timeouts)'.format(
+              options.executor, stats['robots'], stats['simulated_s'], stats['wall_s'],
+              stats['real_time_factor'], stats['robot_steps_per_s'], latency['p50_ms'],
+              latency['p99_ms'], latency['max_ms'], latency['count'],
+              stats['lock_step_timeouts']))
     return 0
 
 
