@@ -410,3 +410,155 @@ def test_emulator_command_line(tmp_path):
         process.stdin.close()
         process.stdout.close()
     assert not link_path.exists()
+
+
+# -- the link under faults (issue 12) ---------------------------------------------------
+
+
+@pytest.mark.parametrize('protocol_name', ['wmr', 'rosarduino'])
+def test_board_restart_on_reconnect_keeps_odometry_continuous(tmp_path, protocol_name):
+    # ROSArduinoBridge boards reset on port open and on USB re-plug: counters from zero.
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty', protocol_name=protocol_name) as emulator, \
+            _link(emulator, recorder, sample_rate=30.0) as link:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        _drive(link, SPEED, SPEED, 0.6)
+        emulator.disconnect(downtime=0.3, reset=True)
+        assert link.wait_for_state(LinkState.DISCONNECTED, 1.0)
+        assert link.wait_for_state(LinkState.OK, 3.0)
+        _drive(link, SPEED, SPEED, 0.5)
+        _drive(link, 0, 0, 0.4)
+        samples = recorder.snapshot()
+        odometry, speeds = _odometry(emulator, samples)
+        x, _, _ = emulator.pose()
+    assert emulator.resets == 1
+    lefts = [s.left for s in samples]
+    assert all(b >= a - 5 for a, b in zip(lefts, lefts[1:])), 'the counts jumped back'
+    # The wheels coast down while the link is away; that motion is lost, the rest kept.
+    assert odometry.x == pytest.approx(x, abs=0.06)
+    assert odometry.x > 0.1
+    assert max(abs(v) for v in speeds) < 1.3 * _max_true_speed(emulator, SPEED)
+
+
+def test_rosarduino_polls_stay_half_a_period_apart_after_a_lost_reply(tmp_path):
+    recorder = Recorder()
+    rate = 50.0
+    with _emulator(tmp_path, 'pty', protocol_name='rosarduino') as emulator, \
+            _link(emulator, recorder, sample_rate=rate, reply_timeout=0.1) as link:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        for step in range(6):
+            emulator.drop_frames(1, command='m')  # the reply to a target, lost
+            _drive(link, SPEED + 100 * step, SPEED, 0.25)  # a new target: an 'm' at once
+        samples = recorder.snapshot()
+        stats = link.stats()
+    assert stats.timeouts >= 5
+    intervals = [b.time - a.time for a, b in zip(samples, samples[1:])]
+    assert min(intervals) >= 0.4 / rate, sorted(intervals)[:5]
+
+
+@pytest.mark.parametrize('reply_timeout,gap_ok', [(0.1, False), (0.005, True)])
+def test_rosarduino_reply_timeout_bounds_the_gaps_of_corrupted_replies(
+        tmp_path, reply_timeout, gap_ok):
+    # The dynamic controller stops on odom older than its input_timeout: 0.1 s.
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty', protocol_name='rosarduino', corrupt_rate=0.1,
+                   seed=11) as emulator, \
+            _link(emulator, recorder, sample_rate=50.0, reply_timeout=reply_timeout) as link:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        _drive(link, SPEED, SPEED, 2.5)
+        samples = recorder.snapshot()
+        corrupted = emulator.mcu.corrupted_replies
+    assert corrupted >= 10
+    gap = max(b.host_time - a.host_time for a, b in zip(samples, samples[1:]))
+    assert (gap < 0.1) == gap_ok, gap
+    assert len(samples) >= (100 if gap_ok else 60)
+
+
+def test_wmr_hands_on_no_sample_before_hello_is_answered(tmp_path):
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty') as emulator:
+        emulator.answer_hello(False)
+        time.sleep(0.05)
+        with _link(emulator, recorder, reconnect_timeout=3.0) as link:
+            time.sleep(0.6)  # reports flow from boot on, greeted or not
+            state = link.state
+            before = len(recorder.snapshot())
+            emulator.answer_hello(True)
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            assert recorder.wait_samples(5)
+            samples = recorder.snapshot()
+    assert emulator.sent_reports > 20
+    assert state == LinkState.CONNECTING
+    assert before == 0
+    assert all(s.status & protocol.StatusFlag.BOOT == 0 for s in samples[1:])
+
+
+@pytest.mark.parametrize('protocol_name', ['wmr', 'rosarduino'])
+def test_reconnects_within_a_second_of_the_device_return(tmp_path, protocol_name):
+    path = tmp_path / 'ttyEMU'
+    recorder = Recorder()
+    # The link's default back-off: only the emulator's absence is long.
+    with _emulator(tmp_path, 'pty', protocol_name=protocol_name) as emulator, \
+            SerialLink(emulator.url, protocol_name=protocol_name,
+                       on_sample=recorder.on_sample) as link:
+        assert link.wait_for_state(LinkState.OK, 3.0)
+        emulator.disconnect(downtime=3.2)
+        assert link.wait_for_state(LinkState.DISCONNECTED, 1.0)
+        deadline = time.monotonic() + 5.0
+        while path.exists() and time.monotonic() < deadline:
+            time.sleep(0.002)
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.002)
+        back = time.monotonic()
+        assert link.wait_for_state(LinkState.OK, 5.0)
+        delay = time.monotonic() - back
+    assert delay < 1.0, delay
+
+
+def test_pid_gains_are_sent_on_every_connection_and_checked_by_their_ack(tmp_path):
+    recorder = Recorder()
+    gains = PidGains(kp=0.02, ki=0.25, kd=0.001, kf=0.03)
+    with _emulator(tmp_path, 'pty') as emulator:
+        link = _link(emulator, recorder)
+        link.set_pid(gains)  # before start: sent once the handshake is done
+        with link:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            time.sleep(0.2)
+            first = (link.stats().pid_status, emulator.gains())
+            emulator.disconnect(downtime=0.3, reset=True)  # the firmware's defaults again
+            assert link.wait_for_state(LinkState.DISCONNECTED, 1.0)
+            assert link.wait_for_state(LinkState.OK, 3.0)
+            time.sleep(0.2)
+            second = (link.stats().pid_status, emulator.gains())
+            emulator.unsupported(protocol.MsgType.SET_PID)  # an older firmware
+            link.set_pid(gains)
+            time.sleep(0.2)
+            refused = link.stats()
+    for status, on_mcu in (first, second):
+        assert status == 'acknowledged'
+        assert (on_mcu.kp, on_mcu.ki, on_mcu.kd, on_mcu.kf) == pytest.approx(
+            (0.02, 0.25, 0.001, 0.03))
+    assert refused.pid_status == 'refused: UNSUPPORTED'
+    assert 'SET_PID' in refused.last_error or 'PID' in refused.last_error
+
+
+def test_rosarduino_reset_while_connected_keeps_odometry_continuous(tmp_path):
+    # That firmware cannot say it restarted: a bootloader's silence, then counts near zero.
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty', protocol_name='rosarduino') as emulator, \
+            _link(emulator, recorder, sample_rate=30.0, reconnect_timeout=3.0) as link:
+        assert link.wait_for_state(LinkState.OK, 2.0)
+        _drive(link, SPEED, 0.7 * SPEED, 0.6)
+        emulator.reset_mcu()
+        _drive(link, SPEED, 0.7 * SPEED, 1.0)
+        _drive(link, 0, 0, 0.4)
+        stats = link.stats()
+        samples = recorder.snapshot()
+        odometry, speeds = _odometry(emulator, samples)
+        x, y, _ = emulator.pose()
+    assert emulator.resets == 1 and stats.mcu_resets == 1 and stats.reconnects == 0
+    lefts = [s.left for s in samples]
+    assert all(b >= a - 5 for a, b in zip(lefts, lefts[1:])), 'the counts jumped back'
+    assert odometry.x == pytest.approx(x, abs=0.03)
+    assert odometry.y == pytest.approx(y, abs=0.03)
+    assert max(abs(v) for v in speeds) < 1.3 * _max_true_speed(emulator, SPEED)

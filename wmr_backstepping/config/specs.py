@@ -279,6 +279,13 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
               '(quantization noise against delay)', min_value=1, max_value=100, read_only=True),
     ParamSpec('cmd_vel_timeout', 0.5, 'wheel targets go to zero when no cmd_vel arrives for '
               'this long [s]', min_value=0.01, max_value=10.0, read_only=True),
+    ParamSpec('wheel_pid', [], 'wheel PID gains sent on every connection, checked by the '
+              "MCU's answer: wmr [kp, ki, kd, kf] (error in counts/s, output PWM), rosarduino "
+              '[Kp, Ki, Kd, Ko] (integers, Ko >= 1); [] = keep the gains of the firmware',
+              kind='double_array', min_value=0.0, read_only=True),
+    ParamSpec('reply_timeout', 0.03, 'rosarduino: how long to wait for each reply [s] (a '
+              'reply takes ~3 ms at 57600 baud; a lost one stalls the polls this long)',
+              min_value=0.001, max_value=10.0, read_only=True),
     CMD_VEL_STAMPED,
     ParamSpec('pose_covariance_diagonal', [1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-3], 'odom pose '
               'variances (x, y, z [m^2], roll, pitch, yaw [rad^2]), as diff_drive_controller',

@@ -7,8 +7,8 @@ TCP listener on 127.0.0.1, so the host side is tested through the same
 pyserial code paths as a real robot.  This module is the front: the thread
 that runs the firmware mirror (``mcu_wmr``, ``mcu_rosarduino``) over the
 physics (``emulated_robot``) and a transport (``transports``), the ground
-truth, and fault injection: garbage bytes, dropped frames, empty replies, an
-MCU reset, a disconnect followed by a reconnect.
+truth, and fault injection: garbage bytes, dropped frames, empty or corrupted
+replies, an unanswered HELLO, an MCU reset, a disconnect followed by a reconnect.
 
 Its command line is ``emulated_arduino`` (``wmr_backstepping.tools.emulated_arduino``).
 """
@@ -42,7 +42,7 @@ class EmulatedArduino:
                  params: Optional[RobotParams] = None, sample_rate: float = 50.0,
                  watchdog: float = 0.5, pid_rate: float = 100.0, seed: Optional[int] = None,
                  garbage_rate: float = 0.0, drop_rate: float = 0.0, clock_start_us: int = 0,
-                 counter_start: int = 0) -> None:
+                 counter_start: int = 0, corrupt_rate: float = 0.0) -> None:
         """
         Configure (nothing runs until :meth:`start`).
 
@@ -60,6 +60,8 @@ class EmulatedArduino:
         :param drop_rate: probability of dropping each outgoing report
         :param clock_start_us: MCU clock at the first boot [us] (to exercise its wrap)
         :param counter_start: counters at the first boot (to exercise their wrap)
+        :param corrupt_rate: rosarduino: probability that a reply's line end is
+            corrupted, so the host waits for its reply timeout
         :raises ValueError: on any invalid argument
         """
         if protocol_name not in PROTOCOLS:
@@ -70,7 +72,8 @@ class EmulatedArduino:
                                        ('watchdog', watchdog, 0.05, 10.0),
                                        ('pid_rate', pid_rate, 10.0, 1000.0),
                                        ('garbage_rate', garbage_rate, 0.0, 1000.0),
-                                       ('drop_rate', drop_rate, 0.0, 1.0)):
+                                       ('drop_rate', drop_rate, 0.0, 1.0),
+                                       ('corrupt_rate', corrupt_rate, 0.0, 1.0)):
             if not low <= value <= high:
                 raise ValueError(f'{name} must be in [{low}, {high}], got {value!r}')
         if not 0 <= port <= 65535:
@@ -86,7 +89,7 @@ class EmulatedArduino:
             self.mcu = WmrMcu(self.robot, self._rng, 1.0 / sample_rate, watchdog,
                               1.0 / pid_rate, clock_start_us, counter_start)
         else:
-            self.mcu = RosArduinoMcu(self.robot, counter_start)
+            self.mcu = RosArduinoMcu(self.robot, counter_start, self._rng, corrupt_rate)
         self._transport: Union[PtyTransport, TcpTransport]
         if transport == 'pty':
             self._transport = PtyTransport(link_path)
@@ -194,17 +197,44 @@ class EmulatedArduino:
         """
         self._request(lambda now: self._send_garbage(count))
 
-    def drop_frames(self, count: int = 1) -> None:
+    def drop_frames(self, count: int = 1, command: Optional[str] = None) -> None:
         """
         Silently drop the next outgoing encoder reports (rosarduino: replies).
 
         :param count: number of reports (their sequence numbers are consumed)
+        :param command: rosarduino: only the replies to this command (``'m'``, ``'e'``)
         """
         def action(now: float) -> None:
             if isinstance(self.mcu, RosArduinoMcu):
-                self.mcu.drop_replies += count
+                if command is None:
+                    self.mcu.drop_replies += count
+                else:
+                    drops = self.mcu.drop_replies_to
+                    drops[command] = drops.get(command, 0) + count
             else:
                 self._drop_next += count
+        self._request(action)
+
+    def unsupported(self, msg_type: protocol.MsgType) -> None:
+        """
+        Answer a command type with ACK UNSUPPORTED, as an older firmware would (wmr only).
+
+        :param msg_type: the host -> MCU message type (SET_PID, SET_CONFIG, ...)
+        """
+        def action(now: float) -> None:
+            if isinstance(self.mcu, WmrMcu):
+                self.mcu.unsupported.add(int(msg_type))
+        self._request(action)
+
+    def answer_hello(self, answer: bool = True) -> None:
+        """
+        Answer HELLO, or ignore it (wmr only): reports flow, the host is never greeted.
+
+        :param answer: whether HELLO is answered from now on
+        """
+        def action(now: float) -> None:
+            if isinstance(self.mcu, WmrMcu):
+                self.mcu.answer_hello = answer
         self._request(action)
 
     def empty_replies(self, count: int = 1) -> None:

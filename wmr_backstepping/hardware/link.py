@@ -7,8 +7,9 @@ with TCP_NODELAY, ``loop://``, a pty path), hands each connection to its
 protocol's session, keeps the wheel targets (expiring after
 ``command_timeout``), the link state and the statistics, delivers the
 session's continuous :class:`EncoderSample` objects through a callback or a
-bounded queue, and reconnects with exponential back-off when the device goes
-away or falls silent.  No public method blocks for long: commands are queued
+bounded queue, and reconnects with exponential back-off (capped at
+``backoff_max``, 0.5 s, so a device that comes back is found within a second)
+when the device goes away or falls silent.  No public method blocks for long: commands are queued
 for the I/O thread.
 
 Two protocols, each a :class:`~wmr_backstepping.hardware.link_types.LinkSession`:
@@ -65,7 +66,7 @@ class SerialLink:
                  sample_rate: float = 50.0, watchdog_timeout: float = 0.5,
                  command_timeout: float = 0.5, tx_period: float = 0.1,
                  stale_timeout: Optional[float] = None, reconnect_timeout: float = 3.0,
-                 backoff_initial: float = 0.2, backoff_max: float = 5.0,
+                 backoff_initial: float = 0.2, backoff_max: float = 0.5,
                  handshake_timeout: float = 0.25, stop_timeout: float = 0.3,
                  reply_timeout: float = 0.1, pid_rate: float = rosarduino.PID_RATE,
                  counter_bits: int = 32, queue_size: int = 256) -> None:
@@ -165,6 +166,7 @@ class SerialLink:
         self._last_sample_time: Optional[float] = None
         self._sample_times: Deque[float] = collections.deque()
         self._reached_ok = False
+        self._pid_status = ''
         self._fd: Optional[int] = None
         # The protocol, and the continuity it keeps across connections (a
         # reconnect without MCU reset continues).
@@ -172,6 +174,13 @@ class SerialLink:
                                       else RosArduinoSession(self))
 
     # -- public API --------------------------------------------------------------
+    @property
+    def max_wheel_speed(self) -> float:
+        """Return the largest wheel target the protocol can carry [counts/s]."""
+        if self.protocol_name == 'wmr':
+            return float(2 ** 31 - 1)  # SET_SPEED: signed 32-bit counts/s
+        return 32767.0 * self.pid_rate  # ``m``: signed 16-bit counts per PID frame
+
     def start(self) -> 'SerialLink':
         """
         Start the I/O thread (returns at once; the link connects in the background).
@@ -249,6 +258,9 @@ class SerialLink:
         """
         Send wheel PID gains now and after every reconnect.
 
+        The MCU's answer is in :meth:`stats` (``pid_status``): wmr checks the
+        SET_PID's ACK (re-sent up to 3 times), rosarduino the ``u`` command's ``OK``.
+
         :param gains: the gains (see :class:`PidGains` for each protocol's use)
         :raises ValueError: on negative or non-finite gains
         """
@@ -295,7 +307,7 @@ class SerialLink:
                 mcu_resets=self._mcu_resets, mcu_rx_errors=self._mcu_rx_errors,
                 frame_rate=rate, last_error=self._last_error, bytes_rx=self._bytes_rx,
                 bytes_tx=self._bytes_tx, firmware=self._firmware, boot_id=self._boot_id,
-                last_sample_age=age)
+                last_sample_age=age, pid_status=self._pid_status)
 
     # -- helpers (the session's too) ---------------------------------------------
     def _set_state(self, state: LinkState) -> None:
@@ -316,6 +328,13 @@ class SerialLink:
     def _error(self, message: str) -> None:
         with self._lock:
             self._last_error = message
+
+    def _pid_result(self, status: str) -> None:
+        # The session's word on the gains: sent, acknowledged, refused, no ACK.
+        with self._lock:
+            self._pid_status = status
+            if status.startswith('refused') or status == 'no ACK':
+                self._last_error = f'PID gains {status}'
 
     def _count(self, name: str, amount: int = 1) -> None:
         with self._lock:

@@ -5,7 +5,13 @@ ROSArduinoBridge's side of the serial link: polled ASCII commands, no sequence n
 sends the wheel targets as counts per PID frame, and answers for every
 command with its ``OK``; an unanswered or malformed poll is counted, never
 turned into zero counts.  That firmware has no clock: a sample's time is the
-middle of its poll's round trip on the host clock.
+middle of its poll's round trip on the host clock, and polls are at least half
+a period apart.  It cannot tell a reset either, and those boards reset when the
+port is opened: the first reading of each connection rebases the counters, so
+the samples continue where the last connection left them (the motion while the
+link was away is lost, never turned into a jump); so does a reading after a
+silence of :data:`RESET_SILENCE` (a bootloader's) with both counters nearer zero
+than before, a reset while connected.
 """
 
 import math
@@ -23,12 +29,16 @@ from wmr_backstepping.hardware.link_types import (
 if TYPE_CHECKING:  # link imports this module: no import at run time
     from wmr_backstepping.hardware.link import SerialLink
 
+#: No reading for this long, then counters back near zero: the board restarted [s].
+RESET_SILENCE = 0.25
+
 
 class RosArduinoSession(LinkSession):
     """
     Speaks ROSArduinoBridge's protocol for a :class:`~wmr_backstepping.hardware.link.SerialLink`.
 
-    The counters' continuity (their unwrapping) carries over a reconnect.
+    The counters' continuity (their unwrapping) carries over a reconnect, rebased
+    on each connection's first reading.
     """
 
     def __init__(self, link: 'SerialLink') -> None:
@@ -36,6 +46,35 @@ class RosArduinoSession(LinkSession):
         super().__init__(link)
         self._compat_left = CounterUnwrapper(link.counter_bits)
         self._compat_right = CounterUnwrapper(link.counter_bits)
+        self._last_counts: Optional[Tuple[int, int]] = None  # raw, on any connection
+        self._last_counts_at = -math.inf
+        self.restarts = 0  # restarts seen while connected (after a silence)
+
+    def _restarted(self, counts: Tuple[int, int], now: float) -> bool:
+        # A reset while connected: a silence (its bootloader), then both counters
+        # nearer zero than the last readings.
+        if self._last_counts is None or now - self._last_counts_at < RESET_SILENCE:
+            return False
+        signed = self._compat_left.signed
+        return counts != self._last_counts and all(
+            abs(signed(raw)) < abs(signed(raw - last))
+            for raw, last in zip(counts, self._last_counts))
+
+    def _continue(self, counts: Tuple[int, int], first: bool, now: float) -> Tuple[int, int]:
+        # The board may have restarted since the last reading (they reset on open):
+        # the first reading of a connection, or of a restart, continues from the
+        # last value rather than jumping.
+        if self._last_counts is not None and (first or self._restarted(counts, now)):
+            if not first:
+                self.restarts += 1
+                with self._link._lock:
+                    self._link._mcu_resets += 1
+                    self._link._last_error = 'MCU reset detected; odometry continued'
+            self._compat_left.rebase(counts[0])
+            self._compat_right.rebase(counts[1])
+        self._last_counts = counts
+        self._last_counts_at = now
+        return self._compat_left.update(counts[0]), self._compat_right.update(counts[1])
 
     def pid_message(self, gains: PidGains) -> Tuple[str, bytes]:
         """
@@ -118,12 +157,20 @@ class RosArduinoSession(LinkSession):
                         data = rosarduino.encode_reset_encoders()
                     else:
                         data = command[1]
+                    is_pid = isinstance(command, tuple) and command[0] == 'pid'
+                    if is_pid:
+                        link._pid_result('sent')
                     if self._expect_ok(port, reader, data):
                         last_valid = time.monotonic()
+                        if is_pid:
+                            link._pid_result('acknowledged')
                         if isinstance(command, protocol.ResetCounters):
                             # Counted from zero again: keep the samples continuous.
                             self._compat_left.rebase(0)
                             self._compat_right.rebase(0)
+                            self._last_counts = (0, 0)
+                    elif is_pid:
+                        link._pid_result('refused: no OK')
                 target = link._current_target(now)
                 frame_target = (rosarduino.counts_per_frame(target[0], link.pid_rate),
                                 rosarduino.counts_per_frame(target[1], link.pid_rate))
@@ -133,11 +180,13 @@ class RosArduinoSession(LinkSession):
                         last_valid = time.monotonic()
                         sent_target = frame_target
                     target_sent = now
-            if now >= next_poll:
+            # The exchanges above may have blocked for a reply timeout: read the
+            # clock again rather than reuse ``now``.
+            if time.monotonic() >= next_poll:
+                sent_at = time.monotonic()
                 # Never two polls back to back (after a timeout): a tiny interval
                 # would turn one count of quantisation into a velocity spike.
-                next_poll = max(next_poll + poll_period, now + 0.5 * poll_period)
-                sent_at = time.monotonic()
+                next_poll = max(next_poll + poll_period, sent_at + 0.5 * poll_period)
                 reply = self._transact(port, reader, rosarduino.encode_read_encoders())
                 received_at = time.monotonic()
                 counts = None if reply is None else rosarduino.parse_encoder_reply(reply)
@@ -148,6 +197,7 @@ class RosArduinoSession(LinkSession):
                     link._count('_frames_ok')
                     last_valid = received_at
                     last_sample = received_at
+                    left, right = self._continue(counts, not connected, received_at)
                     if not connected:
                         connected = True
                         link._reached_ok = True
@@ -156,8 +206,7 @@ class RosArduinoSession(LinkSession):
                     link._set_state(LinkState.OK)
                     link._deliver(EncoderSample(
                         host_time=received_at, time=0.5 * (sent_at + received_at),
-                        left=self._compat_left.update(counts[0]),
-                        right=self._compat_right.update(counts[1]),
+                        left=left, right=right,
                         raw_time_us=0, raw_left=counts[0], raw_right=counts[1], seq=-1,
                         status=0, epoch=0, gap=0))
             now = time.monotonic()

@@ -102,6 +102,9 @@ class LinkStats:
     firmware: str
     boot_id: Optional[int]
     last_sample_age: Optional[float]
+    #: the PID gains on the MCU: '' (none set), 'sent', 'acknowledged',
+    #: 'refused: <reason>' or 'no ACK'
+    pid_status: str = ''
 
 
 class LinkLost(Exception):

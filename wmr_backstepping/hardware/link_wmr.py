@@ -2,10 +2,11 @@
 The wmr protocol's side of the serial link (ours, ``docs/serial_protocol.md``).
 
 :class:`WmrSession` greets the MCU with HELLO until it answers, configures
-its sample period, watchdog and PID gains, keeps the watchdog fed with the
+its sample period, watchdog and PID gains (checked by their ACK), keeps the watchdog fed with the
 link's wheel targets, turns encoder reports into continuous samples (across
-clock and counter wrap and MCU resets), watches the ACKs and, when the link
-closes, stops the motors and waits for the STOP's ACK.
+clock and counter wrap and MCU resets; none is handed on before HELLO is
+answered), watches the ACKs and, when the link closes, stops the motors and
+waits for the STOP's ACK.
 """
 
 import dataclasses
@@ -24,6 +25,9 @@ from wmr_backstepping.hardware.protocol import AckResult, StatusFlag
 if TYPE_CHECKING:  # link imports this module: no import at run time
     from wmr_backstepping.hardware.link import SerialLink
 
+#: SET_PID is sent this many times at most (each ``handshake_timeout`` without its ACK).
+PID_TRIES = 3
+
 
 @dataclasses.dataclass
 class _Connection:
@@ -41,6 +45,10 @@ class _Connection:
     sent_target: Optional[Tuple[int, int]] = None
     target_sent: float = -math.inf
     acks: List[Tuple[int, int]] = dataclasses.field(default_factory=list)
+    pid: Optional[protocol.SetPid] = None  # SET_PID awaiting its ACK
+    pid_seq: int = -1
+    pid_sent: float = -math.inf
+    pid_tries: int = 0
 
     def __post_init__(self) -> None:
         self.last_valid = self.start
@@ -118,8 +126,15 @@ class WmrSession(LinkSession):
                         sample_period_ms=int(round(1000.0 / link.sample_rate)),
                         watchdog_ms=int(round(1000.0 * link.watchdog_timeout))))
                     if pid is not None:
-                        self._send(port, self.pid_message(pid))
+                        self._send_pid(port, self.pid_message(pid), now, connection)
                 self._send_commands(port, now, connection)
+                if connection.pid is not None and \
+                        now - connection.pid_sent >= link.handshake_timeout:
+                    if connection.pid_tries >= PID_TRIES:
+                        connection.pid = None
+                        link._pid_result('no ACK')
+                    else:
+                        self._send_pid(port, connection.pid, now, connection, retry=True)
             silence = now - connection.last_valid
             if silence > link.reconnect_timeout:
                 raise LinkLost(f'no valid frame for {silence:.2f} s')
@@ -133,13 +148,25 @@ class WmrSession(LinkSession):
         link = self._link
         commands, dirty = link._take_commands()
         for command in commands:
-            self._send(port, command)
+            if isinstance(command, protocol.SetPid):
+                self._send_pid(port, command, now, connection)
+            else:
+                self._send(port, command)
         target = link._current_target(now)
         if dirty or target != connection.sent_target \
                 or now - connection.target_sent >= link.tx_period:
             self._send(port, protocol.SetSpeed(left=target[0], right=target[1]))
             connection.sent_target = target
             connection.target_sent = now
+
+    def _send_pid(self, port: serial.SerialBase, message: protocol.SetPid, now: float,
+                  connection: _Connection, retry: bool = False) -> None:
+        # SET_PID is checked by its ACK: re-sent if none comes (see serve).
+        connection.pid_tries = connection.pid_tries + 1 if retry else 1
+        connection.pid = message
+        connection.pid_seq = self._send(port, message)
+        connection.pid_sent = now
+        self._link._pid_result('sent')
 
     def _handle(self, packet: protocol.Packet, now: float, connection: _Connection) -> None:
         link = self._link
@@ -162,6 +189,13 @@ class WmrSession(LinkSession):
             self._on_report(packet.seq, gap, message, now, connection)
         elif isinstance(message, protocol.Ack):
             connection.acks.append((message.cmd_type, message.cmd_seq))
+            if connection.pid is not None and message.cmd_type == protocol.MsgType.SET_PID \
+                    and message.cmd_seq == connection.pid_seq:
+                connection.pid = None
+                link._pid_result('acknowledged' if message.result == AckResult.OK else
+                                 'refused: ' + (AckResult(message.result).name
+                                                if message.result in AckResult._value2member_map_
+                                                else f'code {message.result}'))
             if message.result != AckResult.OK:
                 name = protocol.MsgType(message.cmd_type).name \
                     if message.cmd_type in protocol.MESSAGE_CLASSES else hex(message.cmd_type)
@@ -218,8 +252,11 @@ class WmrSession(LinkSession):
                 link._mcu_rx_errors += (report.rx_errors - self._last_rx_errors) & 0xFF
             self._last_rx_errors = report.rx_errors
         connection.last_report = now
-        if connection.handshake_done:
-            link._set_state(LinkState.OK)
+        if not connection.handshake_done:
+            # Tracked (for the continuity and reset detection), never handed on:
+            # no sample before the firmware has answered HELLO with our version.
+            return
+        link._set_state(LinkState.OK)
         link._deliver(EncoderSample(
             host_time=now, time=time_s, left=left, right=right, raw_time_us=report.time_us,
             raw_left=report.left, raw_right=report.right, seq=seq, status=report.status,

@@ -3,27 +3,36 @@ ROSArduinoBridge's firmware mirrored in Python: ASCII commands, 30 Hz incrementa
 
 Answers the commands ``rosarduino`` encodes (read and reset encoders, motor
 speeds and raw PWM, PID gains, baud), stops the motors when no motor command
-came for ``AUTO_STOP_INTERVAL``, and can be told to lose or blank its replies.
+came for ``AUTO_STOP_INTERVAL``, and can be told to lose, blank or corrupt its
+replies.
 It exchanges bytes, not a transport: ``emulator`` carries them.
 """
 
 import math
-from typing import Callable, List, Tuple
+import random
+from typing import Callable, Dict, List, Optional, Tuple
 
 from wmr_backstepping.hardware import rosarduino
 from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, MAX_PWM
 from wmr_backstepping.hardware.mcu_common import Pid, wrap_int32
 
+#: After a reboot (not the power-on one) the bootloader ignores the host this long [s].
+BOOT_SILENCE = 0.5
+
 
 class RosArduinoMcu:
     """ROSArduinoBridge's behaviour: ASCII commands, 30 Hz incremental PID."""
 
-    def __init__(self, robot: EmulatedRobot, counter_start: int) -> None:
+    def __init__(self, robot: EmulatedRobot, counter_start: int,
+                 rng: Optional[random.Random] = None, corrupt_rate: float = 0.0) -> None:
         """
         Boot the firmware over ``robot``.
 
         :param robot: the wheels it drives and counts
         :param counter_start: counters at the first boot
+        :param rng: random source of the corruption
+        :param corrupt_rate: probability that a reply's line end is corrupted (the
+            host waits for it until its reply timeout)
         """
         self.robot = robot
         self.pid_period = 1.0 / rosarduino.PID_RATE
@@ -33,6 +42,11 @@ class RosArduinoMcu:
         self.boot(0.0, first=True)
         self.drop_replies = 0
         self.empty_replies = 0
+        # Fault injection: replies to lose, by command letter ('m', 'e', ...).
+        self.drop_replies_to: Dict[str, int] = {}
+        self.rng = rng or random.Random()
+        self.corrupt_rate = corrupt_rate
+        self.corrupted_replies = 0
 
     def boot(self, now: float, first: bool = False) -> None:
         """
@@ -54,6 +68,8 @@ class RosArduinoMcu:
         self.pwm = (0.0, 0.0)
         self.next_pid = now + self.pid_period
         self.watchdog_tripped = False
+        # A reboot runs the bootloader first: deaf for BOOT_SILENCE.
+        self.deaf_until = now if first else now + BOOT_SILENCE
 
     def counts(self) -> Tuple[int, int]:
         """Return the (left, right) counters, unwrapped, since the last boot or reset."""
@@ -70,17 +86,27 @@ class RosArduinoMcu:
             report when it is a reading (or an injected empty line)
         """
         out: List[Tuple[bytes, bool]] = []
+        if now < self.deaf_until:
+            return out
         for byte in data:
             if byte == 0x0D:
-                reply = self._command(bytes(self.buffer).decode('ascii', 'replace'), now)
+                line = bytes(self.buffer).decode('ascii', 'replace')
+                reply = self._command(line, now)
                 self.buffer.clear()
-                if self.drop_replies > 0:
+                letter = line.strip()[:1]
+                if self.drop_replies_to.get(letter, 0) > 0:
+                    self.drop_replies_to[letter] -= 1
+                elif self.drop_replies > 0:
                     self.drop_replies -= 1
                 elif self.empty_replies > 0:
                     self.empty_replies -= 1
                     out.append((b'\r\n', True))
                 else:
-                    out.append((reply.encode('ascii') + b'\r\n', reply[:1] == '-'
+                    ending = b'\r\n'
+                    if self.corrupt_rate and self.rng.random() < self.corrupt_rate:
+                        self.corrupted_replies += 1
+                        ending = b'\r\x8a'  # the LF hit by a bit error: no line end
+                    out.append((reply.encode('ascii') + ending, reply[:1] == '-'
                                 or reply[:1].isdigit()))
             elif len(self.buffer) < 64:
                 self.buffer.append(byte)

@@ -9,7 +9,7 @@ watchdog.  It exchanges bytes, not a transport: ``emulator`` carries them.
 
 import math
 import random
-from typing import Callable, List, Tuple
+from typing import Callable, List, Set, Tuple
 
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, MAX_PWM
@@ -48,6 +48,8 @@ class WmrMcu:
         self.pids = (Pid(), Pid())
         self._clock_start_us = clock_start_us
         self._counter_start = counter_start
+        self.answer_hello = True  # fault injection: False ignores HELLO (not greeted)
+        self.unsupported: Set[int] = set()  # fault injection: types answered UNSUPPORTED
         self.boot(0.0, first=True)
 
     # -- state ---------------------------------------------------------------
@@ -144,7 +146,11 @@ class WmrMcu:
             self.rx_errors += 1  # an MCU -> host type sent to the MCU
             return []
         self.last_rx = now
+        if int(packet.msg_type) in self.unsupported:
+            return [self._ack(packet, AckResult.UNSUPPORTED)]
         if isinstance(message, protocol.Hello):
+            if not self.answer_hello:
+                return []
             if message.host_version == protocol.PROTOCOL_VERSION:
                 self.greeted = True
             return [self._frame(protocol.HelloReply(

@@ -8,8 +8,11 @@ thread: it hands each encoder sample over through a lock-protected queue and a g
 condition, so the executor is never blocked on the device. Odometry is integrated along
 exact arcs with velocities from the MCU's clock; ``odom`` is stamped with the node clock.
 When the link is down no ``odom`` is published (nothing is invented) and the link
-reconnects by itself. Wheel targets go to zero when ``cmd_vel`` is older than
-``cmd_vel_timeout``; on shutdown the bridge sends stop before closing the device.
+reconnects by itself; why it is down is logged (WARN, throttled). A ``cmd_vel`` whose
+wheel targets cannot be sent is ignored (not finite) or clamped (beyond what the protocol
+carries), with a throttled warning. Wheel targets go to zero when ``cmd_vel`` is older than
+``cmd_vel_timeout``; on shutdown the bridge sends stop before closing the device. A run
+with ``duration`` that never reached the robot ends with exit status 1, not "complete".
 """
 
 import collections
@@ -29,7 +32,8 @@ from sensor_msgs.msg import JointState
 from wmr_backstepping.config.specs import ARDUINO_BRIDGE
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
-from wmr_backstepping.hardware.link import EncoderSample, LinkState, LinkStats, SerialLink
+from wmr_backstepping.hardware.link import (
+    EncoderSample, LinkState, LinkStats, PidGains, SerialLink)
 from wmr_backstepping.messages.conversions import (
     command_velocities, from_seconds, joint_state, odometry_message)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
@@ -40,6 +44,9 @@ SAMPLE_BACKLOG = 1000
 
 #: Largest MCU clock drift against the host's tracked by the stamp mapping (1000 ppm).
 CLOCK_DRIFT = 1e-3
+
+#: Shortest interval between two warnings of the same kind [s].
+WARN_PERIOD = 5.0
 
 #: Diagnostic level of each link state.
 LEVELS = {
@@ -75,7 +82,29 @@ def make_link(values: Dict[str, Any], on_sample=None, on_state=None) -> SerialLi
     return SerialLink(values['port'], values['protocol'], baud=values['baud'] or None,
                       on_sample=on_sample, on_state=on_state,
                       sample_rate=values['sample_rate'],
-                      command_timeout=values['cmd_vel_timeout'])
+                      command_timeout=values['cmd_vel_timeout'],
+                      reply_timeout=values['reply_timeout'])
+
+
+def pid_gains(values: Dict[str, Any]) -> Optional[PidGains]:
+    """
+    Build the wheel PID gains from parameters.
+
+    :param values: parameter values
+    :returns: the gains, or None when ``wheel_pid`` is empty (the firmware's own)
+    :raises ValueError: on a length other than 0 or 4, or gains the protocol refuses
+    """
+    gains = list(values['wheel_pid'])
+    if not gains:
+        return None
+    if len(gains) != 4:
+        raise ValueError('wheel_pid must have 4 elements or none, got {}'.format(len(gains)))
+    if values['protocol'] == 'wmr':
+        result = PidGains(kp=gains[0], ki=gains[1], kd=gains[2], kf=gains[3])
+    else:
+        result = PidGains(kp=gains[0], ki=gains[1], kd=gains[2], ko=gains[3])
+    SerialLink('loop://', values['protocol']).set_pid(result)  # the link's own checks
+    return result
 
 
 def diagnostic_status(name: str, hardware_id: str, stats: LinkStats) -> DiagnosticStatus:
@@ -94,7 +123,7 @@ def diagnostic_status(name: str, hardware_id: str, stats: LinkStats) -> Diagnost
         'frames_dropped': str(stats.frames_dropped), 'timeouts': str(stats.timeouts),
         'reconnects': str(stats.reconnects), 'mcu_resets': str(stats.mcu_resets),
         'mcu_rx_errors': str(stats.mcu_rx_errors), 'firmware': stats.firmware,
-        'last_error': stats.last_error,
+        'last_error': stats.last_error, 'pid': stats.pid_status,
         'last_sample_age_s': '' if stats.last_sample_age is None
         else '{:.3f}'.format(stats.last_sample_age),
     }
@@ -142,7 +171,8 @@ class ArduinoBridge(Node):
 
     def __init__(self) -> None:
         super().__init__('arduino_bridge')
-        self.params = declare_parameters(self, ARDUINO_BRIDGE, builds(kinematics, make_link))
+        self.params = declare_parameters(self, ARDUINO_BRIDGE,
+                                         builds(kinematics, make_link, pid_gains))
         values = self.params.as_dict()
         self.kinematics = kinematics(values)
         self.odometry = DiffDriveOdometry(self.kinematics, values['velocity_rolling_window_size'])
@@ -158,6 +188,10 @@ class ArduinoBridge(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._started = time.monotonic()
         self.finished = False
+        self.exit_status = 0
+        self._connected = False  # the link reached OK at least once
+        self._down_reason = ''
+        self._down_warned = -math.inf
 
         stamped = values['cmd_vel_stamped']
         self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd, 10)
@@ -171,6 +205,10 @@ class ArduinoBridge(Node):
                           clock=self._steady)
         self.create_timer(0.05, self._watch, clock=self._steady)
         self.link = make_link(values, self._on_sample, self._on_state)
+        gains = pid_gains(values)
+        self._pid_status = ''
+        if gains is not None:
+            self.link.set_pid(gains)  # replayed on every connection
         self.link.start()
         self.get_logger().info('{} link on {} (wheel radius {:g} m, wheel separation {:g} m, '
                                '{} counts/turn)'
@@ -191,10 +229,26 @@ class ArduinoBridge(Node):
             self._wake.trigger()
 
     def _on_state(self, state: LinkState) -> None:
+        reason = self.link.stats().last_error if state == LinkState.DISCONNECTED else ''
         with self._lock:
             if self._closed:
                 return
-            self.get_logger().info('link {}'.format(state.value))
+            now = time.monotonic()
+            retrying = state in (LinkState.CONNECTING, LinkState.DISCONNECTED) \
+                and self._down_reason != ''
+            if not retrying or now - self._down_warned >= WARN_PERIOD:
+                # Each retry of a device that stays away would log two lines.
+                self.get_logger().info('link {}'.format(state.value))
+            if state == LinkState.OK:
+                self._connected = True
+                self._down_reason = ''
+            if reason and (reason != self._down_reason
+                           or now - self._down_warned >= WARN_PERIOD):
+                # The same reason at most every WARN_PERIOD; a new one at once.
+                self._down_reason = reason
+                self._down_warned = now
+                self.get_logger().warning('link to {} down: {}'.format(
+                    self.params['port'], reason))
 
     # -- executor ---------------------------------------------------------------------
 
@@ -204,7 +258,25 @@ class ArduinoBridge(Node):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
             return
         left, right = self.kinematics.body_to_counts_per_s(linear, angular)
-        self.link.set_wheel_speeds(left, right)
+        if not (math.isfinite(left) and math.isfinite(right)):
+            self.get_logger().warning(
+                'ignoring a cmd_vel whose wheel targets overflow (linear {:g} m/s, angular '
+                '{:g} rad/s)'.format(linear, angular), throttle_duration_sec=WARN_PERIOD)
+            return
+        limit = self.link.max_wheel_speed
+        if abs(left) > limit or abs(right) > limit:
+            self.get_logger().warning(
+                'cmd_vel beyond what the {} protocol carries ({:g} counts/s): wheel targets '
+                'clamped'.format(self.link.protocol_name, limit),
+                throttle_duration_sec=WARN_PERIOD)
+            left = max(-limit, min(limit, left))
+            right = max(-limit, min(limit, right))
+        try:
+            self.link.set_wheel_speeds(left, right)
+        except ValueError as error:  # never in a callback's traceback: refuse it
+            self.get_logger().warning('ignoring a cmd_vel: {}'.format(error),
+                                      throttle_duration_sec=WARN_PERIOD)
+            return
         self._last_cmd = time.monotonic()
         if not self._commanding:
             self._commanding = True
@@ -238,6 +310,15 @@ class ArduinoBridge(Node):
 
     def _watch(self) -> None:
         now = time.monotonic()
+        pid_status = self.link.stats().pid_status
+        if pid_status != self._pid_status:
+            self._pid_status = pid_status
+            if pid_status == 'acknowledged':
+                self.get_logger().info('wheel PID gains {} acknowledged by the MCU'.format(
+                    list(self.params['wheel_pid'])))
+            elif pid_status.startswith('refused') or pid_status == 'no ACK':
+                self.get_logger().warning('wheel PID gains not set on the MCU: {}'.format(
+                    pid_status))
         if self._commanding and self._last_cmd is not None and \
                 now - self._last_cmd > self.params['cmd_vel_timeout']:
             # The link already zeroes expired targets; log the stop once.
@@ -248,7 +329,17 @@ class ArduinoBridge(Node):
         if duration > 0.0 and not self.finished and now - self._started >= duration:
             self.finished = True
             self.link.stop()
-            self.get_logger().info('scenario complete: {:.1f} s on the robot'.format(duration))
+            with self._lock:
+                connected = self._connected
+            if connected:
+                self.get_logger().info('scenario complete: {:.1f} s on the robot'.format(
+                    duration))
+            else:
+                self.exit_status = 1
+                reason = self.link.stats().last_error or 'no reply'
+                self.get_logger().error(
+                    'scenario not complete: the link to {} never connected in {:.1f} s '
+                    '({})'.format(self.params['port'], duration, reason))
             self.context.try_shutdown()
 
     def _publish_diagnostics(self) -> None:

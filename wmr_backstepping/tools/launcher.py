@@ -47,9 +47,11 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
     :param name: executable (module ``wmr_backstepping.nodes.<name>``)
     :param params_files: ROS 2 parameter files, later ones overriding earlier ones
     :param namespace: the node's namespace (``/robot1``); '' = the root
-    :returns: the argv
+    :returns: the argv; ``-P``: the current folder is not put on ``sys.path``, so a
+        ``wmr_backstepping/`` folder there is never imported instead of the package
+        (``PYTHONPATH`` still applies)
     """
-    argv = [sys.executable, '-m', 'wmr_backstepping.nodes.' + name, '--ros-args',
+    argv = [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.' + name, '--ros-args',
             '-r', '__node:=' + name]
     if namespace:
         argv += ['-r', '__ns:=' + namespace]
