@@ -51,7 +51,7 @@ def mcu_speed(build: Path, free_running: bool, seconds: float) -> tuple:
     :returns: (MCU seconds per wall second, harness CPU seconds per wall second)
     """
     with SimulatedMcu(build_dir=build, free_running=free_running) as mcu:
-        pid = mcu._process.pid
+        pid = mcu.pid
         start_wall, start_cpu, start_mcu = time.monotonic(), cpu_seconds(pid), mcu.truth()['t']
         time.sleep(seconds)
         wall = time.monotonic() - start_wall

@@ -92,6 +92,11 @@ class SimulatedMcu:
             self._process.stdin.flush()
             return self._read_line(timeout)
 
+    @property
+    def pid(self) -> int:
+        """Return the harness process's id (for its CPU use)."""
+        return self._process.pid
+
     def truth(self) -> Dict[str, float]:
         """
         Read the ground truth of the simulated robot.
