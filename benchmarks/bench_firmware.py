@@ -9,7 +9,10 @@ Benchmark: the compiled Uno firmware in simavr, and the host link against it.
 - the host's ``set_wheel_speeds`` -> serial write latency of :class:`SerialLink` (the
   bridge's ``cmd_vel`` callback calls ``set_wheel_speeds``; the link's I/O thread writes);
 - the encoder report -> ``on_sample`` latency (the report's bytes read from the pty to the
-  callback that the bridge turns into ``odom``).
+  callback that the bridge turns into ``odom``);
+- the encoder report -> ``odom`` latency through ``arduino_bridge`` (its own process, as on a
+  robot): the time an observer receives each ``odom``, less its stamp (the bridge stamps a
+  sample with its arrival on the node clock, the wall clock here).
 
 It measures; it asserts nothing. Needs libsimavr-dev and the AVR toolchain.
 """
@@ -101,6 +104,55 @@ def link_latencies(build: Path, seconds: float) -> tuple:
     return command, report
 
 
+def odom_latencies(build: Path, seconds: float) -> list:
+    """
+    Measure report arrival -> ``odom`` received, through the bridge node, in real time.
+
+    :param build: BUILD_DIR of the firmware and the harness
+    :param seconds: how long to measure [s]
+    :returns: latencies [s]
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
+    from nav_msgs.msg import Odometry
+
+    from wmr_backstepping.tools.launcher import stop_all
+
+    domain = 201  # not a test domain (1-100), nor bench_graph's (202-232)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node('bench_firmware_observer', context=context)
+    latencies = []
+
+    def on_odom(msg) -> None:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        latencies.append(time.time() - stamp)
+
+    node.create_subscription(Odometry, 'odom', on_odom, QoSProfile(depth=1000))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    with SimulatedMcu(build_dir=build) as mcu:
+        bridge = subprocess.Popen(
+            [sys.executable, '-m', 'wmr_backstepping.nodes.arduino_bridge', '--ros-args', '-p',
+             'port:=' + mcu.url], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+            start_new_session=True)
+        try:
+            end = time.monotonic() + seconds + 5.0  # discovery first
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.1)
+                if len(latencies) == 1:  # the first odom: measure from here
+                    end = time.monotonic() + seconds
+        finally:
+            stop_all({'bridge': bridge})
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+    return latencies[1:]
+
+
 def describe(values) -> str:
     """
     Format latencies as p50 and p99.
@@ -141,8 +193,10 @@ def main(args=None) -> int:
             print('  {:<13} {:5.2f} x real time, harness CPU {:4.2f} core'.format(
                 'free-running' if free else 'paced', speed, cpu))
         command, report = link_latencies(build, options.seconds)
+        odom = odom_latencies(build, options.seconds)
         for name, values in (('set_wheel_speeds -> serial write', command),
-                             ('report read -> on_sample', report)):
+                             ('report read -> on_sample', report),
+                             ('report arrival -> odom received', odom)):
             print('  {:<34} {}'.format(name, describe(values)))
     return 0
 
