@@ -27,6 +27,7 @@ import tempfile
 from typing import Dict, List
 
 import bare_chain
+from bench_graph import source_environment
 
 #: The source tree whose nodes and configuration are measured.
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,20 +38,6 @@ FIRST_DOMAIN = 202
 DOMAINS = 31
 
 KINDS = ('graph', 'floor')
-
-
-def source_environment(domain: int) -> Dict[str, str]:
-    """
-    Return the environment of one process group: this source tree, its own domain.
-
-    :param domain: ROS_DOMAIN_ID
-    :returns: the environment
-    """
-    env = dict(os.environ)
-    env['PYTHONPATH'] = os.pathsep.join(
-        [str(ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
-    env['ROS_DOMAIN_ID'] = str(domain)
-    return env
 
 
 def graph_run(robots: int, duration: float, domain: int) -> dict:
