@@ -287,7 +287,8 @@ def test_mode_argument_reaches_the_dynamic_controller(tmp_path):
 
 
 def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(tmp_path):
-    # loop:// opens but no MCU answers: the bridge keeps reconnecting until its duration.
+    # loop:// opens but no MCU answers: the bridge keeps reconnecting until its duration,
+    # then says the run never connected and exits 1, which ends the launch non-zero.
     env = cli_environment(62, tmp_path)
     env['RCUTILS_COLORIZED_OUTPUT'] = '1'  # the user's choice stands, even on a pipe
     document = yaml.safe_load((ROOT / 'config' / 'hardware.yaml').read_text())
@@ -302,8 +303,10 @@ def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(t
         assert float(param_get(env, '/arduino_bridge', 'wheel_radius')) == 0.035
         status = launch.wait(timeout=60.0)  # the bridge's 25 s
         pids = launch.node_pids()
-    assert status == 0, launch.output
-    assert 'scenario complete: 25.0 s on the robot' in launch.output
+    assert status != 0, launch.output
+    assert 'scenario not complete: the link to loop:// never connected in 25.0 s' in \
+        launch.output, launch.output
+    assert 'arduino_bridge exited with status 1: stopping the launch' in launch.output
     assert len(pids) == 4
     assert_gone(pids)
     assert 'link on loop://' in launch.output
