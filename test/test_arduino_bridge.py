@@ -150,24 +150,39 @@ def test_bad_parameters_give_one_error_line(argument, expected):
                                      domain_id(21))
 
 
-def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
-    # The closed loop with sim_plant replaced by the bridge and the emulated Arduino.
-    domain = domain_id(22)
-    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=2).start()
+def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
+    """
+    Run ``wmr_launch hardware`` (config/hardware.yaml, 40 s) on ``port``, recording it.
+
+    :param port: the bridge's port (an emulated or a simulated Arduino)
+    :param domain: ROS_DOMAIN_ID of the run
+    :param folder: the launcher's working folder
+    :param timeout: wall-time limit [s]
+    :returns: (the process, its output, the observer's Recording)
+    """
     observer = Observer(domain)
     recording = Recording(observer)
     argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
-                         '--set', 'arduino_bridge:port:=' + emulator.url)
+                         '--set', 'arduino_bridge:port:=' + port)
     process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                               cwd=str(tmp_path))
+                               cwd=str(folder))
     try:
-        output, _ = process.communicate(timeout=120)
+        output, _ = process.communicate(timeout=timeout)
     finally:
         if process.poll() is None:
             process.send_signal(signal.SIGINT)
         kill_tree(process)
         observer.close()
+    return process, output, recording
+
+
+def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
+    # The closed loop with sim_plant replaced by the bridge and the emulated Arduino.
+    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=2).start()
+    try:
+        process, output, recording = run_hardware_graph(emulator.url, domain_id(22), tmp_path)
+    finally:
         emulator.stop()
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]

@@ -9,17 +9,15 @@ Free-running (3-5x real time) where timing is not under test.
 """
 
 import math
-import signal
 import subprocess
 import time
 
-from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
+from graph_helpers import assert_gone, domain_id, started_pids
 import numpy as np
 import pytest
 import serial
+from test_arduino_bridge import run_hardware_graph
 from test_firmware import _require, AVR, FIRMWARE, NATIVE
-from test_nodes import Recording
 
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.link import LinkState, SerialLink
@@ -301,23 +299,10 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     # config/hardware.yaml unchanged but for the port; in real time. At MCU t = 20 s a load
     # torque on both wheels (20 % of stall: the robot pushing against something) acts through
     # the wheel model, not in software: the estimate settles and the error stays small.
-    domain = domain_id(45)
     with SimulatedMcu(build_dir=build_dir) as mcu:
         mcu.set_load(0.1, 0.1, at=20.0)
-        observer = Observer(domain)
-        recording = Recording(observer)
-        argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
-                             '--set', 'arduino_bridge:port:=' + mcu.url)
-        process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
-                                   stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                                   cwd=str(tmp_path))
-        try:
-            output, _ = process.communicate(timeout=150)
-        finally:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-            kill_tree(process)
-            observer.close()
+        process, output, recording = run_hardware_graph(mcu.url, domain_id(45), tmp_path,
+                                                        timeout=150.0)
         truth = mcu.truth()
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
