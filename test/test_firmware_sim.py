@@ -247,29 +247,41 @@ def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
 
 
 def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_the_motors_stop(build_dir):
-    # The uno-hang build hangs its loop 3 s after start while driving: the AVR watchdog
-    # (250 ms) resets the MCU, whose pins come up low: the motors stop, the host frames
-    # keep coming but nothing answers them before the reset.
+    # The uno-hang build hangs its loop 3 s after start while driving. The host falls
+    # silent just before, so only the AVR watchdog (250 ms) can stop the motors: while
+    # the loop hangs, the PWM timers keep them driving; the reset brings the pins up low.
     elf = build_dir / 'uno-hang' / 'wmr_firmware.elf'
     with SimulatedMcu(build_dir=build_dir, elf=elf) as mcu, \
             serial.serial_for_url(mcu.url, baudrate=115200, timeout=0) as port:
         port.write(protocol.encode(protocol.Hello(), 0))
         seq = 1
         driving = None
-        while mcu.truth()['t'] < 6.0:
+        while mcu.truth()['t'] < 2.9:
             port.write(protocol.encode(protocol.SetSpeed(left=3000, right=3000), seq))
             seq += 1
             truth = mcu.truth()
             if driving is None and truth['left_duty'] > 0.1:
                 driving = truth['t']
-            if truth['resets'] >= 1:
-                break
             time.sleep(0.05)
-        assert driving is not None and driving < 3.0  # it drove before it hung
-        after = mcu.truth()
-        assert after['resets'] == 1, after  # the watchdog reset it once
-        assert 3.0 < after['t'] < 3.0 + 0.25 + 0.3, after['t']  # within its period
-        assert after['left_duty'] == 0.0 and after['right_duty'] == 0.0
+        assert driving is not None and driving < 2.9  # it drove before it hung
+        hung = []
+        truth = mcu.truth()
+        while truth['resets'] == 0 and truth['t'] < 6.0:
+            if truth['t'] > 3.05:
+                hung.append(min(truth['left_duty'], truth['right_duty']))
+            time.sleep(0.02)
+            truth = mcu.truth()
+        assert truth['resets'] == 1, truth  # the watchdog reset it once
+        assert 3.0 < truth['t'] < 3.0 + 0.25 + 0.1, truth['t']  # within its period
+        assert hung and min(hung) > 0.1, hung  # hung, still driving until the reset
+        after = []
+        while mcu.truth()['t'] < truth['t'] + 0.3:
+            after.append(mcu.truth())
+            time.sleep(0.02)
+    assert len(after) >= 5
+    for sample in after:
+        assert sample['resets'] == 1
+        assert sample['left_duty'] == 0.0 and sample['right_duty'] == 0.0, sample
 
 
 def test_late_pid_ticks_still_hold_the_wheel_speed(build_dir):

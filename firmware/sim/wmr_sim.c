@@ -207,6 +207,10 @@ static void after_reset(void)
                                      ((ab & 1) << w->enc_b_bit));
     w->pwm_level = 0;
     w->high_cycles = 0;
+    /* The pins come up low: a window begun before the reset says nothing about now. */
+    w->duty = 0.0;
+    w->duty_sum = 0.0;
+    w->duty_steps = 0;
     avr_raise_irq(w->pwm_irq, 0);
   }
   uart_xoff = 0;
