@@ -21,7 +21,7 @@ from wmr_backstepping.core.model import (
     DynamicParameters, preset, RobotParameters, RobotState)
 from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
 from wmr_backstepping.runtime.plant import PlantConfig
-from wmr_backstepping.runtime.simulator import Scenario
+from wmr_backstepping.runtime.simulator import Scenario, stability_path
 import yaml
 
 Values = Mapping[str, Any]
@@ -203,9 +203,45 @@ def node_values(document: Mapping[str, Any], node_name: str, specs) -> Dict[str,
         raise ConfigError('{}: {}'.format(node_name, exc)) from None
 
 
+def check_stability_path(document: Mapping[str, Any], plant: PlantConfig) -> None:
+    """
+    Refuse a file whose dynamic controller is told another path than its plant has.
+
+    The pure simulator's gain/rate check takes the command latency and the measurement path
+    from the plant itself; the dynamic controller node only knows what its
+    ``stability_command_latency`` and ``stability_measurement`` say. When the file sets them
+    they must agree with ``sim_plant``, or the graph and the simulator would check different
+    loops. (Left unset, the node checks without them: the simulator is then the stricter.)
+
+    :param document: parsed parameter file
+    :param plant: the file's plant
+    :raises ConfigError: a disagreement, saying what to set
+    """
+    given = node_parameters(document, 'dynamic_controller')
+    latency, measurement = stability_path(plant)
+    told = given.get('stability_command_latency')
+    if told is not None and abs(float(told) - latency) > 1e-9:
+        raise ConfigError(
+            'dynamic_controller: stability_command_latency {:g} s but sim_plant has '
+            'command_latency {:g} s: set stability_command_latency: {:g}'.format(
+                float(told), latency, latency))
+    told = given.get('stability_measurement')
+    if told is not None and told != measurement:
+        raise ConfigError(
+            'dynamic_controller: stability_measurement {} but sim_plant measures {} '
+            '(encoder_ticks {}): set stability_measurement: {}'.format(
+                told, 'through its encoders' if measurement == 'encoder' else 'exactly',
+                plant.encoder_ticks, measurement))
+
+
 def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
     """
     Build the pure simulator's scenario from a ROS 2 parameter file.
+
+    The gain/rate check of :func:`~wmr_backstepping.runtime.simulator.simulate` uses the
+    plant's command latency and measurement path; a ``stability_command_latency`` or
+    ``stability_measurement`` of the dynamic controller that disagrees with them is refused
+    (:func:`check_stability_path`).
 
     :param source: file path (or name in ``config/``) or an already parsed document
     :returns: the scenario
@@ -219,8 +255,13 @@ def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
     if plant['duration'] <= 0.0:
         raise ConfigError('sim_plant: duration must be > 0 s for a simulation')
     try:
+        robot = plant_config(plant)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    check_stability_path(document, robot)
+    try:
         return Scenario(
-            plant=plant_config(plant), trajectory=trajectory(generator),
+            plant=robot, trajectory=trajectory(generator),
             controller_robot=robot_parameters(dynamic),
             kinematic=kinematic_gains(kinematic), dynamic=dynamic_gains(dynamic),
             mode=dynamic['mode'], duration=plant['duration'],
@@ -228,6 +269,7 @@ def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
             preview_steps=generator['preview_steps'],
             trajectory_start=generator['start_time'],
             kinematic_timeout=kinematic['input_timeout'],
-            dynamic_timeout=dynamic['input_timeout'])
+            dynamic_timeout=dynamic['input_timeout'],
+            stability_velocity_range=tuple(dynamic['stability_velocity_range']))
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

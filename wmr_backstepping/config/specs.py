@@ -166,6 +166,15 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
     ParamSpec('stability_velocity_range', [0.75, 1.745], 'speeds |u| [m/s] and |w| [rad/s] '
               'over which the start-up gain/rate check evaluates the sampled loop', length=2,
               min_value=1e-3),
+    ParamSpec('stability_command_latency', 0.0, 'delay from cmd_vel to its action at the '
+              'wheels that the start-up gain/rate check includes in the sampled loop [s] '
+              '(sim_plant: its command_latency; hardware: link + firmware delay)',
+              min_value=0.0, max_value=1.0, read_only=True),
+    ParamSpec('stability_measurement', 'exact', 'velocity measurement the start-up gain/rate '
+              'check assumes: exact (the true velocity at the instant) or encoder (the '
+              'wheel-encoder difference over the last control period, i.e. its mean '
+              'velocity: sim_plant with encoder_ticks > 0, or a real robot)',
+              choices=('exact', 'encoder'), read_only=True),
     ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this (node clock) '
               'sends zero [s]', min_value=1e-3, max_value=60.0),
     CMD_VEL_STAMPED,
@@ -307,6 +316,43 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
 ]
 
 
+def _increasing(value: Any) -> Optional[str]:
+    return None if 0.0 < value[0] < value[1] else 'must be [f_min, f_max] with 0 < f_min < f_max'
+
+
+#: The open-loop excitation for identification (nodes/excitation.py, core/excitation.py).
+EXCITATION: List[ParamSpec] = [
+    CONTROL_PERIOD,
+    EXECUTOR,
+    LOCK_STEP,
+    CMD_VEL_STAMPED,
+    ParamSpec('signal', 'multisine', 'excitation: sum of sines with random phases, or a '
+              'pseudo-random binary sequence', choices=('multisine', 'prbs'), read_only=True),
+    ParamSpec('offset', [0.3, 0.3], 'mean command (u_ref [m/s], w_ref [rad/s]): the robot '
+              'circles (radius u / w) while the signal varies both, so it stays in a room and '
+              'the u w and w^2 terms are excited', length=2, read_only=True),
+    ParamSpec('amplitude', [0.2, 0.8], 'peak deviation from the offset (u [m/s], w [rad/s])',
+              length=2, min_value=0.0, read_only=True),
+    ParamSpec('band', [0.05, 1.5], 'frequency band of the excitation [Hz]: cover the '
+              "robot's bandwidths th4 / (2 pi th1) and th6 / (2 pi th2)", length=2,
+              check=_increasing, read_only=True),
+    ParamSpec('duration', 120.0, 'excitation length [s]; the robot is then brought to rest',
+              min_value=1.0, max_value=3600.0, read_only=True),
+    ParamSpec('ramp_time', 2.0, 'fade in and out of the excitation [s]', min_value=0.0,
+              max_value=60.0, read_only=True),
+    ParamSpec('settle_time', 2.0, 'zero commands after the excitation, then the node ends '
+              'its run [s]', min_value=0.0, max_value=60.0, read_only=True),
+    ParamSpec('seed', 0, 'random seed of the phases (multisine) or the sequence (prbs)',
+              min_value=0, read_only=True),
+    ParamSpec('linear.x.max_velocity', 0.0, "the robot's limit on |u_ref| [m/s] (as "
+              'sim_plant, diff_drive_controller): an excitation reaching beyond it is refused; '
+              '0 = none', min_value=0.0, read_only=True),
+    ParamSpec('angular.z.max_velocity', 0.0, "the robot's limit on |w_ref| [rad/s]: an "
+              'excitation reaching beyond it is refused; 0 = none', min_value=0.0,
+              read_only=True),
+]
+
+
 #: Node executable -> its parameters, for tools that check a whole graph's configuration.
 NODE_SPECS: Dict[str, List[ParamSpec]] = {
     'trajectory_generator': TRAJECTORY_GENERATOR,
@@ -314,4 +360,5 @@ NODE_SPECS: Dict[str, List[ParamSpec]] = {
     'dynamic_controller': DYNAMIC_CONTROLLER,
     'sim_plant': SIM_PLANT,
     'arduino_bridge': ARDUINO_BRIDGE,
+    'excitation': EXCITATION,
 }

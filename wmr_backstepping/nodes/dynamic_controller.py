@@ -6,9 +6,10 @@ An adapter around :class:`~wmr_backstepping.runtime.stages.VelocityStage`: each
 that stamp, held until it is there, with ``dt`` from successive stamps, so sim time and
 lock-step work. ``cmd_vel`` carries the same stamp. ``mode`` selects the backstepping
 controller with force estimator (default) or a baseline. The gain/rate pair is checked at
-start-up and on every parameter change; a pair whose sampled loop would diverge is refused
-with what to change. When an input goes stale (``input_timeout`` on the node clock) it
-sends zero (throttled warning) and restarts cleanly when inputs return.
+start-up and on every parameter change, with the command latency and measurement path it is
+told (``stability_command_latency``, ``stability_measurement``); a pair whose sampled loop
+would diverge is refused with what to change. When an input goes stale (``input_timeout`` on
+the node clock) it sends zero (throttled warning) and restarts cleanly when inputs return.
 """
 
 import sys
@@ -34,6 +35,9 @@ def check_stability(values: Dict[str, Any]) -> float:
     """
     Check a whole parameter set: model, gains and the sampled loop's stability.
 
+    The sampled loop includes the command latency (``stability_command_latency``) and the
+    measurement path (``stability_measurement``) the node is told about.
+
     :param values: parameter values
     :returns: the worst spectral radius of the sampled loop
     :raises ValueError: a bad model or gains, or a gain/rate pair that diverges
@@ -41,7 +45,9 @@ def check_stability(values: Dict[str, Any]) -> float:
     robot = scenario.robot_parameters(values)
     linear, angular = values['stability_velocity_range']
     return check_gain_rate(values['mode'], robot.dynamics, scenario.dynamic_gains(values),
-                           values['control_period'], linear, angular)
+                           values['control_period'], linear, angular,
+                           latency=values['stability_command_latency'],
+                           measurement=values['stability_measurement'])
 
 
 class DynamicControllerNode(Node):

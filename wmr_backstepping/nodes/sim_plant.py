@@ -304,9 +304,7 @@ class SimPlant(Node):
             try:
                 channel.plant.advance(self.period)
             except PlantDiverged as exc:  # never out of the callback: stop the run, status 1
-                self.get_logger().error('{}{}: stopping the run'.format(channel.label, exc))
-                self.exit_status = 1
-                self._finish(stopped=True)
+                self._diverged(channel, exc)
                 return
         self.step_index += 1
         for channel in self.channels:
@@ -317,10 +315,22 @@ class SimPlant(Node):
                         channel.label, self.params['cmd_vel_timeout']))
         self._publish_or_finish()
 
+    def _diverged(self, channel: RobotChannel, exc: PlantDiverged) -> None:
+        """Stop the run with one line naming the divergence (exit status 1)."""
+        self.get_logger().error('{}{}: stopping the run'.format(channel.label, exc))
+        self.exit_status = 1
+        self._finish(stopped=True)
+
     def publish_measurement(self) -> None:
         """Publish what the sensors report now: odom, /clock, disturbance, joint_states."""
         stamp = self._stamp()
-        measurements = [channel.plant.measure() for channel in self.channels]
+        measurements = []
+        for channel in self.channels:
+            try:
+                measurements.append(channel.plant.measure())
+            except PlantDiverged as exc:  # wheel angles beyond the floats: one line, status 1
+                self._diverged(channel, exc)
+                return
         # odom first: it is what the controllers answer.
         for channel, measurement in zip(self.channels, measurements):
             channel.publish_odom(stamp, measurement, self._wall())

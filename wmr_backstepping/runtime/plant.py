@@ -192,11 +192,16 @@ class Plant:
         Read the sensors at the current time (each call draws new noise).
 
         :returns: the measurement
+        :raises PlantDiverged: the wheel angles left the finite numbers (a diverged run whose
+            state is still finite)
         """
         wheels = (self._wheels[0], self._wheels[1])
+        per_rad = self.kinematics.counts_per_rad
+        if not all(math.isfinite(angle * per_rad) for angle in wheels):
+            raise PlantDiverged('the measurement diverged at t = {:.3f} s: wheel angles '
+                                '{} rad'.format(self.time, wheels))
         measured = self.state
         if self._encoder is not None:
-            per_rad = self.kinematics.counts_per_rad
             wheels = tuple(math.floor(angle * per_rad) / per_rad for angle in wheels)
             self._encoder.update(self.time, wheels[0], wheels[1])
             encoder = self._encoder
@@ -219,6 +224,7 @@ class Plant:
             previous command goes on acting
         :param dt: time step [s], > 0
         :returns: the measurement at the end of the step
+        :raises PlantDiverged: the model or the measurement diverged
         """
         self.command(command)
         self.advance(dt)

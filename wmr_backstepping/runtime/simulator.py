@@ -12,7 +12,8 @@ file gives the same numbers here and through the ROS graph.
 """
 
 from dataclasses import dataclass, field
-from typing import Dict, List
+import math
+from typing import Dict, List, Tuple
 
 import numpy as np
 
@@ -46,6 +47,10 @@ class Scenario:
     :param trajectory_start: clock time at which the reference starts [s]
     :param kinematic_timeout: the kinematic controller's ``input_timeout`` [s]
     :param dynamic_timeout: the dynamic controller's ``input_timeout`` [s]
+    :param stability_velocity_range: speeds |u| [m/s] and |w| [rad/s] over which the
+        gain/rate check evaluates the sampled loop (the dynamic controller's
+        ``stability_velocity_range``); the check takes the command latency and the
+        measurement path from ``plant`` (:func:`stability_path`)
     """
 
     plant: PlantConfig
@@ -61,6 +66,7 @@ class Scenario:
     trajectory_start: float = 0.0
     kinematic_timeout: float = 0.5
     dynamic_timeout: float = 0.1
+    stability_velocity_range: Tuple[float, float] = (0.75, 1.745)
 
     def __post_init__(self) -> None:
         """Validate the timing."""
@@ -108,19 +114,57 @@ class SimulationResult:
                         self.signals['hdy'] - self.signals['hy'])
 
 
+def stability_path(plant: PlantConfig) -> Tuple[float, str]:
+    """
+    Return what the gain/rate check must know of a plant's actuation and measurement path.
+
+    :param plant: the simulated robot
+    :returns: (command latency [s], ``'encoder'`` when its velocity is the encoder mean over
+        the last period, else ``'exact'``)
+    """
+    return plant.command_latency, 'encoder' if plant.encoder_ticks > 0 else 'exact'
+
+
+def check_scenario(scenario: Scenario) -> float:
+    """
+    Run the dynamic controller's start-up gain/rate check on a scenario.
+
+    :param scenario: the experiment (the check sees its plant's latency and measurement)
+    :returns: the worst spectral radius of the sampled loop
+    :raises ValueError: the check refuses the gains at this period and path
+    """
+    latency, measurement = stability_path(scenario.plant)
+    linear, angular = scenario.stability_velocity_range
+    return check_gain_rate(scenario.mode, scenario.controller_robot.dynamics,
+                           scenario.dynamic, scenario.control_period, linear, angular,
+                           latency=latency, measurement=measurement)
+
+
+def _lyapunov(controller, d_true) -> float:
+    """Return the controller's Lyapunov function (0 without one, inf once it overflows)."""
+    if not hasattr(controller, 'lyapunov'):
+        return 0.0
+    try:
+        return controller.lyapunov(d_true)
+    except OverflowError:  # a diverging estimate: (d - d_hat) ** 2 beyond the floats
+        return math.inf
+
+
 def simulate(scenario: Scenario, check_stability: bool = True) -> SimulationResult:
     """
     Run a scenario.
 
     :param scenario: the experiment
-    :param check_stability: refuse a gain/period pair whose sampled loop diverges
+    :param check_stability: refuse a gain/period pair whose sampled loop diverges (with the
+        plant's command latency and measurement path, as the dynamic controller is told)
     :returns: the recorded signals
     :raises ValueError: the gain/period check refuses the scenario
+    :raises PlantDiverged: the closed loop diverged (only unchecked, or beyond the
+        linearization)
     """
     believed = scenario.controller_robot
     if check_stability:
-        check_gain_rate(scenario.mode, believed.dynamics, scenario.dynamic,
-                        scenario.control_period)
+        check_scenario(scenario)
     period = scenario.control_period
     plant = Plant(scenario.plant)
     position = PositionStage(scenario.kinematic, scenario.kinematic_timeout, lock_step=True)
@@ -147,7 +191,7 @@ def simulate(scenario: Scenario, check_stability: bool = True) -> SimulationResu
         _, desired = position.references.desired(t)
         true = plant.state
         d_true = scenario.plant.robot.force_to_acceleration(*measurement.load)
-        lyapunov = controller.lyapunov(d_true) if hasattr(controller, 'lyapunov') else 0.0
+        lyapunov = _lyapunov(controller, d_true)
         hx, hy = true.point_ahead(a)
         rows.append((t, true.x, true.y, true.yaw, true.u, true.w, state.x, state.y,
                      state.yaw, state.u, state.w, hx, hy, desired.position[0],

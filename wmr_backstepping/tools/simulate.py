@@ -2,7 +2,9 @@
 Run a scenario in the pure-Python closed-loop simulator and print its metrics.
 
 ``simulate [paper_circle.yaml] [--mode MODE] [--json FILE]``: the file is a ROS 2
-parameter file (a path, or a name in the package's ``config/``).
+parameter file (a path, or a name in the package's ``config/``). A refused scenario (a bad
+value, or gains the start-up check refuses) ends with one line and status 2, a closed loop
+that diverges anyway with one line and status 1.
 """
 
 import argparse
@@ -15,6 +17,7 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary, summary_lines
+from wmr_backstepping.runtime.plant import PlantDiverged
 from wmr_backstepping.runtime.simulator import simulate
 
 
@@ -23,7 +26,7 @@ def main(args: Optional[List[str]] = None) -> int:
     Run the command line.
 
     :param args: arguments (``sys.argv[1:]`` when None)
-    :returns: exit status
+    :returns: exit status: 0, 1 when the closed loop diverged, 2 for a refused scenario
     """
     parser = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n\n')[0])
     parser.add_argument('scenario', nargs='?', default='paper_circle.yaml',
@@ -43,6 +46,10 @@ def main(args: Optional[List[str]] = None) -> int:
     except (ConfigError, ValueError) as exc:
         print('simulate: error: {}'.format(exc), file=sys.stderr)
         return 2
+    except PlantDiverged as exc:
+        print('simulate: error: {} ({} mode): the closed loop diverged'.format(
+            exc, scenario.mode), file=sys.stderr)
+        return 1
     elapsed = time.perf_counter() - started
     summary = run_summary(
         result['t'], result.distance_error, result.disturbance_onset, result['force_hat'],

@@ -28,6 +28,8 @@
     k1: [20.0, 10.0]
     k2: [10.0, 5.0]
     gamma: [1.0, 1.0]
+    stability_command_latency: 0.01  # the plant's: the start-up check sees the delayed loop
+    stability_measurement: encoder
 
 /**/sim_plant:
   ros__parameters:
