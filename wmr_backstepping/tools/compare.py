@@ -8,6 +8,12 @@ and plant, runs the 100 s paper scenario in under 2 s where the lock-step graph 
 about 40 s here, and the graph follows it to 1e-6 m once started (``test/test_nodes.py``). Writes
 ``comparison.md`` (a table of the metrics per mode), ``comparison.json`` and
 ``distance_error_comparison.png`` (the distance errors overlaid, log scale).
+
+``compare --sweep N [--seed S] [--model-error E] [--jobs J]`` runs the robustness sweep
+instead (:mod:`wmr_backstepping.tools.sweep`): N seeded runs per mode with drawn model
+errors and sensor noise, on ``paper_circle_realistic.yaml`` unless ``--params`` says
+otherwise; it writes ``sweep.md``, ``sweep.json`` and ``sweep.png`` (default folder
+``results/sweep``).
 """
 
 import argparse
@@ -128,33 +134,84 @@ def plot(results: Dict[str, Dict[str, Any]], path: Path) -> None:
     save_figure(pyplot, figure, path)
 
 
+def sweep_main(options: argparse.Namespace) -> int:
+    """
+    Run the robustness sweep of the command line.
+
+    :param options: the parsed arguments (``sweep`` set)
+    :returns: 0 when the proposed controller's 90th percentile is below every baseline's
+        median, 1 when not, 2 for a refused parameter file or sweep
+    """
+    from wmr_backstepping.tools import sweep
+
+    try:
+        result = sweep.run_sweep(
+            options.params or sweep.DEFAULT_PARAMS, runs=options.sweep,
+            seed=0 if options.seed is None else options.seed,
+            model_error=(sweep.DEFAULT_MODEL_ERROR if options.model_error is None
+                         else options.model_error),
+            duration=options.duration,
+            jobs=sweep.default_jobs() if options.jobs is None else options.jobs)
+    except (ConfigError, ValueError) as exc:
+        print('compare: error: {}'.format(exc), file=sys.stderr)
+        return 2
+    out = Path(options.out or 'results/sweep')
+    sweep.write_outputs(result, out)
+    print(sweep.table(result))
+    print(sweep.claim_text(result).replace('**', ''))
+    print('{} simulations in {:.1f} s on {} worker(s); wrote {}'.format(
+        result.runs * len(result.modes), result.elapsed, result.jobs, out))
+    claim = result.claim()
+    return 0 if claim is not None and claim['holds'] else 1
+
+
 def main(args: Optional[List[str]] = None) -> int:
     """
     Run the command line.
 
     :param args: arguments (``sys.argv[1:]`` when None)
-    :returns: 0 when the proposed controller is ahead after the disturbance, 1 when not,
-        2 for a refused parameter file
+    :returns: 0 when the proposed controller is ahead after the disturbance (with
+        ``--sweep``: its 90th percentile below every baseline's median), 1 when not, 2 for a
+        refused parameter file
     """
     parser = argparse.ArgumentParser(prog='compare', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--params', default='paper_circle.yaml',
-                        help='parameter file (default: paper_circle.yaml)')
-    parser.add_argument('--out', default='results/comparison', help='output folder')
+    parser.add_argument('--params', help='parameter file (default: paper_circle.yaml, with '
+                        '--sweep paper_circle_realistic.yaml)')
+    parser.add_argument('--out', help='output folder (default: results/comparison, with '
+                        '--sweep results/sweep)')
     parser.add_argument('--duration', type=float, help='override the scenario length [s]')
+    parser.add_argument('--sweep', type=int, metavar='N',
+                        help='robustness sweep: N seeded runs per mode with drawn model '
+                        'errors and sensor noise')
+    parser.add_argument('--seed', type=int, metavar='S',
+                        help='with --sweep: run i draws from seed S + i (default 0)')
+    parser.add_argument('--model-error', type=float, metavar='E',
+                        help='with --sweep: largest relative error per model parameter '
+                        '(default 0.2)')
+    parser.add_argument('--jobs', type=int, metavar='J',
+                        help='with --sweep: worker processes (default: the cores, at most 2)')
     options = parser.parse_args(args)
+    if options.sweep is not None:
+        return sweep_main(options)
+    extra = [flag for flag, value in (('--seed', options.seed),
+                                      ('--model-error', options.model_error),
+                                      ('--jobs', options.jobs)) if value is not None]
+    if extra:
+        parser.error('{} only apply with --sweep N'.format(', '.join(extra)))
+    params = options.params or 'paper_circle.yaml'
     try:
-        results = run_modes(options.params, duration=options.duration)
+        results = run_modes(params, duration=options.duration)
     except (ConfigError, ValueError) as exc:
         print('compare: error: {}'.format(exc), file=sys.stderr)
         return 2
-    out = Path(options.out)
+    out = Path(options.out or 'results/comparison')
     out.mkdir(parents=True, exist_ok=True)
     plot(results, out / 'distance_error_comparison.png')
     text = table(results)
     winner = best_after(results)
     note = ('Pure simulator (core), scenario `{}`; "after" = from the disturbance onset to '
             'the end, "before" = 20 s to the onset. Lowest RMS after the disturbance: '
-            '**{}**.'.format(options.params, MODE_NAMES.get(winner, winner)))
+            '**{}**.'.format(params, MODE_NAMES.get(winner, winner)))
     (out / 'comparison.md').write_text(
         '# Controller comparison\n\n{}\n\n{}\n\n![distance error]'
         '(distance_error_comparison.png)\n'.format(note, text), encoding='utf-8')

@@ -1,0 +1,583 @@
+"""
+Robustness sweep: ``compare --sweep N [--seed S] [--model-error E] [--jobs J]``.
+
+Runs a scenario N times per velocity-loop mode in the core's pure simulator (which runs a
+scenario file exactly as the graph does), each run with its own drawn model error and
+sensor noise:
+
+- run ``i`` draws, from ``numpy.random.default_rng(seed + i)``, six factors
+  ``1 + U(-e, e)`` (one per parameter, in the order th1..th6) and then the plant's noise
+  seed (an integer below 2**31, replacing the file's ``seed``); the controller believes
+  ``theta = true theta x factors``, where the true theta is the plant's (the file's
+  ``dynamic_controller`` model is replaced; its mass and inertia stay). Every mode of a run
+  gets the same draw, so the modes are compared on identical conditions;
+- the scenario file must have sensor noise on (``sim_plant`` ``velocity_noise``): the sweep
+  refuses a noise-free file rather than adding noise the graph would not have;
+- the start-up gain/rate check
+  (:func:`~wmr_backstepping.runtime.simulator.check_scenario`, the one
+  :func:`~wmr_backstepping.runtime.simulator.simulate` makes: the believed model, the
+  gains, the period, the plant's latency and measurement path) refusing the nominal model
+  (no error) is an error for the whole sweep; refusing a drawn model counts that run as
+  ``refused``;
+- a run whose plant diverges (:class:`~wmr_backstepping.runtime.plant.PlantDiverged`) or
+  whose distance error becomes non-finite is counted as ``diverged``.
+
+Refused and diverged runs are failures: their error counts as infinite in the median, the
+90th percentile and the worst case (so a mode with more than 10 % failures has an infinite
+90th percentile). The measure is the distance-error RMS from the disturbance onset to the
+end. The claim checked: the proposed controller's (``backstepping``) 90th percentile is
+below every baseline's median. Writes ``sweep.md``, ``sweep.json`` and ``sweep.png``.
+"""
+
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+import json
+import math
+import multiprocessing
+import os
+from pathlib import Path
+import textwrap
+import time
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figure
+from wmr_backstepping.analysis.report import format_value, json_ready
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.metrics import run_summary
+from wmr_backstepping.core.model import DynamicParameters
+from wmr_backstepping.runtime.plant import PlantDiverged
+from wmr_backstepping.runtime.simulator import check_scenario, Scenario, simulate
+
+#: The sweep's scenario: the paper's circle with encoder quantization, latency and noise.
+DEFAULT_PARAMS = 'paper_circle_realistic.yaml'
+
+#: Largest relative model error per parameter drawn by default (+-20 %).
+DEFAULT_MODEL_ERROR = 0.2
+
+#: The proposed controller; every other mode is a baseline.
+PROPOSED = 'backstepping'
+
+#: Run outcomes: simulated to the end, the plant or error diverged, the check refused it.
+OK, DIVERGED, REFUSED = 'ok', 'diverged', 'refused'
+
+#: Names of th1..th6 for tables.
+THETA_NAMES = ('th1', 'th2', 'th3', 'th4', 'th5', 'th6')
+
+
+@dataclass(frozen=True)
+class Draw:
+    """
+    The conditions of one run, shared by every mode.
+
+    :param run: run index
+    :param rng_seed: seed of the generator the draw came from (``seed + run``)
+    :param factors: believed / true value per parameter th1..th6
+    :param believed: the controller's th1..th6
+    :param plant_seed: seed of the plant's sensor noise
+    """
+
+    run: int
+    rng_seed: int
+    factors: Tuple[float, ...]
+    believed: Tuple[float, ...]
+    plant_seed: int
+
+
+def draw_conditions(true_theta: Sequence[float], seed: int, run: int,
+                    model_error: float) -> Draw:
+    """
+    Draw the believed model and the noise seed of one run.
+
+    :param true_theta: the plant's th1..th6
+    :param seed: the sweep's seed
+    :param run: run index (the generator is ``default_rng(seed + run)``)
+    :param model_error: largest relative error per parameter, in [0, 1)
+    :returns: the draw
+    """
+    rng = np.random.default_rng(seed + run)
+    factors = 1.0 + rng.uniform(-model_error, model_error, size=6)
+    plant_seed = int(rng.integers(0, 2 ** 31))
+    believed = tuple(float(value * factor) for value, factor in zip(true_theta, factors))
+    return Draw(run, seed + run, tuple(float(f) for f in factors), believed, plant_seed)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """
+    One mode's result on one run.
+
+    :param run: run index
+    :param mode: controller mode
+    :param status: :data:`OK`, :data:`DIVERGED` or :data:`REFUSED`
+    :param rms_after: distance-error RMS after the disturbance onset [m] (inf unless OK)
+    :param max_after: largest distance error after the onset [m] (inf unless OK)
+    :param final_error: distance error at the end [m] (inf unless OK)
+    :param believed: th1..th6 the controller was built with
+    :param plant_seed: the noise seed the plant ran with
+    :param message: why it failed (empty when OK)
+    """
+
+    run: int
+    mode: str
+    status: str
+    rms_after: float
+    max_after: float
+    final_error: float
+    believed: Tuple[float, ...]
+    plant_seed: int
+    message: str = ''
+
+
+@dataclass(frozen=True)
+class ModeStatistics:
+    """
+    The distribution of one mode's error after the disturbance.
+
+    :param runs: number of runs
+    :param diverged: runs whose plant or error diverged
+    :param refused: runs the start-up check refused
+    :param median: median of the RMS after the onset [m] (failures infinite)
+    :param p90: 90th percentile [m] (failures infinite)
+    :param worst: largest [m] (inf when any run failed)
+    """
+
+    runs: int
+    diverged: int
+    refused: int
+    median: float
+    p90: float
+    worst: float
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """
+    Return a percentile that allows infinite values (numpy's linear interpolation).
+
+    ``numpy.percentile`` gives nan between two infinite values; here a percentile that
+    reaches an infinite value is infinite.
+
+    :param values: samples, some possibly ``inf``
+    :param q: percentile in [0, 100]
+    :returns: the percentile (nan for no samples)
+    """
+    ordered = np.sort(np.asarray(values, dtype=float))
+    if len(ordered) == 0:
+        return math.nan
+    position = (len(ordered) - 1) * q / 100.0
+    low, high = int(math.floor(position)), int(math.ceil(position))
+    fraction = position - low
+    if fraction == 0.0 or low == high:
+        return float(ordered[low])
+    if not math.isfinite(ordered[high]):
+        return math.inf
+    return float(ordered[low] + fraction * (ordered[high] - ordered[low]))
+
+
+def statistics(errors: Sequence[float], outcomes: Sequence[RunOutcome]) -> ModeStatistics:
+    """
+    Summarize one mode's runs.
+
+    :param errors: RMS after the onset per run [m], inf for failures
+    :param outcomes: the runs
+    :returns: the statistics
+    """
+    return ModeStatistics(
+        runs=len(outcomes), diverged=sum(o.status == DIVERGED for o in outcomes),
+        refused=sum(o.status == REFUSED for o in outcomes),
+        median=percentile(errors, 50.0), p90=percentile(errors, 90.0),
+        worst=float(np.max(errors)) if len(errors) else math.nan)
+
+
+@dataclass
+class SweepResult:
+    """
+    Every run of a sweep.
+
+    :param params: the parameter file
+    :param runs: runs per mode
+    :param seed: the sweep's seed
+    :param model_error: largest relative error per parameter
+    :param duration: length of each run [s]
+    :param onset: disturbance onset [s]
+    :param true_theta: the plant's th1..th6
+    :param draws: the conditions of each run
+    :param outcomes: mode -> one outcome per run, in run order
+    :param jobs: worker processes used
+    :param elapsed: wall time of the simulations [s]
+    """
+
+    params: str
+    runs: int
+    seed: int
+    model_error: float
+    duration: float
+    onset: float
+    true_theta: Tuple[float, ...]
+    draws: List[Draw]
+    outcomes: Dict[str, List[RunOutcome]] = field(default_factory=dict)
+    jobs: int = 1
+    elapsed: float = 0.0
+
+    @property
+    def modes(self) -> List[str]:
+        """Return the modes, in the order run."""
+        return list(self.outcomes)
+
+    def errors(self, mode: str) -> np.ndarray:
+        """
+        Return one mode's RMS after the onset per run, failures infinite.
+
+        :param mode: controller mode
+        :returns: [m] in run order
+        """
+        return np.array([o.rms_after if o.status == OK else math.inf
+                         for o in self.outcomes[mode]])
+
+    def statistics(self) -> Dict[str, ModeStatistics]:
+        """Return the statistics of every mode."""
+        return {mode: statistics(self.errors(mode), runs) for mode, runs in
+                self.outcomes.items()}
+
+    def claim(self) -> Optional[Dict[str, Any]]:
+        """
+        Check the proposed controller's 90th percentile against every baseline's median.
+
+        :returns: ``proposed_p90``, ``baseline_medians`` and ``holds``; None when the
+            proposed mode or every baseline is missing
+        """
+        stats = self.statistics()
+        baselines = {mode: s.median for mode, s in stats.items() if mode != PROPOSED}
+        if PROPOSED not in stats or not baselines:
+            return None
+        p90 = stats[PROPOSED].p90
+        return {'proposed_p90': p90, 'baseline_medians': baselines,
+                'holds': bool(all(p90 < median for median in baselines.values()))}
+
+    def to_json(self) -> Dict[str, Any]:
+        """Return everything as JSON-ready data (infinite and nan values as null)."""
+        def ready(value: Any) -> Any:
+            if isinstance(value, dict):
+                return {key: ready(item) for key, item in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [ready(item) for item in value]
+            return json_ready(value)
+
+        claim = self.claim()
+        return ready({
+            'params': self.params, 'runs': self.runs, 'seed': self.seed,
+            'model_error': self.model_error, 'duration': self.duration,
+            'disturbance_onset': self.onset, 'jobs': self.jobs, 'elapsed_s': self.elapsed,
+            'true_theta': list(self.true_theta), 'modes': self.modes,
+            'draws': [asdict(draw) for draw in self.draws],
+            'statistics': {mode: asdict(s) for mode, s in self.statistics().items()},
+            'claim': claim,
+            'outcomes': {mode: [asdict(o) for o in runs] for mode, runs in
+                         self.outcomes.items()},
+        })
+
+
+def sweep_scenario(document: Mapping[str, Any], draw: Draw, mode: str,
+                   duration: Optional[float]) -> Scenario:
+    """
+    Build one run's scenario: the file's, with the drawn belief and noise seed.
+
+    :param document: the parsed parameter file
+    :param draw: the run's conditions
+    :param mode: controller mode
+    :param duration: override of the scenario length [s]
+    :returns: the scenario
+    """
+    scenario = load_scenario(document)
+    scenario.mode = mode
+    if duration is not None:
+        scenario.duration = duration
+    scenario.plant = replace(scenario.plant, seed=draw.plant_seed)
+    scenario.controller_robot = replace(
+        scenario.controller_robot, dynamics=DynamicParameters(*draw.believed))
+    return scenario
+
+
+def simulate_run(document: Mapping[str, Any], draw: Draw, mode: str,
+                 duration: Optional[float]) -> RunOutcome:
+    """
+    Run one mode on one draw; a refusal or a divergence is an outcome, not an exception.
+
+    Top level and with picklable arguments, so that spawned workers can run it.
+
+    :param document: the parsed parameter file
+    :param draw: the run's conditions
+    :param mode: controller mode
+    :param duration: override of the scenario length [s]
+    :returns: the outcome
+    """
+    scenario = sweep_scenario(document, draw, mode, duration)
+    believed = scenario.controller_robot
+
+    def failed(status: str, message: str) -> RunOutcome:
+        return RunOutcome(draw.run, mode, status, math.inf, math.inf, math.inf,
+                          believed.dynamics.as_tuple(), scenario.plant.seed, message)
+
+    try:
+        # The check simulate() makes (believed model, the scenario's gains, period, latency
+        # and measurement path), made here so that a refusal is told apart from a divergence.
+        check_scenario(scenario)
+    except ValueError as exc:
+        return failed(REFUSED, str(exc))
+    with np.errstate(all='ignore'):
+        try:
+            result = simulate(scenario, check_stability=False)
+        except (ArithmeticError, ValueError) as exc:  # PlantDiverged, math domain errors
+            kind = 'PlantDiverged' if isinstance(exc, PlantDiverged) else type(exc).__name__
+            return failed(DIVERGED, '{}: {}'.format(kind, exc))
+        error = result.distance_error
+        if not np.all(np.isfinite(error)):
+            first = int(np.argmax(~np.isfinite(error)))
+            return failed(DIVERGED, 'the distance error is not finite from t = {:.3f} s'
+                          .format(float(result['t'][first])))
+        metrics = run_summary(result['t'], error, result.disturbance_onset)
+    return RunOutcome(draw.run, mode, OK, float(metrics['rms_after']),
+                      float(metrics['max_after']), float(metrics['final_error']),
+                      believed.dynamics.as_tuple(), scenario.plant.seed)
+
+
+def _simulate_task(task: Tuple[Mapping[str, Any], Draw, str, Optional[float]]) -> RunOutcome:
+    return simulate_run(*task)
+
+
+def default_jobs() -> int:
+    """Return the default number of worker processes: the cores, at most 2."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
+              model_error: float = DEFAULT_MODEL_ERROR, modes: Sequence[str] = MODES,
+              duration: Optional[float] = None, jobs: int = 1) -> SweepResult:
+    """
+    Run the robustness sweep.
+
+    :param params: parameter file (path or name in ``config/``) or a parsed document
+    :param runs: number of runs per mode, >= 1
+    :param seed: seed of run 0's draw (run i uses ``seed + i``), >= 0
+    :param model_error: largest relative error per parameter, in [0, 1)
+    :param modes: controller modes to run
+    :param duration: override of the scenario length [s]
+    :param jobs: worker processes (spawned; 1 runs everything in this process)
+    :returns: the runs
+    :raises ConfigError: a refused parameter file, a file without sensor noise, a run that
+        ends before the disturbance, or bad sweep settings
+    :raises ValueError: the start-up check refuses the gains for the nominal model
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ConfigError('the sweep needs at least 1 run (got {!r})'.format(runs))
+    if not isinstance(seed, int) or seed < 0:
+        raise ConfigError('the sweep seed must be an integer >= 0 (got {!r})'.format(seed))
+    if not (0.0 <= model_error < 1.0):
+        raise ConfigError('model error must be in [0, 1) so that th1, th2, th4, th6 stay '
+                          '> 0 (got {!r})'.format(model_error))
+    if jobs < 1:
+        raise ConfigError('jobs must be >= 1 (got {!r})'.format(jobs))
+    if not modes:
+        raise ConfigError('the sweep needs at least one mode')
+    document = dict(params) if isinstance(params, Mapping) else read_parameter_file(params)
+    name = '<document>' if isinstance(params, Mapping) else str(params)
+    nominal = load_scenario(document)
+    if duration is not None:
+        nominal.duration = duration
+    plant = nominal.plant
+    if not any(value > 0.0 for value in plant.velocity_noise):
+        raise ConfigError(
+            '{}: the sweep needs sensor noise on (sim_plant velocity_noise is {}); use {} or '
+            'a file that sets it'.format(name, list(plant.velocity_noise), DEFAULT_PARAMS))
+    onset = plant.disturbance.onset
+    if not (math.isfinite(onset) and onset < nominal.duration):
+        raise ConfigError(
+            '{}: the sweep measures the error after the disturbance, but the run ends at '
+            '{:g} s and the disturbance starts at {:g} s'.format(name, nominal.duration, onset))
+    true_theta = plant.robot.dynamics.as_tuple()
+    nominal.controller_robot = replace(nominal.controller_robot, dynamics=plant.robot.dynamics)
+    for mode in modes:
+        nominal.mode = mode
+        try:
+            check_scenario(nominal)
+        except ValueError as exc:
+            raise ValueError('nominal model refused: {}'.format(exc)) from None
+    draws = [draw_conditions(true_theta, seed, run, model_error) for run in range(runs)]
+    tasks = [(document, draw, mode, duration) for draw in draws for mode in modes]
+    start = time.perf_counter()
+    if jobs == 1:
+        done = [_simulate_task(task) for task in tasks]
+    else:
+        context = multiprocessing.get_context('spawn')
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            done = list(pool.map(_simulate_task, tasks))
+    elapsed = time.perf_counter() - start
+    outcomes: Dict[str, List[RunOutcome]] = {mode: [] for mode in modes}
+    for outcome in done:
+        outcomes[outcome.mode].append(outcome)
+    return SweepResult(name, runs, seed, model_error, nominal.duration, onset, true_theta,
+                       draws, outcomes, jobs, elapsed)
+
+
+def mode_name(mode: str) -> str:
+    """
+    Return the human name of a mode.
+
+    :param mode: controller mode
+    :returns: the name used in tables and legends
+    """
+    from wmr_backstepping.tools.compare import MODE_NAMES
+    return MODE_NAMES.get(mode, mode)
+
+
+def table(result: SweepResult) -> str:
+    """
+    Format the statistics per mode as a Markdown table.
+
+    :param result: from :func:`run_sweep`
+    :returns: the table
+    """
+    lines = ['| controller | runs | diverged | refused | median [m] | 90th percentile [m] '
+             '| worst [m] |', '|---|---|---|---|---|---|---|']
+    for mode, s in result.statistics().items():
+        lines.append('| {} | {} | {} | {} | {} | {} | {} |'.format(
+            mode_name(mode), s.runs, s.diverged, s.refused, format_value(s.median),
+            format_value(s.p90), format_value(s.worst)))
+    return '\n'.join(lines)
+
+
+def model_error_table(result: SweepResult) -> str:
+    """
+    Summarize the drawn model errors per parameter as a Markdown table.
+
+    :param result: from :func:`run_sweep`
+    :returns: the table
+    """
+    factors = np.array([draw.factors for draw in result.draws]) - 1.0
+    lines = ['| parameter | true value | smallest error | largest error | mean abs. error |',
+             '|---|---|---|---|---|']
+    for i, name in enumerate(THETA_NAMES):
+        column = 100.0 * factors[:, i]
+        lines.append('| {} | {:.6g} | {:+.1f} % | {:+.1f} % | {:.1f} % |'.format(
+            name, result.true_theta[i], column.min(), column.max(),
+            float(np.mean(np.abs(column)))))
+    return '\n'.join(lines)
+
+
+def claim_text(result: SweepResult) -> str:
+    """
+    Say whether the proposed controller's 90th percentile is below every baseline's median.
+
+    :param result: from :func:`run_sweep`
+    :returns: one sentence
+    """
+    claim = result.claim()
+    if claim is None:
+        return 'The claim needs the proposed mode and at least one baseline.'
+    lowest = min(claim['baseline_medians'], key=claim['baseline_medians'].get)
+    return ("The proposed controller's 90th percentile, {} m, {} every baseline's median "
+            '(lowest: {} m, {}): the claim **{}**.'.format(
+                format_value(claim['proposed_p90']),
+                'is below' if claim['holds'] else 'is not below',
+                format_value(claim['baseline_medians'][lowest]), mode_name(lowest),
+                'holds' if claim['holds'] else 'fails'))
+
+
+def report_text(result: SweepResult) -> str:
+    """
+    Write the Markdown report of a sweep.
+
+    :param result: from :func:`run_sweep`
+    :returns: the text of ``sweep.md``
+    """
+    return '\n'.join([
+        '# Robustness sweep', '',
+        'Pure simulator (core), scenario `{}`: {} runs per mode, {:g} s each, disturbance at '
+        "{:g} s; the controller believes the plant's model with each of th1..th6 scaled by "
+        '1 + U(-{:g}, {:g}) (seeds {}..{}), sensor noise on with a seed drawn per run. Error '
+        'after the step = distance-error RMS from the disturbance onset to the end; '
+        'diverged and refused runs count as infinite.'.format(
+            result.params, result.runs, result.duration, result.onset, result.model_error,
+            result.model_error, result.seed, result.seed + result.runs - 1), '',
+        table(result), '', claim_text(result), '', '## Drawn model errors', '',
+        model_error_table(result), '', '![error after the step](sweep.png)', ''])
+
+
+def plot(result: SweepResult, path: Path) -> None:
+    """
+    Draw each mode's distribution of the error after the step (log scale).
+
+    Box plot and the runs as points; the median and the 90th percentile marked, failures
+    counted above each mode, the proposed controller's 90th percentile as a line.
+
+    :param result: from :func:`run_sweep`
+    :param path: PNG to write
+    """
+    pyplot, figure, (axis,) = new_figure()
+    stats = result.statistics()
+    colors = {'backstepping': 'tab:blue', 'inverse_dynamics': 'tab:orange',
+              'adaptive_inverse_dynamics': 'tab:green', 'kinematic': 'tab:red'}
+    finite_all = np.concatenate([e[np.isfinite(e)] for e in map(result.errors, result.modes)]
+                                + [np.array([])])
+    top = max(float(finite_all.max()) if len(finite_all) else 1.0, ERROR_FLOOR) * 2.0
+    labels = []
+    for position, mode in enumerate(result.modes, start=1):
+        errors = result.errors(mode)
+        finite = np.maximum(errors[np.isfinite(errors)], ERROR_FLOOR)
+        color = colors.get(mode, 'tab:gray')
+        if len(finite):
+            axis.boxplot([finite], positions=[position], widths=0.5, showfliers=False,
+                         medianprops={'color': 'none'}, whis=(0, 100))
+            jitter = np.linspace(-0.15, 0.15, len(finite)) if len(finite) > 1 else [0.0]
+            axis.scatter(position + np.asarray(jitter), finite, s=14, color=color, alpha=0.6,
+                         zorder=3, label='runs' if position == 1 else None)
+        s = stats[mode]
+        for value, marker, label in ((s.median, '_', 'median'), (s.p90, 'v', '90th percentile')):
+            shown = min(value, top) if math.isfinite(value) else top
+            # Beside the box, hiding none of the runs.
+            axis.scatter([position + 0.34], [shown], marker=marker, s=220 if marker == '_' else 60,
+                         color='black', linewidths=2.5, zorder=4,
+                         label=label if position == 1 else None)
+        failures = []
+        if s.diverged:
+            failures.append('{} diverged'.format(s.diverged))
+        if s.refused:
+            failures.append('{} refused'.format(s.refused))
+        if not math.isfinite(s.p90):
+            failures.append('p90 = inf')
+        if failures:
+            axis.annotate(', '.join(failures), (position, top), textcoords='offset points',
+                          xytext=(0, 6), ha='center', fontsize=8, color='tab:red')
+        labels.append(textwrap.fill(mode_name(mode), 18))
+    claim = result.claim()
+    if claim is not None and math.isfinite(claim['proposed_p90']):
+        axis.axhline(claim['proposed_p90'], color='tab:blue', linestyle='--', linewidth=1.0,
+                     label='proposed 90th percentile')
+    axis.set_yscale('log')
+    axis.set_ylim(top=top * 3.0)
+    axis.set_xticks(range(1, len(result.modes) + 1))
+    axis.set_xticklabels(labels, fontsize=8)
+    axis.set_ylabel('distance error RMS after the step [m]')
+    axis.set_title('Robustness sweep: {} runs, model error +-{:g} %, sensor noise on'.format(
+        result.runs, 100.0 * result.model_error))
+    axis.grid(True, which='both', axis='y', alpha=0.3)
+    axis.legend(loc='upper left', fontsize=8, framealpha=0.9)
+    save_figure(pyplot, figure, path)
+
+
+def write_outputs(result: SweepResult, out: Path) -> None:
+    """
+    Write ``sweep.md``, ``sweep.json`` and ``sweep.png``.
+
+    :param result: from :func:`run_sweep`
+    :param out: folder (created)
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot(result, out / 'sweep.png')
+    (out / 'sweep.md').write_text(report_text(result), encoding='utf-8')
+    with open(out / 'sweep.json', 'w', encoding='utf-8') as stream:
+        json.dump(result.to_json(), stream, indent=2)
