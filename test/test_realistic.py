@@ -236,6 +236,24 @@ def test_simulate_tool_prints_one_line_for_a_diverging_loop(tmp_path, capsys):
     assert 'Traceback' not in captured.err + captured.out
 
 
+def test_compare_tool_prints_one_line_for_a_diverging_mode(tmp_path, capsys):
+    # The same wrong model: compare names the mode whose loop diverged, in one line.
+    document = copy.deepcopy(read_parameter_file('paper_circle.yaml'))
+    plant = document['/**/sim_plant']['ros__parameters']
+    del plant['linear'], plant['angular']
+    document['/**/dynamic_controller']['ros__parameters'].update(
+        robot='custom', theta=[0.7812, 0.7527, -0.000499, 0.9965, 0.00263, 1.0768])
+    path = tmp_path / 'wrong_model.yaml'
+    path.write_text(yaml.safe_dump(document), encoding='utf-8')
+    assert compare.main(['--params', str(path), '--duration', '2',
+                              '--out', str(tmp_path / 'out')]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith('compare: error: backstepping: the model diverged at t = ')
+    assert 'Traceback' not in captured.err + captured.out
+
+
 # -- the realistic scenario file -------------------------------------------------------------
 
 def test_realistic_file_is_the_papers_experiment_on_a_realistic_robot():

@@ -31,6 +31,7 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.metrics import run_summary
+from wmr_backstepping.runtime.plant import PlantDiverged
 from wmr_backstepping.runtime.simulator import simulate
 
 #: Human names of the modes, for tables and legends.
@@ -61,6 +62,7 @@ def run_modes(params: str, modes: Sequence[str] = MODES,
     :returns: mode -> ``metrics`` and the ``t``/``error`` arrays
     :raises ConfigError: a refused parameter file
     :raises ValueError: a gain/period pair that the stability check refuses
+    :raises PlantDiverged: a mode's closed loop diverged (the message names the mode)
     """
     results = {}
     for mode in modes:
@@ -68,7 +70,10 @@ def run_modes(params: str, modes: Sequence[str] = MODES,
         scenario.mode = mode
         if duration is not None:
             scenario.duration = duration
-        result = simulate(scenario)
+        try:
+            result = simulate(scenario)
+        except PlantDiverged as exc:
+            raise PlantDiverged('{}: {}'.format(mode, exc)) from None
         metrics = run_summary(
             result['t'], result.distance_error, result.disturbance_onset, result['force_hat'],
             result['torque_hat'], result['force'], result['torque'], result['u_ref'],
@@ -201,6 +206,9 @@ def main(args: Optional[List[str]] = None) -> int:
     params = options.params or 'paper_circle.yaml'
     try:
         results = run_modes(params, duration=options.duration)
+    except PlantDiverged as exc:  # a mode the check accepts diverges all the same
+        print('compare: error: {}'.format(exc), file=sys.stderr)
+        return 1
     except (ConfigError, ValueError) as exc:
         print('compare: error: {}'.format(exc), file=sys.stderr)
         return 2
