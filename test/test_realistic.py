@@ -246,7 +246,7 @@ def test_compare_tool_prints_one_line_for_a_diverging_mode(tmp_path, capsys):
     path = tmp_path / 'wrong_model.yaml'
     path.write_text(yaml.safe_dump(document), encoding='utf-8')
     assert compare.main(['--params', str(path), '--duration', '2',
-                              '--out', str(tmp_path / 'out')]) == 1
+                         '--out', str(tmp_path / 'out')]) == 1
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err
