@@ -22,6 +22,8 @@ EXECUTABLES = [
     ('demo', 'wmr_backstepping.tools.demo:main'),
     ('arduino_bridge', 'wmr_backstepping.nodes.arduino_bridge:main'),
     ('bag_reindex', 'wmr_backstepping.tools.reindex:main'),
+    ('excitation', 'wmr_backstepping.nodes.excitation:main'),
+    ('identify', 'wmr_backstepping.tools.identify:main'),
 ]
 
 setup(

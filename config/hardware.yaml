@@ -6,6 +6,8 @@
 # The emulated robot (wheel radius 0.035 m, track 0.20 m) has wheel-level PID speed loops,
 # not the Pioneer's dynamics: its model is a 'custom' theta of ~0.1 s first-order velocity
 # lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
+# Its excitation section drives the robot open-loop for identification instead
+# (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): README, "Bring up a robot".
 /**:
   ros__parameters:
     control_period: 0.02         # [s] 50 Hz: one encoder report per period
@@ -59,3 +61,21 @@
     initial_y: 3.0
     initial_yaw: 0.0
     duration: 0.0                # run until stopped
+
+/**/excitation:
+  ros__parameters:
+    signal: multisine
+    offset: [0.3, 0.3]           # [m/s, rad/s] circling ~1 m radius: stays in a room,
+                                 # and the u w and w^2 terms are excited
+    amplitude: [0.2, 0.8]        # [m/s, rad/s] peak deviation
+    band: [0.05, 2.0]            # [Hz] the wheel speed loops answer in ~0.1 s
+    duration: 90.0               # [s]
+    ramp_time: 2.0
+    settle_time: 2.0
+    seed: 1
+    linear:
+      x:
+        max_velocity: 0.8        # [m/s] the emulated robot's wheels top out at 0.875 m/s
+    angular:
+      z:
+        max_velocity: 8.0        # [rad/s]

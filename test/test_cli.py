@@ -439,6 +439,31 @@ def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_pat
     assert counts.get('/odom', 0) > 100 and counts.get('/cmd_vel', 0) > 100, counts
 
 
+def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp_path):
+    # The bring-up recipe on the simulated robot: excite and record, then identify.
+    env = cli_environment(69, tmp_path)
+    document = yaml.safe_load((ROOT / 'config' / 'excite_sim.yaml').read_text())
+    document['/**/excitation']['ros__parameters']['duration'] = 30.0
+    params = tmp_path / 'excite.yaml'
+    params.write_text(yaml.safe_dump(document))
+    bag = tmp_path / 'excite_bag'
+    with Launch(['excite.launch.py', 'params_file:={}'.format(params), 'record:=true',
+                 'bag:={}'.format(bag)], env) as launch:
+        status = launch.wait(timeout=120.0)
+    output = launch.output
+    assert status == 0, output
+    assert 'excitation complete' in output, output
+    assert output.count('process has finished cleanly') == 3, output  # plant, node, recorder
+    assert_gone(launch.node_pids())
+    theta = tmp_path / 'theta.yaml'
+    result = ros2(env, 'run', PACKAGE, 'identify', str(bag), '--out', str(theta),
+                  timeout=120.0)
+    assert result.returncode == 0, result.stdout
+    values = node_parameters(yaml.safe_load(theta.read_text()), 'dynamic_controller')
+    assert values['robot'] == 'custom' and len(values['theta']) == 6, values
+    assert values['theta'][0] == pytest.approx(0.2604, rel=0.1)  # the plant's th1
+
+
 def test_robots_argument_runs_several_robots_under_one_plant(tmp_path):
     env = cli_environment(67, tmp_path)
     params = scenario_file(tmp_path, duration=2.0, real_time=False)

@@ -23,8 +23,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from wmr_backstepping.config.resources import find_config
-from wmr_backstepping.tools.demo import recorder_command
-from wmr_backstepping.tools.launcher import GRAPHS, node_command
+from wmr_backstepping.tools.launcher import GRAPHS, node_command, recorder_command
 
 #: Every executable that runs a node, each with the arguments it needs to start here. The
 #: bridge runs on ``loop://`` (no hardware) in its own namespace, beside the plant; it uses
@@ -35,6 +34,8 @@ NODES = {
     'dynamic_controller': [],
     'sim_plant': [],
     'arduino_bridge': ['-p', 'port:=loop://', '-r', '__ns:=/hw'],
+    # In its own namespace, driven by the plant's odom: its timer runs when the signal comes.
+    'excitation': ['-r', '__ns:=/ex', '-r', 'odom:=/odom'],
     'recorder': [],
 }
 

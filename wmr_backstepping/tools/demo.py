@@ -27,10 +27,8 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import SIM_PLANT
-from wmr_backstepping.tools.launcher import GRAPHS, node_command, run_processes, write_overrides
-
-#: The node through which the recorder subscribes (see nodes/recorder.py).
-RECORDER_TAP = '_recorder_tap'
+from wmr_backstepping.tools.launcher import (
+    GRAPHS, recorder_command, RECORDER_TAP, run_processes, write_overrides)
 
 #: Simulated time between progress lines [s].
 PROGRESS_PERIOD = 10.0
@@ -54,18 +52,6 @@ def prepare_output(out: Path) -> Optional[Path]:
         os.rename(out, moved)
     out.mkdir(parents=True, exist_ok=True)
     return moved
-
-
-def recorder_command(params_files: List[str], bag: Path) -> List[str]:
-    """
-    Return the recorder's entry for :func:`launcher.run_processes`.
-
-    :param params_files: the run's parameter files (``use_sim_time`` comes from them)
-    :param bag: bag folder to create
-    :returns: ``[name, argv...]``
-    """
-    return ['recorder'] + node_command('recorder', params_files) + \
-        ['-p', 'output:={}'.format(bag.resolve())]
 
 
 def main(args: Optional[List[str]] = None) -> int:

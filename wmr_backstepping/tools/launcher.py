@@ -1,9 +1,13 @@
 """
-Start the graph without ``ros2 launch``: ``wmr_launch [sim|hardware] [options]``.
+Start a graph without ``ros2 launch``: ``wmr_launch [GRAPH] [options]``.
 
-Starts the same executables as ``launch/sim.launch.py`` as separate processes with one
-parameter file, prefixes and forwards their logs, stops them all on Ctrl-C or when the
-scenario ends (the plant or bridge exits), and leaves no process behind. ``--single-process``
+Starts the same executables as the launch files as separate processes with one parameter
+file, prefixes and forwards their logs, stops them all on Ctrl-C or when the run ends (the
+plant or bridge exits; in the excitation graphs, the excitation node once it is done), and
+leaves no process behind. ``sim`` and ``hardware`` are the closed loop (``sim.launch.py``,
+``hardware.launch.py``); ``excite`` and ``excite-hardware`` drive the simulated or the real
+robot open-loop for identification (``excite.launch.py``). ``--record BAG`` records the
+run's topics with the ``recorder`` node. ``--single-process``
 runs the nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
 N robots: one ``sim_plant`` simulating them all (one ``/clock``, lock-step across them) and,
 per robot, the controllers in namespace ``/robotK``, each robot on the scenario shifted by
@@ -12,6 +16,7 @@ per robot, the controllers in namespace ``/robotK``, each robot on the scenario 
 
 import argparse
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -26,13 +31,21 @@ from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
 import yaml
 
-#: Nodes of each graph, the plant (whose exit ends the run) last.
+#: Nodes of each graph, the one whose exit ends the run (the plant, the bridge, or the
+#: excitation once it has brought the robot to rest) last.
 GRAPHS: Dict[str, List[str]] = {
     'sim': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant'],
     'hardware': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller',
                  'arduino_bridge'],
+    'excite': ['sim_plant', 'excitation'],
+    'excite-hardware': ['arduino_bridge', 'excitation'],
 }
-DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml'}
+DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml',
+                 'excite': 'excite_sim.yaml', 'excite-hardware': 'hardware.yaml'}
+
+#: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
+#: plant waits for it, so the bag holds the run from t = 0.
+RECORDER_TAP = '_recorder_tap'
 
 #: The nodes each robot of a multi-robot sim has in its namespace (the plant is shared).
 ROBOT_NODES = GRAPHS['sim'][:-1]
@@ -58,6 +71,18 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
     for path in params_files:
         argv += ['--params-file', path]
     return argv
+
+
+def recorder_command(params_files: Sequence[str], bag: Path) -> List[str]:
+    """
+    Return the recorder's entry for :func:`run_processes`.
+
+    :param params_files: the run's parameter files (``use_sim_time`` comes from them)
+    :param bag: bag folder to create
+    :returns: ``[name, argv...]``
+    """
+    return ['recorder'] + node_command('recorder', params_files) + \
+        ['-p', 'output:={}'.format(bag.resolve())]
 
 
 def write_overrides(overrides: Dict[str, Dict[str, object]], folder: str) -> List[str]:
@@ -358,10 +383,13 @@ def main(args: Optional[List[str]] = None) -> int:
     """
     parser = argparse.ArgumentParser(prog='wmr_launch', description=__doc__.split('\n\n')[0])
     parser.add_argument('graph', nargs='?', choices=sorted(GRAPHS), default='sim')
-    parser.add_argument('--params', help='parameter file (default: paper_circle.yaml for sim, '
-                        'hardware.yaml for hardware)')
+    parser.add_argument('--params', help='parameter file (default: {})'.format(', '.join(
+        '{} for {}'.format(name, graph) for graph, name in sorted(DEFAULT_FILES.items()))))
     parser.add_argument('--mode', help='dynamic_controller mode')
-    parser.add_argument('--duration', type=float, help='scenario length [s] (sim)')
+    parser.add_argument('--duration', type=float, help='run length [s] (of the plant, the '
+                        'bridge or the excitation: the last node of the graph)')
+    parser.add_argument('--record', metavar='BAG', help='also record the topics into this new '
+                        'bag folder (the recorder node)')
     parser.add_argument('--set', action='append', default=[], metavar='NODE:NAME:=VALUE',
                         help='override one parameter of one node')
     parser.add_argument('--single-process', action='store_true',
@@ -376,6 +404,11 @@ def main(args: Optional[List[str]] = None) -> int:
         parser.error('--robots must be at least 1')
     if options.robots > 1 and (options.graph != 'sim' or options.single_process):
         parser.error('--robots N > 1 needs the sim graph in separate processes')
+    if options.record and options.single_process:
+        parser.error('--record needs the graph in separate processes')
+    if options.record and os.path.exists(options.record):
+        parser.error('--record {}: exists already (the recorder never overwrites a '
+                     'bag)'.format(options.record))
     try:
         params_file = options.params or str(find_config(DEFAULT_FILES[options.graph]))
         read_parameter_file(params_file)  # one clear line for a bad file, before starting
@@ -393,6 +426,9 @@ def main(args: Optional[List[str]] = None) -> int:
         if not name or not text:
             parser.error('--set takes NODE:NAME:=VALUE (got {!r})'.format(item))
         overrides.setdefault(node, {})[name] = yaml.safe_load(text)
+    if options.record and 'sim_plant' in names:
+        # Lock-step time starts once the recorder takes odom: the bag has t = 0.
+        overrides.setdefault('sim_plant', {}).setdefault('wait_for_nodes', [RECORDER_TAP])
     try:  # the nodes would refuse these one by one: refuse them here, before starting
         document = read_parameter_file(params_file)
         check_graph(document, overrides, names)
@@ -404,14 +440,20 @@ def main(args: Optional[List[str]] = None) -> int:
     with tempfile.TemporaryDirectory(prefix='wmr_launch_') as folder:
         if sections:
             robots = robot_names(options.robots)
+            files = [params_file] + write_robot_files(overrides, sections, folder)
             return run_processes(
-                [node for _ in robots for node in ROBOT_NODES] + [names[-1]],
-                [params_file] + write_robot_files(overrides, sections, folder),
+                [node for _ in robots for node in ROBOT_NODES] + [names[-1]], files,
+                _recorder(options.record, files),
                 namespaces=['/' + robot for robot in robots for _ in ROBOT_NODES] + [''])
         params_files = [params_file] + write_overrides(overrides, folder)
         if options.single_process:
             return run_single_process(names, params_files)
-        return run_processes(names, params_files)
+        return run_processes(names, params_files, _recorder(options.record, params_files))
+
+
+def _recorder(bag: Optional[str], params_files: Sequence[str]) -> List[List[str]]:
+    """Return the recorder's entry when recording, else none."""
+    return [recorder_command(params_files, Path(bag))] if bag else []
 
 
 if __name__ == '__main__':

@@ -1,0 +1,64 @@
+"""
+Drive the robot open-loop for identification: the excitation node and the plant or bridge.
+
+``ros2 launch wmr_backstepping excite.launch.py [target:=sim|hardware] [params_file:=FILE]
+[port:=URL] [namespace:=NS] [record:=true] [bag:=DIR]``.
+
+``target:=sim`` (default) runs ``sim_plant`` with ``config/excite_sim.yaml``;
+``target:=hardware`` runs ``arduino_bridge`` with ``config/hardware.yaml`` (its
+``excitation`` section). The ``excitation`` node sends its multisine or PRBS on ``cmd_vel``,
+brings the robot to rest and ends the launch; with ``record:=true`` the recorder's bag is
+then finished, ready for ``identify BAG``. ``port`` and ``bag`` override the file only when
+given. A node that exits non-zero (a refused parameter, an excitation beyond the robot's
+limits) stops every node and makes ``ros2 launch`` exit non-zero.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+
+from wmr_backstepping.launch_graph import graph_actions
+
+PACKAGE = 'wmr_backstepping'
+#: target -> (the robot's node, the default parameter file)
+TARGETS = {'sim': ('sim_plant', 'excite_sim.yaml'),
+           'hardware': ('arduino_bridge', 'hardware.yaml')}
+#: launch argument -> (node, parameter) it overrides when given (not empty).
+OVERRIDES = {'port': ('arduino_bridge', 'port'), 'bag': ('recorder', 'output')}
+
+
+def _actions(context) -> list:
+    target = LaunchConfiguration('target').perform(context)
+    if target not in TARGETS:
+        raise RuntimeError('target must be one of {} (got {!r})'.format(
+            ', '.join(sorted(TARGETS)), target))
+    robot, default_file = TARGETS[target]
+    if not LaunchConfiguration('params_file').perform(context):
+        context.launch_configurations['params_file'] = os.path.join(
+            get_package_share_directory(PACKAGE), 'config', default_file)
+    return graph_actions(context, (robot, 'excitation'), 'excitation', OVERRIDES)
+
+
+def generate_launch_description() -> LaunchDescription:
+    """Build the launch description."""
+    return LaunchDescription([
+        DeclareLaunchArgument('target', default_value='sim',
+                              description='sim (sim_plant) or hardware (arduino_bridge)'),
+        DeclareLaunchArgument('params_file', default_value='',
+                              description='ROS 2 parameter file configuring every node; '
+                              'empty: excite_sim.yaml (sim) or hardware.yaml (hardware)'),
+        DeclareLaunchArgument('port', default_value='',
+                              description="hardware: the robot's serial device, "
+                              "socket://host:port or loop://; empty: the parameter file's"),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of every node; empty: none'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='also record the topics to a rosbag2 MCAP bag'),
+        DeclareLaunchArgument('bag', default_value='',
+                              description='bag folder for record:=true; empty: the parameter '
+                              "file's recorder output, else rosbag2_<date>-<time>"),
+        OpaqueFunction(function=_actions),
+    ])

@@ -1,0 +1,115 @@
+"""
+Identification through the ROS graph, as a user brings up a robot.
+
+``wmr_launch excite --record BAG`` (the excitation node driving ``sim_plant`` in lock-step,
+600-pulse encoders, velocity noise and a two-period command latency; the recorder) and
+``wmr_launch excite-hardware`` (the bridge and the emulated Arduino in real time), then
+``identify BAG``: the identified theta, the validation fit, the parameter file the dynamic
+controller loads, and the paper circle tracked with it as well as with the true theta.
+"""
+
+from dataclasses import replace
+import subprocess
+
+from graph_helpers import (
+    assert_gone, domain_id, environment, kill_tree, python_module, started_pids)
+import numpy as np
+import pytest
+
+from wmr_backstepping.analysis.series import read_run
+from wmr_backstepping.config.scenario import load_scenario, node_values, read_parameter_file
+from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
+from wmr_backstepping.core.identification import identify
+from wmr_backstepping.core.model import DynamicParameters, PRESETS
+from wmr_backstepping.hardware.emulator import EmulatedArduino
+from wmr_backstepping.runtime.simulator import simulate
+from wmr_backstepping.tools import identify as identify_tool
+
+#: Excitation length of the graph runs [s] (the last 30 % validates).
+DURATION = 60.0
+#: th1, th2, th4, th6: the dominant parameters (th3 and th5 are a hundred times smaller).
+DOMINANT = (0, 1, 3, 5)
+
+
+def _launch(argv, domain: int, folder, timeout: float) -> str:
+    """Run the launcher to its end; return its output after checking it ended cleanly."""
+    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                               cwd=str(folder))
+    try:
+        output, _ = process.communicate(timeout=timeout)
+    finally:
+        kill_tree(process)
+    assert process.returncode == 0, output[-4000:]
+    assert 'excitation complete' in output, output[-4000:]
+    assert_gone(started_pids(output))
+    return output
+
+
+def _identified(bag):
+    data = read_run(bag)
+    commands, odom = data.series['cmd_vel'], data.series['odom']
+    return identify(commands['t'], commands['u_ref'], commands['w_ref'], odom['t'], odom['u'],
+                    odom['w'])
+
+
+def _error_after_step(preset: str, theta) -> float:
+    """Return the distance error RMS after the step of the paper circle, preset plant."""
+    scenario = load_scenario('paper_circle.yaml')
+    true = replace(scenario.plant.robot, dynamics=PRESETS[preset])
+    scenario.plant = replace(scenario.plant, robot=true)
+    scenario.controller_robot = replace(true, dynamics=DynamicParameters.from_sequence(theta))
+    scenario.duration = 70.0
+    result = simulate(scenario)
+    after = result['t'] >= 50.0
+    return float(np.sqrt(np.mean(result.distance_error[after] ** 2)))
+
+
+@pytest.mark.parametrize('preset', sorted(PRESETS))
+def test_each_preset_is_identified_through_the_lock_step_graph(tmp_path, preset):
+    bag = tmp_path / 'bag'
+    _launch(python_module('wmr_backstepping.tools.launcher', 'excite', '--record', str(bag),
+                          '--duration', str(DURATION), '--set', 'sim_plant:robot:=' + preset),
+            domain_id(72 + sorted(PRESETS).index(preset)), tmp_path, 240.0)
+    result = _identified(bag)
+    true = PRESETS[preset].as_tuple()
+    errors = [abs(result.theta[i] - true[i]) / abs(true[i]) for i in DOMINANT]
+    assert max(errors) <= 0.10, (preset, result.theta, true, errors)
+    assert min(result.fit) >= 90.0, result.fit
+    assert 0.005 <= result.dead_time <= 0.015, result.dead_time  # the plant's 10 ms
+    # The tool writes the file the dynamic controller loads as it is.
+    out = tmp_path / 'theta.yaml'
+    assert identify_tool.main([str(bag), '--out', str(out),
+                               '--figure', str(tmp_path / 'validation.png')]) == 0
+    values = node_values(read_parameter_file(str(out)), 'dynamic_controller',
+                         DYNAMIC_CONTROLLER)
+    assert values['robot'] == 'custom'
+    assert values['theta'] == pytest.approx(result.theta, rel=1e-6)
+    assert (tmp_path / 'validation.png').stat().st_size > 10000
+    # The controller believing the identified theta tracks as well as with the true one.
+    exact = _error_after_step(preset, true)
+    identified = _error_after_step(preset, result.theta)
+    assert identified <= 1.2 * exact, (identified, exact)
+
+
+def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
+    bag = tmp_path / 'bag'
+    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=4).start()
+    try:
+        _launch(python_module('wmr_backstepping.tools.launcher', 'excite-hardware',
+                              '--record', str(bag), '--duration', '40',
+                              '--set', 'arduino_bridge:port:=' + emulator.url),
+                domain_id(75), tmp_path, 180.0)
+    finally:
+        emulator.stop()
+    result = _identified(bag)
+    assert min(result.fit) >= 80.0, result
+    # Wheel speed loops under a unicycle: both channels of about unit gain (th4, th6 ~ 1),
+    # and a delay from cmd_vel to odom (serial, the PID, the 50 Hz encoder mean) of
+    # 30-120 ms: the lag and the dead time together (the wheel loops are faster than the
+    # reports resolve, so the lags sit at their floor of half a period and the dead time
+    # carries the rest).
+    theta = result.theta
+    assert 0.8 < theta[3] < 1.25 and 0.8 < theta[5] < 1.25, theta
+    for inertia, damping in ((theta[0], theta[3]), (theta[1], theta[5])):
+        assert 0.03 < result.dead_time + inertia / damping < 0.12, (result.dead_time, theta)
