@@ -3,19 +3,20 @@
 # robot: 600-pulse wheel encoders read at the control rate (the velocity is the encoder
 # difference over the last 5 ms, about 1.5 counts at 0.31 m/s), velocity noise, a command
 # latency of two control periods and the Pioneer's actuator limits; and a controller that
-# believes identified, not exact, parameters. `simulate paper_circle_realistic.yaml`,
-# `compare --params paper_circle_realistic.yaml`, `demo --params paper_circle_realistic.yaml`.
+# believes the parameters identified from a recording of this plant, not the exact ones.
+# `simulate paper_circle_realistic.yaml`, `compare --params paper_circle_realistic.yaml`,
+# `demo --params paper_circle_realistic.yaml`, `compare --sweep 20`.
 #
 # Gains. The paper's gains (k1 [120, 14], k2 [75, 2], gamma [5, 5]) are for an exact model:
 # with this latency and measurement their sampled loop has spectral radius 1.51 and the
 # start-up check refuses them (with k1 [40, 10], k2 [20, 3], gamma [2, 2]: 1.03, refused
 # too; both diverge when run unchecked without actuator limits). k1 [20, 10], k2 [20, 10],
 # gamma [2, 2] were chosen with the extended check and the simulator: accepted with
-# spectral radius 0.976 (believed model) / 0.977 (true model), stable up to 1.5x all gains
-# and 2.6x gamma on the believed model (1.5x, 2.9x on the true one), and among the sets
-# tried the lowest distance error after the disturbance for that margin (0.9 mm RMS; k2
-# [10, 5] gave 0.95 mm with margins 1.5x / 2.6x on gamma 1, gamma 3 rings near the limit).
-# The error left is the 600-pulse quantization. The baselines keep their default gains
+# spectral radius 0.977 (identified and true model), stable up to 1.5x all gains and 2.6x
+# gamma on a model 5-20 % off (margin for the +-20 % model errors of the robustness
+# sweep), and among the sets tried the lowest distance error after the disturbance for
+# that margin (0.9 mm RMS; k2 [10, 5] gave 0.95 mm, gamma 3 rings near the limit). The
+# error left is the 600-pulse quantization. The baselines keep their default gains
 # (k_id [10, 10], gamma_id [5, 5]), which the check accepts here.
 /**:
   ros__parameters:
@@ -46,16 +47,14 @@
 /**/dynamic_controller:
   ros__parameters:
     mode: backstepping
-    # Wrong parameters, as an identification gives them: the plant is pioneer3dx_laser
-    # [0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768]; the controller believes the
-    # input gains th1, th2 (best excited) 5 % off (+5 %, -5 %) and the drift terms th3..th6
-    # 20 % off (+20 %, -20 %, +20 %, +20 %). Not the pioneer3dx (no laser) set: its th1 is
-    # twice the laser one's, and the estimate of the force, m d_hat, scales by th1 / th1'.
-    # With a wrong model d_hat estimates the load plus the model error: on the steady circle
-    # the wrong drift terms add a constant (-0.34 N, +0.004 N m here), so the estimate's
-    # step at the disturbance, not its level, is the applied load (test/test_realistic.py).
+    # The parameters an identification gives: `wmr_launch excite --record BAG` (the
+    # excitation node on this plant, config/excite_sim.yaml: 90 s of multisine, the same
+    # encoders, noise and latency), then `identify BAG`. The plant is pioneer3dx_laser
+    # [0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768]: th1, th2, th4, th6 within
+    # 0.3 %; th3 and th5, a hundred times smaller, are what the noise leaves of them.
+    # (compare --sweep draws models +-20 % off instead: README, "Robustness".)
     robot: custom
-    theta: [0.2734, 0.2383, -0.000599, 0.7972, 0.003156, 1.2922]
+    theta: [0.259737796, 0.250259217, 0.000179072215, 0.996636925, -0.00415885702, 1.07880028]
     mass: 1.5
     inertia: 0.03
     k1: [20.0, 10.0]

@@ -261,9 +261,10 @@ def test_realistic_file_is_the_papers_experiment_on_a_realistic_robot():
     plant = scenario.plant
     assert plant.robot.dynamics == PIONEER
     believed = scenario.controller_robot.dynamics.as_tuple()
-    errors = [b / t - 1.0 for b, t in zip(believed, PIONEER.as_tuple())]
-    assert all(abs(e) == pytest.approx(0.05, abs=0.002) for e in errors[:2])
-    assert all(abs(e) == pytest.approx(0.20, abs=0.002) for e in errors[2:])
+    # Identified from a recording (not the exact model): the dominant terms within 1 %.
+    assert believed != PIONEER.as_tuple()
+    for index in (0, 1, 3, 5):
+        assert believed[index] == pytest.approx(PIONEER.as_tuple()[index], rel=0.01)
     assert plant.encoder_ticks == 600 and plant.velocity_noise == (0.005, 0.01)
     assert 0.005 <= plant.command_latency <= 0.01 and scenario.control_period == 0.005
     assert (plant.max_linear, plant.max_angular) == (1.2, 5.24)
@@ -320,20 +321,29 @@ def test_backstepping_has_the_lowest_error_after_the_disturbance(comparison):
 
 
 def test_force_estimate_tracks_the_applied_load():
+    # The controller believes the identified model: the estimate's mean over 60-100 s is
+    # the applied force and torque within 10 %.
     run = simulate(load_scenario(REALISTIC))
+    late = window(run['t'], 60.0, 100.0)
+    for estimate, truth in (('force_hat', -0.5), ('torque_hat', 0.02)):
+        assert np.all(run[estimate.replace('_hat', '')][late] == truth)
+        assert run[estimate][late].mean() == pytest.approx(truth, rel=0.10), estimate
+    assert error_after(run) < 0.002
+
+
+def test_with_a_model_20_percent_off_the_estimate_takes_the_model_error_too():
+    # th1, th2 5 % off and th3..th6 20 % off: d_hat estimates the load plus the model
+    # error, a constant on the steady circle that is there before the load too (-0.34 N,
+    # +0.004 N m here); the estimate's step at the disturbance is the applied load.
+    wrong = DynamicParameters.from_sequence(
+        [0.2734, 0.2383, -0.000599, 0.7972, 0.003156, 1.2922])
+    scenario = load_scenario(REALISTIC)
+    scenario.controller_robot = replace(scenario.controller_robot, dynamics=wrong)
+    run = simulate(scenario)
     t = run['t']
     late, quiet = window(t, 60.0, 100.0), window(t, 30.0, 49.9)
     for estimate, truth in (('force_hat', -0.5), ('torque_hat', 0.02)):
-        assert np.all(run[estimate.replace('_hat', '')][late] == truth)
-        # With a wrong model d_hat estimates the load plus the model error; on the steady
-        # circle that error is a constant, there before the load: the estimate's step is
-        # the load (within 10 %: th1, th2 are 5 % off, and m d_hat scales with them).
         step = run[estimate][late].mean() - run[estimate][quiet].mean()
         assert step == pytest.approx(truth, rel=0.10), estimate
-    # With the model the plant has, the estimate's level itself is the load.
-    scenario = load_scenario(REALISTIC)
-    scenario.controller_robot = scenario.plant.robot
-    exact = simulate(scenario)
-    for estimate, truth in (('force_hat', -0.5), ('torque_hat', 0.02)):
-        assert exact[estimate][late].mean() == pytest.approx(truth, rel=0.10), estimate
-    assert error_after(exact) < 0.002
+    assert abs(run['force_hat'][late].mean() - (-0.5)) > 0.1  # the level is off
+    assert error_after(run) < 0.002
