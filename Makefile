@@ -38,7 +38,7 @@ apt_install = $(if $(1),$(if $(filter 0,$(shell id -u)),apt-get update -qq && \
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv cli-kit tf2-msgs system-deps demo compare simulate test test-core lint bench clean
+.PHONY: venv cli-kit tf2-msgs system-deps demo compare sweep identify simulate test test-core lint bench clean
 
 venv: $(PKG_STAMP)
 
@@ -79,7 +79,19 @@ demo: venv
 	$(BIN)/demo $(if $(SCENARIO),--params $(SCENARIO)) $(if $(OUT),--out $(OUT))
 
 compare: venv
-	$(BIN)/compare --out $(or $(OUT),results/comparison)
+	$(BIN)/compare $(if $(SCENARIO),--params $(SCENARIO)) --out $(or $(OUT),results/comparison)
+
+# The robustness sweep: N seeded runs of paper_circle_realistic.yaml, models +-20 % off.
+sweep: venv
+	$(BIN)/compare --sweep $(or $(N),20) --out $(or $(OUT),results/sweep)
+
+# Excite the simulated robot, record it and identify its model (the bring-up recipe).
+# (The recorder never overwrites a bag: give another OUT for a second run.)
+identify: venv
+	$(BIN)/wmr_launch excite --record $(or $(OUT),results/excite)/bag
+	$(BIN)/identify $(or $(OUT),results/excite)/bag \
+		--out $(or $(OUT),results/excite)/identified_theta.yaml \
+		--figure $(or $(OUT),results/excite)/identified_theta.png
 
 simulate: venv
 	$(BIN)/simulate $(or $(SCENARIO),paper_circle.yaml)
@@ -95,6 +107,8 @@ lint: venv
 
 bench: venv
 	$(BIN)/python benchmarks/bench_graph.py
+	$(BIN)/python benchmarks/bench_identify.py
+	$(BIN)/python benchmarks/bench_sweep.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

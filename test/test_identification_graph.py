@@ -93,7 +93,7 @@ def test_each_preset_is_identified_through_the_lock_step_graph(tmp_path, preset)
 
 
 def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
-    bag = tmp_path / 'bag'
+    bag = tmp_path / 'excite' / 'bag'  # --record makes the folders the bag goes in
     emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=4).start()
     try:
         _launch(python_module('wmr_backstepping.tools.launcher', 'excite-hardware',

@@ -437,6 +437,8 @@ def main(args: Optional[List[str]] = None) -> int:
     except ConfigError as exc:
         print('wmr_launch: error: {}'.format(exc), file=sys.stderr)
         return 2
+    if options.record:  # the recorder makes the bag folder, not its parents
+        os.makedirs(os.path.dirname(os.path.abspath(options.record)), exist_ok=True)
     with tempfile.TemporaryDirectory(prefix='wmr_launch_') as folder:
         if sections:
             robots = robot_names(options.robots)
