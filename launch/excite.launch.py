@@ -20,7 +20,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
-from wmr_backstepping.launch_graph import graph_actions
+from wmr_backstepping.launch_graph import graph_actions, graph_arguments
 
 PACKAGE = 'wmr_backstepping'
 #: target -> (the robot's node, the default parameter file)
@@ -53,12 +53,6 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('port', default_value='',
                               description="hardware: the robot's serial device, "
                               "socket://host:port or loop://; empty: the parameter file's"),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of every node; empty: none'),
-        DeclareLaunchArgument('record', default_value='false',
-                              description='also record the topics to a rosbag2 MCAP bag'),
-        DeclareLaunchArgument('bag', default_value='',
-                              description='bag folder for record:=true; empty: the parameter '
-                              "file's recorder output, else rosbag2_<date>-<time>"),
+        *graph_arguments(),
         OpaqueFunction(function=_actions),
     ])

@@ -217,16 +217,26 @@ def test_measurement_overflow_is_a_divergence():
         simulate(scenario, check_stability=False)
 
 
-def test_simulate_tool_prints_one_line_for_a_diverging_loop(tmp_path, capsys):
-    # Gains the check accepts on the model the controller believes (th1, th2 three times
-    # the plant's): the check cannot see it, the loop diverges, the tool says so in a line.
+def wrong_model_file(folder):
+    """
+    Write paper_circle.yaml without actuator limits, the controller believing th1, th2 x3.
+
+    The check accepts its gains on the believed model, but not the plant's: the loop diverges.
+    """
     document = copy.deepcopy(read_parameter_file('paper_circle.yaml'))
     plant = document['/**/sim_plant']['ros__parameters']
     del plant['linear'], plant['angular']
     document['/**/dynamic_controller']['ros__parameters'].update(
         robot='custom', theta=[0.7812, 0.7527, -0.000499, 0.9965, 0.00263, 1.0768])
-    path = tmp_path / 'wrong_model.yaml'
+    path = folder / 'wrong_model.yaml'
     path.write_text(yaml.safe_dump(document), encoding='utf-8')
+    return path
+
+
+def test_simulate_tool_prints_one_line_for_a_diverging_loop(tmp_path, capsys):
+    # Gains the check accepts on the model the controller believes (th1, th2 three times
+    # the plant's): the check cannot see it, the loop diverges, the tool says so in a line.
+    path = wrong_model_file(tmp_path)
     assert simulate_tool.main([str(path), '--duration', '2']) == 1
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
@@ -238,13 +248,7 @@ def test_simulate_tool_prints_one_line_for_a_diverging_loop(tmp_path, capsys):
 
 def test_compare_tool_prints_one_line_for_a_diverging_mode(tmp_path, capsys):
     # The same wrong model: compare names the mode whose loop diverged, in one line.
-    document = copy.deepcopy(read_parameter_file('paper_circle.yaml'))
-    plant = document['/**/sim_plant']['ros__parameters']
-    del plant['linear'], plant['angular']
-    document['/**/dynamic_controller']['ros__parameters'].update(
-        robot='custom', theta=[0.7812, 0.7527, -0.000499, 0.9965, 0.00263, 1.0768])
-    path = tmp_path / 'wrong_model.yaml'
-    path.write_text(yaml.safe_dump(document), encoding='utf-8')
+    path = wrong_model_file(tmp_path)
     assert compare.main(['--params', str(path), '--duration', '2',
                          '--out', str(tmp_path / 'out')]) == 1
     captured = capsys.readouterr()

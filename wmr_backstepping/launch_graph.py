@@ -188,12 +188,19 @@ def parameter_file_argument(default_params: str) -> list:
 
 
 def shared_arguments() -> list:
-    """Declare the arguments both launch files take: mode, namespace, record, bag."""
+    """Declare the arguments both closed-loop launch files take: mode, namespace, record, bag."""
     return [
         DeclareLaunchArgument('mode', default_value='',
                               description='dynamic_controller mode (backstepping, '
                               'inverse_dynamics, adaptive_inverse_dynamics, kinematic); '
                               "empty: the parameter file's"),
+        *graph_arguments(),
+    ]
+
+
+def graph_arguments() -> list:
+    """Declare the arguments every launch file takes: namespace, record, bag."""
+    return [
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of every node; empty: none'),
         DeclareLaunchArgument('record', default_value='false',
