@@ -17,14 +17,14 @@ TIERS = {
         'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_flake8', 'test_link',
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_pep257', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
-        'test_identification', 'test_realistic', 'test_sweep',
+        'test_identification', 'test_realistic', 'test_sweep', 'test_plan',
         # package.xml with catkin_pkg and a colcon build into a scratch workspace: only what
         # the venv installs, no rclpy context, no DDS, about 10 s.
         'test_package'),
     'node': ('test_sim_plant', 'test_trajectory_generator', 'test_excitation'),
     'graph': ('test_analysis', 'test_arduino_bridge', 'test_bridge_faults', 'test_lock_step',
               'test_nodes', 'test_recorder', 'test_signals', 'test_multi_robot',
-              'test_identification_graph'),
+              'test_identification_graph', 'test_web_planner'),
     # the real ros2 CLI and ros2 launch (a ROS install's or the ros2-cli-kit's).
     'cli': ('test_cli',),
     'firmware': ('test_firmware', 'test_firmware_sim'),

@@ -127,6 +127,17 @@ TRAJECTORY_GENERATOR: List[ParamSpec] = [
     ParamSpec('path_duration', 0.0, 'time span of reference_path [s]; 0 = one period or the '
               'whole trajectory', min_value=0.0),
     ParamSpec('frame_id', 'odom', 'frame of the reference', check=_nonempty),
+    ParamSpec('plan_speed', 0.2, 'cruise speed of plans given at run time without times '
+              '(plan, goal_pose, clicked points) [m/s]', min_value=1e-4, read_only=True),
+    ParamSpec('plan_max_speed', 0.5, 'largest reference speed of a run-time plan '
+              '[m/s]; stamped plans that need more are refused', min_value=1e-4,
+              read_only=True),
+    ParamSpec('plan_max_acceleration', 0.5, 'largest reference acceleration of a '
+              'run-time plan and of a stop [m/s^2]', min_value=1e-4, read_only=True),
+    ParamSpec('plan_max_points', 100, 'most waypoints in one run-time plan (and pending)',
+              min_value=2, max_value=100000, read_only=True),
+    ParamSpec('workspace', [-100.0, -100.0, 100.0, 100.0], 'box [x_min, y_min, x_max, '
+              'y_max] [m] every run-time waypoint must lie in', length=4, read_only=True),
 ]
 
 KINEMATIC_CONTROLLER: List[ParamSpec] = [
@@ -362,3 +373,34 @@ NODE_SPECS: Dict[str, List[ParamSpec]] = {
     'arduino_bridge': ARDUINO_BRIDGE,
     'excitation': EXCITATION,
 }
+
+#: The browser planner (``web_planner``): where it serves, how often it pushes state, what
+#: the page may ask for.
+WEB_PLANNER: List[ParamSpec] = [
+    ParamSpec('host', '127.0.0.1', 'address the page is served on: loopback unless told '
+              'otherwise (0.0.0.0 serves every interface, to anyone on the network)',
+              check=_nonempty, read_only=True),
+    ParamSpec('port', 8080, 'TCP port of the page and its WebSocket', min_value=1,
+              max_value=65535, read_only=True),
+    ParamSpec('update_rate', 20.0, 'state snapshots pushed to each page per second [Hz]',
+              min_value=1.0, max_value=60.0),
+    ParamSpec('a', 0.2, 'distance of the drawn point h ahead of the axle [m] (the kinematic '
+              "controller's a)", min_value=1e-3, max_value=10.0),
+    ParamSpec('max_waypoints', 100, 'most waypoints a plan from the page may hold',
+              min_value=1, max_value=1000, read_only=True),
+    ParamSpec('max_speed', 1.0, 'highest speed the page may choose for a plan [m/s]',
+              min_value=0.01, max_value=10.0, read_only=True),
+    ParamSpec('plan_lead', 0.5, 'a plan timed at a chosen speed starts this long after the '
+              'Run [s, node clock]', min_value=0.0, max_value=10.0),
+    ParamSpec('max_push_force', 5.0, 'largest |force| of a push from the page [N]',
+              min_value=0.0, max_value=1000.0, read_only=True),
+    ParamSpec('max_push_torque', 0.5, 'largest |torque| of a push from the page [N m]',
+              min_value=0.0, max_value=1000.0, read_only=True),
+    ParamSpec('controller_node', 'dynamic_controller', "node whose 'mode' parameter the page "
+              "shows (relative names are in this node's namespace)", check=_nonempty,
+              read_only=True),
+    ParamSpec('mode_poll_period', 2.0, "how often the controller's mode is read [s]",
+              min_value=0.1, max_value=60.0, read_only=True),
+]
+
+NODE_SPECS['web_planner'] = WEB_PLANNER

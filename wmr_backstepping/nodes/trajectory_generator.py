@@ -9,21 +9,37 @@ node clock (sim time works; with a sim clock coarser than that, once per clock v
 (nav_msgs/Path, transient local) once. The reference time is clock time minus
 ``start_time``. Until the first tick (while a simulation waits to start) each new
 subscriber of ``reference`` is sent the reference of the current instant.
+
+Plans at run time (docs/topics.md, "Plans at run time"; the mathematics in
+``core/plan.py``): ``plan`` (nav_msgs/Path), ``goal_pose`` (geometry_msgs/PoseStamped) and
+``clicked_point`` (geometry_msgs/PointStamped, appended to the pending waypoints) and the
+Trigger services ``~/execute``, ``~/stop``, ``~/clear``. A new trajectory starts at the
+last instant already sent (the farthest preview point), from the running reference's
+position, velocity and acceleration there, so no point ever sent changes (lock-step keeps
+working) and h_d, h_d', h_d'' do not jump. ``execution_state`` (std_msgs/String) and
+``pending_waypoints`` (nav_msgs/Path) are latched.
 """
 
 import math
 import sys
-from typing import List, Optional
+from typing import List, Optional, Sequence
 
+from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
+from wmr_backstepping.core.plan import (
+    check_points, goal_trajectory, limits_from, plan_trajectory, PlanRefused,
+    stop_trajectory, Switched)
+from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.conversions import (
     fill_reference, from_seconds, nanoseconds_to_seconds, path_message, reference_message)
 from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
@@ -36,20 +52,53 @@ GREET_PERIOD = 0.1
 PATH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                       reliability=ReliabilityPolicy.RELIABLE)
 
+#: QoS of execution_state and pending_waypoints: latched as well.
+STATE_QOS = PATH_QOS
+
+#: Execution states (``refused: <reason>`` besides).
+IDLE, EXECUTING, DONE, STOPPED = 'idle', 'executing', 'done', 'stopped'
+
+
+def _yaw(pose) -> Optional[float]:
+    """Return the yaw [rad] of a pose's orientation, None for a zero quaternion (any)."""
+    q = pose.orientation
+    if q.x == 0.0 and q.y == 0.0 and q.z == 0.0 and q.w == 0.0:
+        return None
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _stamp_seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
 
 class TrajectoryGenerator(Node):
-    """Publish the reference trajectory."""
+    """Publish the reference trajectory, and take plans while running."""
 
     def __init__(self, **node_options) -> None:
         super().__init__('trajectory_generator', **node_options)
         self.params = declare_parameters(self, TRAJECTORY_GENERATOR,
-                                         builds(scenario.trajectory))
-        self.trajectory = scenario.trajectory(self.params.as_dict())
+                                         builds(scenario.trajectory, limits_from))
+        self.trajectory: Trajectory = scenario.trajectory(self.params.as_dict())
+        self.limits = limits_from(self.params.as_dict())
         self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
         self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
+        self.state_pub = self.create_publisher(String, 'execution_state', STATE_QOS)
+        self.pending_pub = self.create_publisher(Path, 'pending_waypoints', STATE_QOS)
         self._path_sent = False
         self._reference: Optional[MultiDOFJointTrajectory] = None
         self._last_tick: Optional[int] = None  # clock time of the last reference [ns]
+        self._sent_until: Optional[int] = None  # the farthest instant sent [ns]
+        self.pending: List[tuple] = []  # clicked waypoints (x, y) [m]
+        self.state = IDLE  # what the reference does (a refusal is reported on top)
+        self._plan_end: Optional[float] = None  # reference time at which the plan ends [s]
+        self.create_subscription(Path, 'plan', self._on_plan, 10)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
+        self.create_subscription(PointStamped, 'clicked_point', self._on_point, 10)
+        self.create_service(Trigger, '~/execute', self._on_execute)
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        self.create_service(Trigger, '~/clear', self._on_clear)
+        self._publish_state(IDLE)
+        self._publish_pending()
         self.timer = self.create_timer(self.params['control_period'], self._tick)
         self._greeted = 0  # reference subscribers sent the reference of the waiting instant
         self._greet_timer: Optional[Timer] = self.create_timer(
@@ -92,6 +141,12 @@ class TrajectoryGenerator(Node):
             self.destroy_timer(self._greet_timer)
             self._greet_timer = None
         self._publish(nanoseconds)
+        now = nanoseconds_to_seconds(nanoseconds) - self.params['start_time']
+        if isinstance(self.trajectory, Switched) and now >= self.trajectory.at:
+            self.trajectory = self.trajectory.after  # no instant before the switch is left
+        if self.state == EXECUTING and self._plan_end is not None and now >= self._plan_end:
+            self._plan_end = None
+            self._publish_state(DONE)
 
     def _publish(self, nanoseconds: int) -> None:
         """Publish the reference of a clock time (and, the first time, the path)."""
@@ -104,11 +159,167 @@ class TrajectoryGenerator(Node):
             self._path_sent = True
         points = reference_points(self.trajectory, nanoseconds, self.params['start_time'],
                                   self.params['control_period'], self.params['preview_steps'])
+        step = int(round(self.params['control_period'] * 1e9))
+        last = nanoseconds + self.params['preview_steps'] * step
+        self._sent_until = last if self._sent_until is None else max(self._sent_until, last)
         if self._reference is None or len(self._reference.points) != len(points):
             self._reference = reference_message(self.params['frame_id'], points)
         else:  # refilled in place: building 5 points anew is most of a tick's work
             fill_reference(self._reference, points)
         self.reference_pub.publish(self._reference)
+
+    # -- plans at run time -------------------------------------------------------------
+
+    def switch_time(self) -> float:
+        """
+        Return the reference time [s] at which a new trajectory takes over.
+
+        It is the farthest instant already sent (a preview point included), or now before
+        anything was sent: every point a controller holds stays valid.
+        """
+        nanoseconds = self.get_clock().now().nanoseconds
+        if self._sent_until is not None:
+            nanoseconds = max(nanoseconds, self._sent_until)
+        return nanoseconds_to_seconds(nanoseconds) - self.params['start_time']
+
+    def _publish_state(self, state: str) -> None:
+        if not state.startswith('refused'):
+            self.state = state
+        self.state_pub.publish(String(data=state))
+
+    def _publish_pending(self) -> None:
+        msg = Path()
+        msg.header.frame_id = self.params['frame_id']
+        msg.header.stamp = self.get_clock().now().to_msg()
+        for x, y in self.pending:
+            pose = PoseStamped()
+            pose.header = msg.header
+            pose.pose.position.x, pose.pose.position.y = x, y
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        self.pending_pub.publish(msg)
+
+    def _refuse(self, what: str, reason: str) -> str:
+        """Warn once, publish the refusal and return its text; the trajectory continues."""
+        self.get_logger().warning(f'{what} refused: {reason}')
+        self._publish_state(f'refused: {reason}')
+        return reason
+
+    def _frame_reason(self, frame_id: str) -> Optional[str]:
+        if frame_id != self.params['frame_id']:
+            return f'frame {frame_id!r} is not the reference frame {self.params["frame_id"]!r}'
+        return None
+
+    def _start(self, trajectory: Trajectory, at: float, state: str) -> None:
+        """Switch to ``trajectory`` at reference time ``at`` and republish the path."""
+        self.trajectory = Switched(self.trajectory, trajectory, at)
+        end = trajectory.duration
+        self._plan_end = end if state == EXECUTING else None
+        span = max(end - at, 0.0) if math.isfinite(end) else self._path_span()
+        samples = trajectory.path(at, at + span, self.params['path_samples'] if span > 0 else 1)
+        stamp = from_seconds(nanoseconds_to_seconds(self.get_clock().now().nanoseconds))
+        self.path_pub.publish(path_message(stamp, self.params['frame_id'], samples))
+        self._path_sent = True
+        self._publish_state(state)
+
+    def start_plan(self, points: Sequence[tuple], times: Optional[Sequence[float]] = None,
+                   what: str = 'plan') -> Optional[str]:
+        """
+        Start a plan through ``points`` from the running reference.
+
+        :param points: waypoints (x, y) [m]
+        :param times: absolute node-clock time of each waypoint [s], or None
+        :param what: what is started, for the warning
+        :returns: the reason it was refused, or None when it runs
+        """
+        at = self.switch_time()
+        start = self.trajectory.sample(at)
+        offset = self.params['start_time']
+        try:
+            plan = plan_trajectory(start, points, self.limits,
+                                   None if times is None else [t - offset for t in times])
+        except PlanRefused as exc:
+            return self._refuse(what, str(exc))
+        self._start(plan, at, EXECUTING)
+        return None
+
+    def _on_plan(self, msg: Path) -> None:
+        reason = self._frame_reason(msg.header.frame_id)
+        for index, pose in enumerate(msg.poses):
+            if reason is None and pose.header.frame_id not in ('', msg.header.frame_id):
+                reason = f'pose {index}: {self._frame_reason(pose.header.frame_id)}'
+        if reason is not None:
+            self._refuse('plan', reason)
+            return
+        points = [(pose.pose.position.x, pose.pose.position.y) for pose in msg.poses]
+        stamps = [_stamp_seconds(pose.header.stamp) for pose in msg.poses]
+        times = None
+        if any(stamps):
+            if not all(stamps):
+                self._refuse('plan', 'some poses are stamped and some not (stamps are the '
+                             'times of the waypoints: set all or none)')
+                return
+            times = stamps
+        if self.start_plan(points, times) is None:
+            self.pending = []
+            self._publish_pending()
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        reason = self._frame_reason(msg.header.frame_id)
+        if reason is not None:
+            self._refuse('goal_pose', reason)
+            return
+        at = self.switch_time()
+        start = self.trajectory.sample(at)
+        goal = (msg.pose.position.x, msg.pose.position.y)
+        try:
+            plan = goal_trajectory(start, goal, _yaw(msg.pose), self.limits)
+        except PlanRefused as exc:
+            self._refuse('goal_pose', str(exc))
+            return
+        self._start(plan, at, EXECUTING)
+
+    def _on_point(self, msg: PointStamped) -> None:
+        reason = self._frame_reason(msg.header.frame_id)
+        point = (msg.point.x, msg.point.y)
+        if reason is None:
+            reason = check_points(self.pending + [point], self.limits, minimum=1)
+        if reason is not None:
+            self._refuse('clicked_point', reason)
+            return
+        self.pending.append(point)
+        self._publish_pending()
+
+    def _on_execute(self, request: Trigger.Request,
+                    response: Trigger.Response) -> Trigger.Response:
+        reason = self.start_plan(list(self.pending), what='execute') if self.pending else \
+            self._refuse('execute', 'no pending waypoints')
+        response.success = reason is None
+        if reason is None:
+            response.message = f'executing {len(self.pending)} waypoints'
+            self.pending = []
+            self._publish_pending()
+        else:
+            response.message = reason
+        return response
+
+    def _on_stop(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
+        at = self.switch_time()
+        stop = stop_trajectory(self.trajectory.sample(at), self.limits.max_acceleration)
+        self._start(stop, at, STOPPED)
+        response.success = True
+        response.message = f'stopping: at rest {max(stop.duration - at, 0.0):.2f} s from now'
+        return response
+
+    def _on_clear(self, request: Trigger.Request,
+                  response: Trigger.Response) -> Trigger.Response:
+        count = len(self.pending)
+        self.pending = []
+        self._publish_pending()
+        response.success = True
+        response.message = f'cleared {count} pending waypoints'
+        return response
 
 
 #: The node class, for running several nodes in one process.
