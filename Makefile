@@ -23,8 +23,10 @@ SOURCES := $(shell find wmr_backstepping config launch urdf -type f \( -name '*.
 # Debian packages the tests need: make, gcc and libc6-dev for the firmware's native protocol
 # test, gcc-avr, avr-libc, arduino-core-avr and arduino-mk for its AVR builds, cmake and g++
 # to build tf2_msgs from its definition (a venv of PyPI wheels has none), libsimavr-dev to
-# run the compiled firmware in an AVR simulator.
-TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++ libsimavr-dev
+# run the compiled firmware in an AVR simulator, chromium and chromium-driver for the web
+# planner's tests in a real headless browser.
+TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++ libsimavr-dev \
+	chromium chromium-driver
 # The packages of $(1) that dpkg does not list as installed (expanded only by system-deps).
 missing_debs = $(strip $(shell for p in $(1); do \
 	dpkg-query -W -f='$${db:Status-Abbrev}' $$p 2>/dev/null | grep -q '^ii' || echo $$p; done))
@@ -38,7 +40,7 @@ apt_install = $(if $(1),$(if $(filter 0,$(shell id -u)),apt-get update -qq && \
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv cli-kit tf2-msgs system-deps demo compare sweep identify simulate test test-core lint bench clean
+.PHONY: venv cli-kit tf2-msgs system-deps demo compare sweep identify planner simulate test test-core lint bench clean
 
 venv: $(PKG_STAMP)
 
@@ -84,6 +86,10 @@ compare: venv
 # The robustness sweep: N seeded runs of paper_circle_realistic.yaml, models +-20 % off.
 sweep: venv
 	$(BIN)/compare --sweep $(or $(N),20) --out $(or $(OUT),results/sweep)
+
+# The simulated robot in real time with the web planner: open the URL it prints.
+planner: venv
+	$(BIN)/wmr_launch planner
 
 # Excite the simulated robot, record it and identify its model (the bring-up recipe).
 # (The recorder never overwrites a bag: give another OUT for a second run.)

@@ -24,12 +24,15 @@ EXECUTABLES = [
     ('bag_reindex', 'wmr_backstepping.tools.reindex:main'),
     ('excitation', 'wmr_backstepping.nodes.excitation:main'),
     ('identify', 'wmr_backstepping.tools.identify:main'),
+    ('web_planner', 'wmr_backstepping.nodes.web_planner:main'),
 ]
 
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # The web planner's page: served from the installed package, no CDN.
+    package_data={PACKAGE_NAME: ['web/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
@@ -38,7 +41,7 @@ setup(
         (os.path.join('share', PACKAGE_NAME, 'urdf'), glob('urdf/*.urdf')),
     ],
     install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap',
-                      'rosbags'],
+                      'rosbags', 'aiohttp'],
     extras_require={
         # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

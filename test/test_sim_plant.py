@@ -4,7 +4,7 @@ import subprocess
 import sys
 import types
 
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
     domain_id, environment, kill_tree, Observer, python_module, refused_start)
 import pytest
@@ -173,3 +173,39 @@ def test_a_diverged_model_ends_the_process_with_status_1():
     assert process.returncode == 1, output
     assert 'the model diverged at t = ' in output and 'scenario stopped' in output, output
     assert 'Traceback' not in output
+
+
+def _push(force: float, torque: float) -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.wrench.force.x, msg.wrench.torque.z = force, torque
+    return msg
+
+
+def test_a_push_adds_to_the_configured_load_from_the_next_step_on_its_own_robot(make_plant):
+    # Two robots at rest under a step load from t = 0: a push on robot1 (its relative
+    # `robot1/push`) adds to the load of robot1 only, in the dynamics and on `disturbance`.
+    plant = make_plant(robots=['robot1', 'robot2'], control_period=0.01, disturbance='step',
+                       disturbance_start=0.0, disturbance_force=0.1, disturbance_torque=0.0)
+    first, second = plant.channels
+    assert first.push_subscription.topic_name == '/robot1/push'
+    assert second.push_subscription.topic_name == '/robot2/push'
+    loads = {channel.name: [] for channel in plant.channels}
+    for channel in plant.channels:
+        channel.disturbance_pub.publish = lambda msg, name=channel.name: loads[name].append(
+            (msg.wrench.force.x, msg.wrench.torque.z))
+    plant.publish_measurement()
+    for _ in range(10):
+        plant.advance()
+    assert first.plant.state == second.plant.state  # same pose, same load so far
+    first._on_push(_push(1.5, 0.05))
+    first._on_push(_push(float('nan'), 0.0))  # refused: the push stays
+    for _ in range(10):
+        plant.advance()
+    assert loads['robot1'][-1] == pytest.approx((1.6, 0.05))
+    assert loads['robot2'][-1] == pytest.approx((0.1, 0.0))
+    # 0.1 s under 1.5 N more: faster along the heading, and turning; robot2 neither.
+    assert first.plant.state.u > second.plant.state.u + 0.05
+    assert first.plant.state.w > 0.01 and second.plant.state.w == 0.0
+    first._on_push(_push(0.0, 0.0))  # removed
+    plant.advance()
+    assert loads['robot1'][-1] == pytest.approx((0.1, 0.0))

@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import SIM_PLANT
+from wmr_backstepping.core.disturbance import Disturbance
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
@@ -97,6 +98,37 @@ def check_plant(values: Dict[str, Any]) -> None:
     scenario.plant_config(values)
 
 
+class PushedLoad(Disturbance):
+    """
+    The configured disturbance plus a push set at run time (the ``push`` topic).
+
+    The plant reads its load at every integration substep, so a push set between two
+    control periods (a callback of the plant's single-threaded executor) acts from the next
+    integration step on, and ``disturbance`` (the measured load) includes it.
+
+    :param base: the configured disturbance
+    """
+
+    def __init__(self, base: Disturbance) -> None:
+        self.base = base
+        self.push = (0.0, 0.0)  # (force along the heading [N], yaw torque [N m])
+
+    @property
+    def depends_on_state(self) -> bool:
+        """Return whether the configured load depends on the state (the push does not)."""
+        return self.base.depends_on_state
+
+    @property
+    def onset(self) -> float:
+        """Return the configured disturbance's onset [s]."""
+        return self.base.onset
+
+    def __call__(self, t: float, state: RobotState):
+        """Return (force, torque): the configured load plus the push."""
+        force, torque = self.base(t, state)
+        return force + self.push[0], torque + self.push[1]
+
+
 class RobotChannel:
     """
     One simulated robot of the plant: its model, topics, lock-step handshake and messages.
@@ -113,7 +145,8 @@ class RobotChannel:
         self.name = name
         self.odom_tf = odom_tf
         prefix = name + '/' if name else ''
-        self.plant = Plant(config)
+        self.load = PushedLoad(config.disturbance)
+        self.plant = Plant(dataclasses.replace(config, disturbance=self.load))
         self.lock_step: Optional[LockStep] = None
         if values['lock_step']:
             self.lock_step = LockStep(values['lock_step_timeout'])
@@ -123,6 +156,10 @@ class RobotChannel:
         self.subscription = node.create_subscription(
             TwistStamped if values['cmd_vel_stamped'] else Twist, self.cmd_vel_topic,
             self._on_cmd, 10)
+        # A push (web_planner, a test): force.x along the heading [N], torque.z [N m]; zero
+        # removes it. Added to the configured load from the next integration step.
+        self.push_subscription = node.create_subscription(
+            WrenchStamped, prefix + 'push', self._on_push, 10)
         self._node = node
         self.odom_pub = node.create_publisher(Odometry, self.odom_topic, ODOM_QOS)
         self.joint_pub = node.create_publisher(JointState, prefix + 'joint_states', 10)
@@ -140,6 +177,17 @@ class RobotChannel:
 
     def _on_cmd(self, msg) -> None:
         self._node._on_cmd(msg, self)
+
+    def _on_push(self, msg: WrenchStamped) -> None:
+        push = (msg.wrench.force.x, msg.wrench.torque.z)
+        if not all(math.isfinite(value) for value in push):
+            self._node.get_logger().warning('{}refusing a non-finite push {}'.format(
+                self.label, push), throttle_duration_sec=2.0)
+            return
+        if push != self.load.push:
+            self._node.get_logger().info('{}push: force {:g} N, torque {:g} N m'.format(
+                self.label, *push))
+        self.load.push = push
 
     def publish_odom(self, stamp, measurement: Measurement, wall: float) -> None:
         """

@@ -6,9 +6,10 @@ file, prefixes and forwards their logs, stops them all on Ctrl-C or when the run
 plant or bridge exits; in the excitation graphs, the excitation node once it is done), and
 leaves no process behind. ``sim`` and ``hardware`` are the closed loop (``sim.launch.py``,
 ``hardware.launch.py``); ``excite`` and ``excite-hardware`` drive the simulated or the real
-robot open-loop for identification (``excite.launch.py``). ``--record BAG`` records the
-run's topics with the ``recorder`` node. ``--single-process``
-runs the nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
+robot open-loop for identification (``excite.launch.py``); ``planner`` is the simulated
+robot in real time with the ``web_planner`` page (``config/planner.yaml``). ``--record
+BAG`` records the run's topics with the ``recorder`` node. ``--single-process`` runs the
+nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
 N robots: one ``sim_plant`` simulating them all (one ``/clock``, lock-step across them) and,
 per robot, the controllers in namespace ``/robotK``, each robot on the scenario shifted by
 ``ROBOT_SPACING``.
@@ -37,10 +38,13 @@ GRAPHS: Dict[str, List[str]] = {
     'sim': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant'],
     'hardware': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller',
                  'arduino_bridge'],
+    'planner': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller',
+                'web_planner', 'sim_plant'],
     'excite': ['sim_plant', 'excitation'],
     'excite-hardware': ['arduino_bridge', 'excitation'],
 }
 DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml',
+                 'planner': 'planner.yaml',
                  'excite': 'excite_sim.yaml', 'excite-hardware': 'hardware.yaml'}
 
 #: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
