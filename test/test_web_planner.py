@@ -10,6 +10,7 @@ a fake controller in this process. Each test has its own ROS domain and TCP port
 import asyncio
 import json
 import math
+import os
 from pathlib import Path
 import signal
 import socket
@@ -35,7 +36,9 @@ from std_srvs.srv import Trigger
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.messages.conversions import odometry_state
 
-SCREENSHOT = Path(__file__).resolve().parents[1] / 'docs' / 'figures' / 'web_planner.png'
+#: Set to a path to keep the screenshot taken during the run (the README's
+#: docs/figures/web_planner.png was made so); else it goes to the test's folder.
+SCREENSHOT_ENV = 'WMR_PLANNER_SCREENSHOT'
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DEEP = QoSProfile(depth=1000)
@@ -218,8 +221,9 @@ def test_the_page_shows_the_robot_and_plans_stops_and_pushes_it(tmp_path):
         _wait_until(lambda: _text(driver, 'execution') == 'executing', 10.0, 'executing',
                     graph_log)
         time.sleep(3.0)
-        SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-        driver.save_screenshot(str(SCREENSHOT))
+        screenshot = Path(os.environ.get(SCREENSHOT_ENV, str(tmp_path / 'web_planner.png')))
+        assert driver.save_screenshot(str(screenshot))
+        assert screenshot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
         # The robot passes within 5 cm of every waypoint (its point h, from odom).
         _wait_until(lambda: _text(driver, 'execution') == 'done', 120.0, 'the plan done',
