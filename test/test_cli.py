@@ -22,12 +22,14 @@ from pathlib import Path
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
 import threading
 import time
 from typing import Callable, List, Optional
+import urllib.request
 import xml.etree.ElementTree as ElementTree
 
 from graph_helpers import assert_gone, domain_id, environment, kill_tree
@@ -462,6 +464,35 @@ def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp
     values = node_parameters(yaml.safe_load(theta.read_text()), 'dynamic_controller')
     assert values['robot'] == 'custom' and len(values['theta']) == 6, values
     assert values['theta'][0] == pytest.approx(0.2604, rel=0.1)  # the plant's th1
+
+
+def test_planner_launch_serves_the_page_and_stops_cleanly(tmp_path):
+    env = cli_environment(76, tmp_path)
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    document = yaml.safe_load((ROOT / 'config' / 'planner.yaml').read_text())
+    document['/**/web_planner']['ros__parameters']['port'] = port
+    params = tmp_path / 'planner.yaml'
+    params.write_text(yaml.safe_dump(document))
+    url = 'http://127.0.0.1:{}/'.format(port)
+    with Launch(['planner.launch.py', 'params_file:={}'.format(params)], env) as launch:
+        deadline = time.monotonic() + DEADLINE
+        while 'serving the planner on ' + url not in launch.output and \
+                time.monotonic() < deadline and launch.process.poll() is None:
+            time.sleep(0.2)
+        assert 'serving the planner on ' + url in launch.output, launch.output
+        with urllib.request.urlopen(url, timeout=10.0) as answer:
+            page = answer.read().decode()
+        assert answer.status == 200 and '<canvas' in page, page[:500]
+        time.sleep(1.0)
+        status = launch.stop()
+    output = launch.output
+    assert status == 0, output
+    assert output.count('process has finished cleanly') == 5, output
+    for bad in ('Traceback', 'KeyboardInterrupt', 'FATAL'):
+        assert bad not in output, output
+    assert_gone(launch.node_pids())
 
 
 def test_robots_argument_runs_several_robots_under_one_plant(tmp_path):
