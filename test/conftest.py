@@ -87,3 +87,27 @@ def make_plant(request):
     for node in nodes:
         node.destroy_node()
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def keep_figure(monkeypatch):
+    """
+    Keep the figure a module saves, drawn, for the test to inspect.
+
+    :param monkeypatch: pytest's monkeypatch
+    :returns: a function taking the module whose ``save_figure`` to replace, returning a
+        dict whose ``figure`` is set once the module saves one
+    """
+    def capture(module) -> dict:
+        drawn = {}
+
+        def keep(pyplot, figure, path):
+            figure.tight_layout()
+            figure.canvas.draw()
+            drawn['figure'] = figure
+            figure.savefig(str(path), dpi=120)
+
+        monkeypatch.setattr(module, 'save_figure', keep)
+        return drawn
+
+    return capture

@@ -156,16 +156,8 @@ def test_simulate_without_a_disturbance_prints_only_what_applies(capsys, tmp_pat
     assert 'final distance error' in printed and 'linear command RMS' in printed
 
 
-def test_the_comparison_legend_leaves_every_curve_visible(tmp_path, monkeypatch):
-    drawn = {}
-
-    def keep(pyplot, figure, path):
-        figure.tight_layout()
-        figure.canvas.draw()
-        drawn['figure'] = figure
-        figure.savefig(str(path), dpi=120)
-
-    monkeypatch.setattr(compare, 'save_figure', keep)
+def test_the_comparison_legend_leaves_every_curve_visible(tmp_path, keep_figure):
+    drawn = keep_figure(compare)
     t = np.linspace(0.0, 100.0, 1001)
     results = {mode: {'t': t, 'error': np.full_like(t, level),
                       'metrics': {'disturbance_onset': 50.0}}

@@ -313,16 +313,8 @@ def test_percentiles_count_failures_as_infinite():
     assert math.isnan(sweep.percentile([], 50.0))
 
 
-def test_the_figure_marks_medians_and_percentiles_on_a_log_axis(tmp_path, monkeypatch):
-    drawn = {}
-
-    def keep(pyplot, figure, path):
-        figure.tight_layout()
-        figure.canvas.draw()
-        drawn['figure'] = figure
-        figure.savefig(str(path), dpi=120)
-
-    monkeypatch.setattr(sweep, 'save_figure', keep)
+def test_the_figure_marks_medians_and_percentiles_on_a_log_axis(tmp_path, keep_figure):
+    drawn = keep_figure(sweep)
     draws = [sweep.draw_conditions(TRUE_THETA, 0, run, 0.2) for run in range(4)]
     levels = {'backstepping': 1e-3, 'inverse_dynamics': 3e-2, 'kinematic': 9e-2}
     outcomes = {}
