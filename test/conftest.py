@@ -56,6 +56,37 @@ def pytest_collection_modifyitems(config, items):
                 ', '.join(sorted(unmapped))))
 
 
+def _node_builder(node_class, domain_offset: int):
+    """
+    Build nodes of one class on a private context (no spinning: methods are called).
+
+    :param node_class: the node class (takes ``context`` and ``parameter_overrides``)
+    :param domain_offset: graph_helpers.domain_id offset of the private domain
+    :returns: a generator: yields a builder taking parameter overrides as keywords, then
+        destroys every node built and shuts the context down
+    """
+    import rclpy  # here, not at the top: the core tier needs no rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from graph_helpers import domain_id
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id(domain_offset))
+    nodes = []
+
+    def build(**parameters):
+        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+        node = node_class(context=context, parameter_overrides=overrides)
+        nodes.append(node)
+        return node
+
+    yield build
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
 @pytest.fixture
 def make_plant(request):
     """
@@ -66,27 +97,33 @@ def make_plant(request):
     :param request: pytest's request (the module asking)
     :returns: a builder taking parameter overrides as keywords
     """
-    import rclpy  # here, not at the top: the core tier needs no rclpy
-    from rclpy.context import Context
-    from rclpy.parameter import Parameter
-
-    from graph_helpers import domain_id
     from wmr_backstepping.nodes.sim_plant import SimPlant
+    yield from _node_builder(SimPlant, request.module.PLANT_DOMAIN_OFFSET)
 
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id(request.module.PLANT_DOMAIN_OFFSET))
-    nodes = []
+
+@pytest.fixture
+def make_excitation():
+    """
+    Build excitation nodes on a private context; what each publishes is kept in ``sent``.
+
+    :returns: a builder taking parameter overrides as keywords; each node's ``sent`` holds
+        (stamp [s], u_ref [m/s], w_ref [rad/s]) per cmd_vel
+    """
+    from wmr_backstepping.messages.conversions import to_seconds
+    from wmr_backstepping.nodes.excitation import ExcitationNode
+
+    builder = _node_builder(ExcitationNode, 70)
+    build_node = next(builder)
 
     def build(**parameters):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        node = SimPlant(context=context, parameter_overrides=overrides)
-        nodes.append(node)
+        node = build_node(**parameters)
+        node.sent = []
+        node.publisher.publish = lambda msg: node.sent.append(
+            (to_seconds(msg.header.stamp), msg.twist.linear.x, msg.twist.angular.z))
         return node
 
     yield build
-    for node in nodes:
-        node.destroy_node()
-    rclpy.try_shutdown(context=context)
+    next(builder, None)
 
 
 @pytest.fixture

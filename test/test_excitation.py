@@ -1,39 +1,13 @@
-"""The excitation node in-process: limits refused, lock-step answers, the end, Ctrl-C."""
+"""The excitation node in-process (conftest's make_excitation): limits, lock-step, end, stop."""
 
 from geometry_msgs.msg import TwistStamped
 from graph_helpers import domain_id, python_module, refused_start
 from nav_msgs.msg import Odometry
 import pytest
-import rclpy
-from rclpy.context import Context
-from rclpy.parameter import Parameter
 
 from wmr_backstepping.core.excitation import Excitation
-from wmr_backstepping.messages.conversions import to_seconds
 from wmr_backstepping.nodes.common import ConfigError
-from wmr_backstepping.nodes.excitation import excitation_config, ExcitationNode
-
-
-@pytest.fixture
-def make_node():
-    """Build excitation nodes on a private context; their publishes are captured."""
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id(70))
-    nodes = []
-
-    def build(**parameters):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        node = ExcitationNode(context=context, parameter_overrides=overrides)
-        node.sent = []
-        node.publisher.publish = lambda msg: node.sent.append(
-            (to_seconds(msg.header.stamp), msg.twist.linear.x, msg.twist.angular.z))
-        nodes.append(node)
-        return node
-
-    yield build
-    for node in nodes:
-        node.destroy_node()
-    rclpy.try_shutdown(context=context)
+from wmr_backstepping.nodes.excitation import excitation_config
 
 
 def _odom(seconds: float) -> Odometry:
@@ -44,13 +18,13 @@ def _odom(seconds: float) -> Odometry:
     return msg
 
 
-def test_an_excitation_beyond_the_robots_limits_is_refused(make_node):
+def test_an_excitation_beyond_the_robots_limits_is_refused(make_excitation):
     with pytest.raises(ConfigError, match=r'exceeds linear\.x\.max_velocity 0\.4 m/s'):
-        make_node(offset=[0.3, 0.0], amplitude=[0.2, 0.5], **{'linear.x.max_velocity': 0.4})
+        make_excitation(offset=[0.3, 0.0], amplitude=[0.2, 0.5], **{'linear.x.max_velocity': 0.4})
     with pytest.raises(ConfigError, match=r'exceeds angular\.z\.max_velocity 1 rad/s'):
-        make_node(offset=[0.3, 0.3], amplitude=[0.2, 0.8], **{'angular.z.max_velocity': 1.0})
-    node = make_node(offset=[0.3, 0.3], amplitude=[0.2, 0.8],
-                     **{'linear.x.max_velocity': 0.51, 'angular.z.max_velocity': 1.11})
+        make_excitation(offset=[0.3, 0.3], amplitude=[0.2, 0.8], **{'angular.z.max_velocity': 1.0})
+    node = make_excitation(offset=[0.3, 0.3], amplitude=[0.2, 0.8],
+                           **{'linear.x.max_velocity': 0.51, 'angular.z.max_velocity': 1.11})
     assert node.signal.peak()[0] <= 0.51 and node.signal.peak()[1] <= 1.11
 
 
@@ -61,9 +35,9 @@ def test_the_refusal_is_one_line_at_start_up():
     assert 'exceeds linear.x.max_velocity 0.2 m/s' in line and 'lower' in line, line
 
 
-def test_lock_step_answers_each_odom_with_the_command_of_its_instant(make_node):
-    node = make_node(lock_step=True, duration=3.0, ramp_time=0.5, settle_time=0.5,
-                     control_period=0.005)
+def test_lock_step_answers_each_odom_with_the_command_of_its_instant(make_excitation):
+    node = make_excitation(lock_step=True, duration=3.0, ramp_time=0.5, settle_time=0.5,
+                           control_period=0.005)
     expected = Excitation(excitation_config(node.params.as_dict()))
     stamps = [10.0 + 0.005 * k for k in range(400)]  # the plant's time need not start at 0
     for stamp in stamps[:200]:
@@ -75,8 +49,8 @@ def test_lock_step_answers_each_odom_with_the_command_of_its_instant(make_node):
     assert node.context.ok()
 
 
-def test_the_run_ends_at_rest_after_the_settle_time(make_node):
-    node = make_node(lock_step=True, duration=2.0, ramp_time=0.5, settle_time=0.5)
+def test_the_run_ends_at_rest_after_the_settle_time(make_excitation):
+    node = make_excitation(lock_step=True, duration=2.0, ramp_time=0.5, settle_time=0.5)
     for k in range(1000):
         if not node.context.ok():
             break
@@ -88,8 +62,8 @@ def test_the_run_ends_at_rest_after_the_settle_time(make_node):
     assert len(settled) >= 99 and all(s[1] == 0.0 and s[2] == 0.0 for s in settled)
 
 
-def test_real_time_waits_for_the_robot_and_stops_it_on_ctrl_c(make_node):
-    node = make_node(lock_step=False, duration=5.0)
+def test_real_time_waits_for_the_robot_and_stops_it_on_ctrl_c(make_excitation):
+    node = make_excitation(lock_step=False, duration=5.0)
     node._on_timer()
     assert node.sent == []  # no odom yet: no robot to excite
     node._on_odom(_odom(0.0))
@@ -101,6 +75,6 @@ def test_real_time_waits_for_the_robot_and_stops_it_on_ctrl_c(make_node):
     assert len(node.sent) == 3
 
 
-def test_a_plain_twist_cmd_vel(make_node):
-    node = make_node(cmd_vel_stamped=False)
+def test_a_plain_twist_cmd_vel(make_excitation):
+    node = make_excitation(cmd_vel_stamped=False)
     assert node.publisher.msg_type is not TwistStamped
