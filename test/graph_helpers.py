@@ -47,6 +47,26 @@ def kill_tree(process: subprocess.Popen) -> None:
     stop_all({'process': process})
 
 
+def run_to_end(argv, domain: int, cwd, timeout: float):
+    """
+    Run a command in its own session until it ends; stop it and its children if it is late.
+
+    :param argv: the command
+    :param domain: its ROS_DOMAIN_ID
+    :param cwd: its working folder
+    :param timeout: wall-time limit [s] (pytest fails on the TimeoutExpired)
+    :returns: (the process, its output: stdout and stderr together)
+    """
+    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                               cwd=str(cwd))
+    try:
+        output, _ = process.communicate(timeout=timeout)
+    finally:
+        kill_tree(process)  # SIGINT, SIGTERM, SIGKILL to the group, whatever is left
+    return process, output
+
+
 def refused_start(argv, domain: int) -> str:
     """
     Run an executable that must refuse to start and return its one error line.

@@ -1,7 +1,6 @@
 """The arduino_bridge node against the emulated Arduino over a pty, on private domains."""
 
 import math
-import signal
 import subprocess
 import threading
 import time
@@ -10,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
-    started_pids)
+    run_to_end, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -164,15 +163,9 @@ def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
     recording = Recording(observer)
     argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
                          '--set', 'arduino_bridge:port:=' + port)
-    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                               cwd=str(folder))
     try:
-        output, _ = process.communicate(timeout=timeout)
+        process, output = run_to_end(argv, domain, folder, timeout)
     finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-        kill_tree(process)
         observer.close()
     return process, output, recording
 

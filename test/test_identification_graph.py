@@ -9,10 +9,8 @@ controller loads, and the paper circle tracked with it as well as with the true 
 """
 
 from dataclasses import replace
-import subprocess
 
-from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, python_module, started_pids)
+from graph_helpers import assert_gone, domain_id, python_module, run_to_end, started_pids
 import numpy as np
 import pytest
 
@@ -33,13 +31,7 @@ DOMINANT = (0, 1, 3, 5)
 
 def _launch(argv, domain: int, folder, timeout: float) -> str:
     """Run the launcher to its end; return its output after checking it ended cleanly."""
-    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                               cwd=str(folder))
-    try:
-        output, _ = process.communicate(timeout=timeout)
-    finally:
-        kill_tree(process)
+    process, output = run_to_end(argv, domain, folder, timeout)
     assert process.returncode == 0, output[-4000:]
     assert 'excitation complete' in output, output[-4000:]
     assert_gone(started_pids(output))

@@ -6,7 +6,7 @@ import threading
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
-    refused_start, started_pids)
+    refused_start, run_to_end, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -74,13 +74,9 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
     # Time starts once the observer (this process) subscribes to odom: it sees t = 0.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
                          '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
-    process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                               cwd=str(tmp_path))
     try:
-        output, _ = process.communicate(timeout=duration * 3 + 60)
+        process, output = run_to_end(argv, domain, tmp_path, duration * 3 + 60)
     finally:
-        kill_tree(process)
         observer.close()
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
