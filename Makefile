@@ -24,9 +24,10 @@ SOURCES := $(shell find wmr_backstepping config launch urdf -type f \( -name '*.
 # test, gcc-avr, avr-libc, arduino-core-avr and arduino-mk for its AVR builds, cmake and g++
 # to build tf2_msgs from its definition (a venv of PyPI wheels has none), libsimavr-dev to
 # run the compiled firmware in an AVR simulator, chromium and chromium-driver for the web
-# planner's tests in a real headless browser.
+# planner's tests in a real headless browser, iproute2 and iptables for the robot and the PC
+# as two network namespaces (tc's tbf and iptables' statistic match shape their link).
 TEST_DEBS := make gcc libc6-dev gcc-avr avr-libc arduino-core-avr arduino-mk cmake g++ libsimavr-dev \
-	chromium chromium-driver
+	chromium chromium-driver iproute2 iptables
 # The packages of $(1) that dpkg does not list as installed (expanded only by system-deps).
 missing_debs = $(strip $(shell for p in $(1); do \
 	dpkg-query -W -f='$${db:Status-Abbrev}' $$p 2>/dev/null | grep -q '^ii' || echo $$p; done))
