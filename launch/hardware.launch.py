@@ -2,7 +2,13 @@
 Start the closed loop on the robot: trajectory, both controllers and the Arduino bridge.
 
 ``ros2 launch wmr_backstepping hardware.launch.py [params_file:=FILE] [port:=URL]
-[mode:=MODE] [namespace:=NS] [record:=true] [bag:=DIR]``.
+[mode:=MODE] [host:=all|robot|pc] [extra_params_file:=FILE] [namespace:=NS] [record:=true]
+[bag:=DIR]``.
+
+``host:=robot`` on the robot's computer and ``host:=pc`` on a PC split the graph across two
+hosts (README, "Robot and PC"): the bridge on the robot, the rest on the PC; the PC's part
+runs until Ctrl-C. ``extra_params_file:=wifi_qos.yaml`` applies the QoS profile for a
+lossy Wi-Fi link on both.
 
 The same graph as ``sim.launch.py`` with ``arduino_bridge`` in place of ``sim_plant``:
 every node reads one parameter file and runs on the wall clock. ``port`` (a serial device
@@ -23,9 +29,11 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
 
 from wmr_backstepping.launch_graph import (
     graph_actions, parameter_file_argument, shared_arguments)
+from wmr_backstepping.tools.launcher import host_nodes, HOSTS
 
 PACKAGE = 'wmr_backstepping'
 NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller',
@@ -36,7 +44,9 @@ OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'port': ('arduino_bridge', 
 
 
 def _actions(context) -> list:
-    return graph_actions(context, NODES, 'arduino_bridge', OVERRIDES)
+    # host:=robot on the robot's computer (the bridge), host:=pc on the PC (the rest).
+    nodes = host_nodes(NODES, LaunchConfiguration('host').perform(context))
+    return graph_actions(context, nodes, 'arduino_bridge', OVERRIDES)
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -49,6 +59,9 @@ def generate_launch_description() -> LaunchDescription:
                               description='serial device, socket://host:port or loop:// of '
                               "the robot; empty: the parameter file's (/dev/ttyACM0 in "
                               'hardware.yaml)'),
+        DeclareLaunchArgument('host', default_value='all', choices=list(HOSTS),
+                              description="the robot and the PC as two hosts: 'robot' "
+                              "starts the bridge only, 'pc' everything else; 'all' both"),
         *shared_arguments(),
         OpaqueFunction(function=_actions),
     ])

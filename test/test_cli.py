@@ -315,6 +315,33 @@ def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(t
     assert b'\x1b[' in launch.raw
 
 
+def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_path):
+    # host:=pc: everything but the bridge, ended by Ctrl-C; host:=robot: the bridge alone.
+    env = cli_environment(70, tmp_path)
+    with Daemon(env), Launch(['hardware.launch.py', 'host:=pc',
+                              'extra_params_file:=wifi_qos.yaml'], env) as launch:
+        assert param_get(env, '/dynamic_controller', 'odom_reliability') == 'best_effort', \
+            launch.output
+        assert param_get(env, '/dynamic_controller', 'cmd_vel_depth') == '1'
+        assert float(param_get(env, '/dynamic_controller', 'input_timeout')) == 0.2
+        pids = launch.node_pids()
+        assert launch.stop() == 0, launch.output
+    assert len(pids) == 3 and 'arduino_bridge' not in launch.output, launch.output
+    assert_gone(pids)
+    document = yaml.safe_load((ROOT / 'config' / 'hardware.yaml').read_text())
+    document['/**/arduino_bridge']['ros__parameters']['duration'] = 5.0
+    params = tmp_path / 'hardware.yaml'
+    params.write_text(yaml.safe_dump(document))
+    with Daemon(env), Launch(['hardware.launch.py', 'host:=robot', 'port:=loop://',
+                              'params_file:={}'.format(params)], env) as launch:
+        assert param_get(env, '/arduino_bridge', 'odom_reliability') == 'reliable'
+        status = launch.wait(timeout=40.0)  # the bridge's 5 s end the launch
+        pids = launch.node_pids()
+    assert status != 0 and len(pids) == 1, launch.output  # never connected: status 1
+    assert 'kinematic_controller' not in launch.output, launch.output
+    assert_gone(pids)
+
+
 def _fake_robot_state_publisher(prefix: Path) -> None:
     """Install a stand-in robot_state_publisher (an rclpy node) under an ament prefix."""
     package = 'robot_state_publisher'

@@ -24,14 +24,29 @@ PACKAGE = 'wmr_backstepping'
 RSP = 'robot_state_publisher'
 
 
-def _params_file(context) -> str:
-    """Return the parameter file's absolute path, refusing one that cannot be read."""
-    path = os.path.abspath(os.path.expanduser(LaunchConfiguration('params_file').perform(
+def _params_file(context, argument: str = 'params_file') -> str:
+    """Return a parameter file argument's absolute path, refusing one that cannot be read."""
+    path = os.path.abspath(os.path.expanduser(LaunchConfiguration(argument).perform(
         context)))
     if not os.path.isfile(path) or not os.access(path, os.R_OK):
-        raise RuntimeError('params_file {} is not a readable file: no node started'.format(
-            path))
+        raise RuntimeError('{} {} is not a readable file: no node started'.format(
+            argument, path))
     return path
+
+
+def _extra_params(context) -> list:
+    """
+    Return ``extra_params_file``'s absolute path as a list, empty when not given.
+
+    A name alone is a file of the package's ``config/`` (``wifi_qos.yaml``).
+    """
+    name = LaunchConfiguration('extra_params_file').perform(context)
+    if not name:
+        return []
+    if os.path.sep not in name and not os.path.exists(name):
+        name = os.path.join(get_package_share_directory(PACKAGE), 'config', name)
+        context.launch_configurations['extra_params_file'] = name
+    return [_params_file(context, 'extra_params_file')]
 
 
 def _overrides(context, node: str, overrides: Dict[str, Tuple[str, str]]) -> list:
@@ -141,6 +156,7 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
     :returns: the actions
     """
     params_file = _params_file(context)
+    extra = _extra_params(context)
     namespace = LaunchConfiguration('namespace').perform(context).strip('/')
     options = {'output': 'screen', 'emulate_tty': True}
     if not sys.stdout.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in os.environ:
@@ -159,7 +175,8 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
         started[label] = Node(
             package=PACKAGE, executable=name, name=name,
             namespace='/' + node_namespace if node_namespace else '',
-            parameters=[params_file] + files + _overrides(context, name, overrides), **options)
+            parameters=[params_file] + extra + files + _overrides(context, name, overrides),
+            **options)
     options['namespace'] = '/' + namespace if namespace else ''
     actions = []
     if robot_description and \
@@ -199,8 +216,12 @@ def shared_arguments() -> list:
 
 
 def graph_arguments() -> list:
-    """Declare the arguments every launch file takes: namespace, record, bag."""
+    """Declare the arguments every launch file takes: extra params, namespace, record, bag."""
     return [
+        DeclareLaunchArgument('extra_params_file', default_value='',
+                              description='a parameter file applied after params_file (a '
+                              "name alone: the package's config/), e.g. wifi_qos.yaml; "
+                              'empty: none'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of every node; empty: none'),
         DeclareLaunchArgument('record', default_value='false',

@@ -20,7 +20,7 @@ import numpy as np
 from wmr_backstepping.analysis.series import RunData
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER, SIM_PLANT
-from wmr_backstepping.core.metrics import run_summary
+from wmr_backstepping.core.metrics import gaps, run_summary
 from wmr_backstepping.core.trajectory import TrajectorySample
 from wmr_backstepping.runtime.reference import ReferenceBuffer
 
@@ -136,6 +136,8 @@ def compute_metrics(data: RunData, settings: Settings) -> Tuple[Dict[str, Any], 
         return {'disturbance_onset': onset if math.isfinite(onset) else None,
                 'onset_source': source}, derived
     derived.update(t=t, error=error)
+    # Where the robot's odometry stopped arriving: a link cut, a stalled bridge.
+    odom_gaps = [[start, end] for start, end in gaps(data.series['odom']['t'])]
     extra: Dict[str, Optional[np.ndarray]] = {}
     for name, keys in (('force_estimate', ('force_hat', 'torque_hat')),
                        ('disturbance', ('force', 'torque')), ('cmd_vel', ('u_ref', 'w_ref'))):
@@ -145,4 +147,5 @@ def compute_metrics(data: RunData, settings: Settings) -> Tuple[Dict[str, Any], 
             extra[key] = hold(series['t'], series[column], t) if data.has(name) else None
     metrics = run_summary(t, error, onset, **extra)
     metrics['onset_source'] = source
+    metrics['odom_gaps'] = odom_gaps
     return metrics, derived

@@ -38,6 +38,10 @@ def summary_text(bag: str, metrics: Dict[str, Any], figures: Sequence[str],
             lines.append('| {} | {} | {} |'.format(label, format_value(metrics[key]), unit))
     if 'onset_source' in metrics:
         lines += ['', 'Disturbance onset from: {}.'.format(metrics['onset_source'])]
+    if metrics.get('odom_gaps'):
+        lines += ['', '## Gaps in odom', '', 'No odometry arrived between (t in s):', '']
+        lines += ['- {:.3f} and {:.3f} ({:.2f} s)'.format(start, end, end - start)
+                  for start, end in metrics['odom_gaps']]
     if figures:
         lines += ['', '## Figures', '']
         lines += ['![{0}]({1})'.format(Path(name).stem.replace('_', ' '), name)

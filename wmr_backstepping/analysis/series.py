@@ -50,12 +50,14 @@ class RunData:
     :param path: reference path points (x, y) [m], or None
     :param topics: contract topic -> bag topic name found
     :param problems: one line per missing topic or damage
+    :param origin: wall-clock stamp [s] that the times are measured from (0: sim time)
     """
 
     series: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict)
     path: Optional[np.ndarray] = None
     topics: Dict[str, str] = field(default_factory=dict)
     problems: List[str] = field(default_factory=list)
+    origin: float = 0.0
 
     def has(self, name: str) -> bool:
         """Return True when the topic has at least one sample."""
@@ -206,5 +208,6 @@ def _shift_wall_clock(data: RunData) -> None:
     origin = origin_series['t'][0] if origin_series else min(starts)
     if origin < WALL_CLOCK_STAMP:
         return
+    data.origin = float(origin)
     for signals in data.series.values():
         signals['t'] = signals['t'] - origin

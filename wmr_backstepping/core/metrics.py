@@ -5,7 +5,7 @@ All functions take sampled signals as numpy arrays over a common time vector ``t
 """
 
 import math
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -179,6 +179,22 @@ def run_summary(t: np.ndarray, error: np.ndarray, onset: float,
     if u_ref is not None and w_ref is not None:
         summary.update(effort_metrics(t, u_ref, w_ref))
     return summary
+
+
+def gaps(t: np.ndarray, factor: float = 5.0, floor: float = 0.1) -> List[Tuple[float, float]]:
+    """
+    Find where a periodic signal stopped: intervals between samples far beyond its period.
+
+    :param t: sample times, increasing [s]
+    :param factor: a gap is longer than this many median intervals
+    :param floor: and longer than this [s] (a jittery signal's late sample is no gap)
+    :returns: (last sample before, first sample after) of each gap [s]
+    """
+    if len(t) < 3:
+        return []
+    steps = np.diff(t)
+    limit = max(floor, factor * float(np.median(steps)))
+    return [(float(t[i]), float(t[i + 1])) for i in np.nonzero(steps > limit)[0]]
 
 
 def summary_lines(summary: Dict[str, object]) -> List[str]:

@@ -30,13 +30,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from wmr_backstepping.config.specs import ARDUINO_BRIDGE
+from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.hardware.link import (
     EncoderSample, LinkState, LinkStats, PidGains, SerialLink)
 from wmr_backstepping.messages.conversions import (
-    command_velocities, from_seconds, joint_state, odometry_message)
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+    command_velocities, from_seconds, joint_state, odometry_message, to_seconds)
+from wmr_backstepping.nodes.common import builds, declare_parameters, link_qos, run_node
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
@@ -194,8 +195,11 @@ class ArduinoBridge(Node):
         self._down_warned = -math.inf
 
         stamped = values['cmd_vel_stamped']
-        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd, 10)
-        self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd,
+                                 link_qos(values, 'cmd_vel'))
+        self.odom_pub = self.create_publisher(Odometry, 'odom', link_qos(values, 'odom'))
+        # The round trip over the network, odom out to the cmd_vel of its stamp back.
+        self.latency = AnswerLatency()
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.odom_tf = OdomBroadcaster(self, values['enable_odom_tf'])
@@ -253,6 +257,8 @@ class ArduinoBridge(Node):
     # -- executor ---------------------------------------------------------------------
 
     def _on_cmd(self, msg) -> None:
+        if hasattr(msg, 'header'):
+            self.latency.answered_at(to_seconds(msg.header.stamp), time.monotonic())
         linear, angular = command_velocities(msg)
         if not (math.isfinite(linear) and math.isfinite(angular)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
@@ -303,6 +309,7 @@ class ArduinoBridge(Node):
             stamp, state, self.params['odom_frame_id'], self.params['base_frame_id'],
             self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal'])
         self.odom_pub.publish(odom)
+        self.latency.published(to_seconds(stamp), time.monotonic())
         self.odom_tf.send(odom)
         self.joint_pub.publish(joint_state(
             stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
@@ -332,8 +339,8 @@ class ArduinoBridge(Node):
             with self._lock:
                 connected = self._connected
             if connected:
-                self.get_logger().info('scenario complete: {:.1f} s on the robot'.format(
-                    duration))
+                self.get_logger().info('scenario complete: {:.1f} s on the robot; {}'.format(
+                    duration, self.latency.describe()))
             else:
                 self.exit_status = 1
                 reason = self.link.stats().last_error or 'no reply'
@@ -348,6 +355,11 @@ class ArduinoBridge(Node):
         with self._lock:
             dropped = self._backlog_dropped
         status.values.append(KeyValue(key='backlog_dropped', value=str(dropped)))
+        latency = self.latency.summary()
+        for key, value in (('cmd_vel_latency_p50_ms', latency['p50'] * 1e3),
+                           ('cmd_vel_latency_p99_ms', latency['p99'] * 1e3),
+                           ('odom_answered_percent', latency['answered_fraction'] * 1e2)):
+            status.values.append(KeyValue(key=key, value='{:.1f}'.format(value)))
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)

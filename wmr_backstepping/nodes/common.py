@@ -20,6 +20,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
@@ -504,6 +505,20 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
         if watch is not None:
             watch.close()
     return status
+
+
+def link_qos(values: Dict[str, Any], topic: str) -> QoSProfile:
+    """
+    Return the QoS of a topic that may cross the robot's link, from its parameters.
+
+    :param values: the node's parameter values (``<topic>_reliability``, ``<topic>_depth``)
+    :param topic: 'odom' or 'cmd_vel'
+    :returns: keep-last of that depth, reliable or best-effort, volatile
+    """
+    reliability = ReliabilityPolicy.RELIABLE if values[topic + '_reliability'] == 'reliable' \
+        else ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=values[topic + '_depth'],
+                      reliability=reliability)
 
 
 def node_seconds(node: Node) -> float:

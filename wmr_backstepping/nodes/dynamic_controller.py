@@ -27,7 +27,7 @@ from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.messages.conversions import (
     fill_twist, fill_twist_stamped, fill_wrench_stamped, to_seconds)
 from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, InputWatchdog, node_seconds, run_node)
+    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node)
 from wmr_backstepping.runtime.stages import Answer, VelocityStage
 
 
@@ -59,10 +59,11 @@ class DynamicControllerNode(Node):
                                          self._on_change)
         values = self.params.as_dict()
         # Inputs before outputs: a lock-step plant starts once it sees cmd_vel's publisher.
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
         self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
         stamped = values['cmd_vel_stamped']
-        self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
+        self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
+                                             link_qos(values, 'cmd_vel'))
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
         self._frame = 'base_link'
         timeout = values['input_timeout']

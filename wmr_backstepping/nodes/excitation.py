@@ -26,7 +26,7 @@ from rclpy.node import Node
 from wmr_backstepping.config.specs import EXCITATION
 from wmr_backstepping.core.excitation import check_limits, Excitation, ExcitationConfig
 from wmr_backstepping.messages.conversions import fill_twist, fill_twist_stamped, to_seconds
-from wmr_backstepping.nodes.common import declare_parameters, node_seconds, run_node
+from wmr_backstepping.nodes.common import declare_parameters, link_qos, node_seconds, run_node
 
 
 def excitation_config(values: Dict[str, Any]) -> ExcitationConfig:
@@ -70,8 +70,9 @@ class ExcitationNode(Node):
         self.lock_step = values['lock_step']
         stamped = values['cmd_vel_stamped']
         # The subscription first: a lock-step plant starts once it sees cmd_vel's publisher.
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
-        self.publisher = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel', 10)
+        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
+        self.publisher = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
+                                               link_qos(values, 'cmd_vel'))
         self._message = TwistStamped() if stamped else Twist()
         self._frame = 'base_link'
         self.start: Optional[float] = None  # signal time 0 on the node clock / odom stamps

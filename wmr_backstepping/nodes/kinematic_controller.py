@@ -25,7 +25,7 @@ from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.messages.conversions import (
     fill_twist_stamped, odometry_state, reference_samples, to_seconds)
 from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, InputWatchdog, node_seconds, run_node)
+    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node)
 from wmr_backstepping.runtime.stages import Answer, PositionStage
 
 
@@ -41,7 +41,7 @@ class KinematicControllerNode(Node):
                                    values['lock_step'])
         self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
                                       stopped=True, timeout=values['input_timeout'])

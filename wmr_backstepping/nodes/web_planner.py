@@ -47,7 +47,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.specs import WEB_PLANNER
 from wmr_backstepping.messages.conversions import from_seconds, to_seconds
-from wmr_backstepping.nodes.common import declare_parameters, node_seconds, run_node
+from wmr_backstepping.nodes.common import declare_parameters, link_qos, node_seconds, run_node
 from yarl import URL
 
 #: Largest message a page may send [bytes]; a larger one is answered with an error.
@@ -586,15 +586,15 @@ class WebPlanner(Node):
         self.limits = {name: values[name] for name in
                        ('max_waypoints', 'max_speed', 'max_push_force', 'max_push_torque')}
         self.live = LiveState()
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
         self.create_subscription(Path, 'reference_path', self._on_path, LATCHED)
         for topic in ('force_estimate', 'disturbance'):
             self.create_subscription(WrenchStamped, topic,
                                      lambda msg, topic=topic: self._on_wrench(topic, msg), 10)
-        for topic in ('cmd_vel', 'velocity_reference'):
+        for topic, qos in (('cmd_vel', link_qos(values, 'cmd_vel')), ('velocity_reference', 10)):
             self.create_subscription(TwistStamped, topic,
-                                     lambda msg, topic=topic: self._on_twist(topic, msg), 10)
+                                     lambda msg, topic=topic: self._on_twist(topic, msg), qos)
         self.create_subscription(String, 'execution_state', self._on_execution, LATCHED)
         self.plan_pub = self.create_publisher(Path, 'plan', 10)
         self.push_pub = self.create_publisher(WrenchStamped, 'push', 10)

@@ -4,7 +4,8 @@ Command line of the emulated Arduino: ``emulated_arduino [options]``.
 Starts an :class:`~wmr_backstepping.hardware.emulator.EmulatedArduino`,
 prints ``emulated_arduino: url <url>`` and then reads commands from stdin
 (``garbage N``, ``drop N``, ``empty N``, ``reset``, ``disconnect SECONDS``,
-``pose``, ``quit``) until ``quit``, SIGINT or SIGTERM.  Also runs as
+``pose``, ``targets`` (the wheel targets the firmware holds), ``quit``) until
+``quit``, SIGINT or SIGTERM.  Also runs as
 ``python -m wmr_backstepping.tools.emulated_arduino``.
 """
 
@@ -37,6 +38,9 @@ def _handle_command(emulator: EmulatedArduino, line: str, done: threading.Event)
         elif name == 'pose':
             x, y, yaw = emulator.pose()
             print(f'pose {x:.6f} {y:.6f} {yaw:.6f}', flush=True)
+        elif name == 'targets':
+            left, right = emulator.targets()
+            print(f'targets {left} {right}', flush=True)
         elif name in ('quit', 'exit'):
             done.set()
         else:

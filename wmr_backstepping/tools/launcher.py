@@ -12,7 +12,8 @@ BAG`` records the run's topics with the ``recorder`` node. ``--single-process`` 
 nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
 N robots: one ``sim_plant`` simulating them all (one ``/clock``, lock-step across them) and,
 per robot, the controllers in namespace ``/robotK``, each robot on the scenario shifted by
-``ROBOT_SPACING``.
+``ROBOT_SPACING``. ``--host robot`` and ``--host pc`` split a hardware graph across the
+robot's computer (the bridge) and a PC (the rest), which find each other over DDS.
 """
 
 import argparse
@@ -46,6 +47,30 @@ GRAPHS: Dict[str, List[str]] = {
 DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml',
                  'planner': 'planner.yaml',
                  'excite': 'excite_sim.yaml', 'excite-hardware': 'hardware.yaml'}
+
+#: What runs on the robot's own computer when the graph is split across two hosts
+#: (``--host robot``): the node that talks to the hardware. Everything else is the PC's.
+ROBOT_HOST_NODES = ('arduino_bridge',)
+HOSTS = ('all', 'robot', 'pc')
+
+
+def host_nodes(names: Sequence[str], host: str) -> List[str]:
+    """
+    Return the nodes of a graph that one host runs.
+
+    :param names: the graph's nodes
+    :param host: 'all', 'robot' (the hardware's bridge) or 'pc' (the rest)
+    :returns: those nodes, in the graph's order
+    :raises ConfigError: the graph has nothing for that host (a simulated robot)
+    """
+    if host == 'all':
+        return list(names)
+    chosen = [name for name in names if (name in ROBOT_HOST_NODES) == (host == 'robot')]
+    if not chosen or len(chosen) == len(names):
+        raise ConfigError('--host {} splits only a graph with a robot bridge '
+                          '(hardware, excite-hardware)'.format(host))
+    return chosen
+
 
 #: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
 #: plant waits for it, so the bag holds the run from t = 0.
@@ -299,6 +324,27 @@ def with_overrides(document: Dict[str, object], overrides: Dict[str, Dict[str, o
     return merged
 
 
+def merge_documents(documents: Sequence[Dict[str, object]]) -> Dict[str, object]:
+    """
+    Return parameter files as rcl applies them in order: a later file's value wins.
+
+    :param documents: the parsed files, first to last
+    :returns: one document, each section's ``ros__parameters`` merged key by key
+    """
+    merged: Dict[str, object] = {}
+    for document in documents:
+        for key, section in document.items():
+            values = section.get('ros__parameters') if isinstance(section, dict) else None
+            before = merged.get(key)
+            if isinstance(values, dict) and isinstance(before, dict):
+                combined = dict(before.get('ros__parameters') or {})
+                combined.update(values)
+                merged[key] = {'ros__parameters': combined}
+            else:
+                merged[key] = section
+    return merged
+
+
 def robot_names(count: int) -> List[str]:
     """
     Return the names (and namespaces) of ``count`` robots.
@@ -389,6 +435,9 @@ def main(args: Optional[List[str]] = None) -> int:
     parser.add_argument('graph', nargs='?', choices=sorted(GRAPHS), default='sim')
     parser.add_argument('--params', help='parameter file (default: {})'.format(', '.join(
         '{} for {}'.format(name, graph) for graph, name in sorted(DEFAULT_FILES.items()))))
+    parser.add_argument('--extra-params', action='append', default=[], metavar='FILE',
+                        help='a parameter file applied after --params (repeatable), e.g. '
+                        'wifi_qos.yaml: the QoS profile for a Wi-Fi link')
     parser.add_argument('--mode', help='dynamic_controller mode')
     parser.add_argument('--duration', type=float, help='run length [s] (of the plant, the '
                         'bridge or the excitation: the last node of the graph)')
@@ -396,6 +445,10 @@ def main(args: Optional[List[str]] = None) -> int:
                         'bag folder (the recorder node)')
     parser.add_argument('--set', action='append', default=[], metavar='NODE:NAME:=VALUE',
                         help='override one parameter of one node')
+    parser.add_argument('--host', choices=HOSTS, default='all',
+                        help="the robot and the PC as two hosts: 'robot' starts only the "
+                        "bridge (on the robot's computer), 'pc' everything else (ended by "
+                        "Ctrl-C unless the graph's last node is there); default: all")
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process (multi-threaded executor)')
     parser.add_argument('--robots', type=int, default=1, metavar='N',
@@ -403,7 +456,11 @@ def main(args: Optional[List[str]] = None) -> int:
                         'controllers in namespace /robotK, each shifted by {} m'.format(
                             ROBOT_SPACING))
     options = parser.parse_args(args)
-    names = GRAPHS[options.graph]
+    graph_names = GRAPHS[options.graph]
+    try:
+        names = host_nodes(graph_names, options.host)
+    except ConfigError as exc:
+        parser.error(str(exc))
     if options.robots < 1:
         parser.error('--robots must be at least 1')
     if options.robots > 1 and (options.graph != 'sim' or options.single_process):
@@ -415,7 +472,10 @@ def main(args: Optional[List[str]] = None) -> int:
                      'bag)'.format(options.record))
     try:
         params_file = options.params or str(find_config(DEFAULT_FILES[options.graph]))
-        read_parameter_file(params_file)  # one clear line for a bad file, before starting
+        extra_files = [path if os.path.exists(path) else str(find_config(path))
+                       for path in options.extra_params]
+        for path in [params_file] + extra_files:  # one clear line for a bad file
+            read_parameter_file(path)
     except (ConfigError, FileNotFoundError) as exc:
         print('wmr_launch: error: {}'.format(exc), file=sys.stderr)
         return 2
@@ -423,6 +483,9 @@ def main(args: Optional[List[str]] = None) -> int:
     if options.mode:
         overrides.setdefault('dynamic_controller', {})['mode'] = options.mode
     if options.duration is not None:
+        if graph_names[-1] not in names:
+            parser.error('--duration is the run length of {}, which --host {} does not '
+                         'start'.format(graph_names[-1], options.host))
         overrides.setdefault(names[-1], {})['duration'] = float(options.duration)
     for item in options.set:
         node, _, assignment = item.partition(':')
@@ -434,7 +497,8 @@ def main(args: Optional[List[str]] = None) -> int:
         # Lock-step time starts once the recorder takes odom: the bag has t = 0.
         overrides.setdefault('sim_plant', {}).setdefault('wait_for_nodes', [RECORDER_TAP])
     try:  # the nodes would refuse these one by one: refuse them here, before starting
-        document = read_parameter_file(params_file)
+        document = merge_documents([read_parameter_file(path)
+                                    for path in [params_file] + extra_files])
         check_graph(document, overrides, names)
         sections = robot_sections(document, overrides, options.robots) \
             if options.robots > 1 else {}
@@ -446,12 +510,13 @@ def main(args: Optional[List[str]] = None) -> int:
     with tempfile.TemporaryDirectory(prefix='wmr_launch_') as folder:
         if sections:
             robots = robot_names(options.robots)
-            files = [params_file] + write_robot_files(overrides, sections, folder)
+            files = [params_file] + extra_files + write_robot_files(overrides, sections,
+                                                                    folder)
             return run_processes(
                 [node for _ in robots for node in ROBOT_NODES] + [names[-1]], files,
                 _recorder(options.record, files),
                 namespaces=['/' + robot for robot in robots for _ in ROBOT_NODES] + [''])
-        params_files = [params_file] + write_overrides(overrides, folder)
+        params_files = [params_file] + extra_files + write_overrides(overrides, folder)
         if options.single_process:
             return run_single_process(names, params_files)
         return run_processes(names, params_files, _recorder(options.record, params_files))

@@ -1,0 +1,124 @@
+"""
+The ROS-free pieces of the two-host split: loop latency, odometry gaps, hosts, files.
+
+The graph across two network namespaces is in test_two_hosts.py; these check the parts it
+relies on against what they must give by construction.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.scenario import node_values, read_parameter_file
+from wmr_backstepping.config.specs import NODE_SPECS
+from wmr_backstepping.core.latency import AnswerLatency
+from wmr_backstepping.core.metrics import gaps
+from wmr_backstepping.tools.launcher import GRAPHS, host_nodes, main, merge_documents
+
+WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter microsecond
+
+
+def test_latency_pairs_each_answer_with_its_odometry():
+    latency = AnswerLatency()
+    rng = np.random.default_rng(3)
+    expected = []
+    for k in range(200):
+        stamp = WALL + 0.02 * k
+        latency.published(stamp, 10.0 + 0.02 * k)
+        if k % 10 == 3:
+            continue  # lost: never answered
+        delay = float(rng.uniform(0.002, 0.03))
+        expected.append(delay)
+        # The answer's stamp went through float seconds and back: off by < 1 us.
+        back = stamp + float(rng.uniform(-4e-7, 4e-7))
+        assert latency.answered_at(back, 10.0 + 0.02 * k + delay) == pytest.approx(delay)
+    summary = latency.summary()
+    assert summary['p50'] == pytest.approx(np.percentile(expected, 50))
+    assert summary['p99'] == pytest.approx(np.percentile(expected, 99))
+    assert summary['max'] == pytest.approx(max(expected))
+    assert summary['answered_fraction'] == pytest.approx(180 / 200)
+    assert 'p50 {:.1f} ms'.format(1e3 * summary['p50']) in latency.describe()
+    assert '180 of 200 odom answered (90.0 %)' in latency.describe()
+
+
+def test_latency_counts_a_stamp_once_and_ignores_strangers():
+    latency = AnswerLatency(pending=3)
+    for k in range(5):
+        latency.published(WALL + k, float(k))
+    assert latency.answered_at(WALL, 9.0) is None  # fell out of the pending window
+    assert latency.answered_at(WALL + 4, 4.5) == pytest.approx(0.5)
+    assert latency.answered_at(WALL + 4, 4.6) is None  # answered already
+    assert latency.answered_at(WALL + 4.5, 4.6) is None  # no odometry of that stamp
+    assert latency.answered_at(WALL + 3 + 2e-6, 4.6) is None  # beyond the tolerance
+    assert (latency.answered, latency.unknown) == (1, 4)
+    assert math.isnan(AnswerLatency().summary()['p50'])
+    assert 'no odom answered' in AnswerLatency().describe()
+    with pytest.raises(ValueError):
+        AnswerLatency(window=0)
+
+
+def test_gaps_find_where_a_periodic_signal_stopped():
+    t = np.concatenate((np.arange(0.0, 10.0, 0.02), np.arange(13.0, 20.0, 0.02)))
+    t = t + np.random.default_rng(1).uniform(0.0, 0.015, len(t))  # jitter is no gap
+    holes = gaps(np.sort(t))
+    assert len(holes) == 1
+    start, end = holes[0]
+    assert 9.98 <= start < 10.0 and 13.0 <= end < 13.02
+    assert gaps(np.arange(0.0, 5.0, 0.02)) == []
+    assert gaps(np.array([0.0, 1.0])) == []
+    # A slow signal's period is not a gap; ten of its periods are.
+    assert gaps(np.array([0.0, 0.5, 1.0, 1.5, 2.0, 7.0, 7.5])) == [(2.0, 7.0)]
+
+
+def test_hosts_split_a_hardware_graph_in_two():
+    names = GRAPHS['hardware']
+    robot, pc = host_nodes(names, 'robot'), host_nodes(names, 'pc')
+    assert robot == ['arduino_bridge']
+    assert sorted(robot + pc) == sorted(names) and not set(robot) & set(pc)
+    assert host_nodes(names, 'all') == names
+    assert host_nodes(GRAPHS['excite-hardware'], 'pc') == ['excitation']
+    with pytest.raises(ConfigError, match='only a graph with a robot bridge'):
+        host_nodes(GRAPHS['sim'], 'robot')
+
+
+@pytest.mark.parametrize('argv,expected', [
+    (['sim', '--host', 'pc'], 'only a graph with a robot bridge'),
+    (['hardware', '--host', 'pc', '--duration', '5'],
+     '--duration is the run length of arduino_bridge, which --host pc does not start'),
+])
+def test_launcher_refuses_a_split_it_cannot_make(capsys, argv, expected):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_later_files_win_parameter_by_parameter():
+    first = {'/**/a': {'ros__parameters': {'x': 1, 'y': 2}}, 'b': {'ros__parameters': {}}}
+    second = {'/**/a': {'ros__parameters': {'y': 3}}, 'c': {'ros__parameters': {'z': 4}}}
+    merged = merge_documents([first, second])
+    assert merged['/**/a'] == {'ros__parameters': {'x': 1, 'y': 3}}
+    assert set(merged) == {'/**/a', 'b', 'c'}
+    assert first['/**/a'] == {'ros__parameters': {'x': 1, 'y': 2}}  # inputs untouched
+
+
+def test_the_wifi_profile_sets_every_node_of_the_link_alike():
+    document = merge_documents([read_parameter_file(find_config('hardware.yaml')),
+                                read_parameter_file(find_config('wifi_qos.yaml'))])
+    values = {name: node_values(document, name, NODE_SPECS[name])
+              for name in ('arduino_bridge', 'kinematic_controller', 'dynamic_controller',
+                           'excitation', 'web_planner')}
+    # Every subscriber of odom is best effort (a reliable one would match no publisher).
+    assert {v['odom_reliability'] for v in values.values()} == {'best_effort'}
+    assert {v['odom_depth'] for v in values.values()} == {1}
+    assert values['dynamic_controller']['cmd_vel_reliability'] == 'reliable'
+    assert values['arduino_bridge']['cmd_vel_reliability'] == 'reliable'
+    assert values['arduino_bridge']['cmd_vel_depth'] == 1
+    # The scenario's own values stand.
+    assert values['dynamic_controller']['input_timeout'] == 0.2
+    plain = node_values(read_parameter_file(find_config('hardware.yaml')), 'arduino_bridge',
+                        NODE_SPECS['arduino_bridge'])
+    assert (plain['odom_reliability'], plain['odom_depth']) == ('reliable', 10)
