@@ -17,7 +17,7 @@ TIERS = {
         'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_flake8', 'test_link',
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_pep257', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
-        'test_identification', 'test_realistic', 'test_sweep', 'test_plan',
+        'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
         # package.xml with catkin_pkg and a colcon build into a scratch workspace: only what
         # the venv installs, no rclpy context, no DDS, about 10 s.
         'test_package'),
@@ -28,6 +28,9 @@ TIERS = {
     # the real ros2 CLI and ros2 launch (a ROS install's or the ros2-cli-kit's).
     'cli': ('test_cli',),
     'firmware': ('test_firmware', 'test_firmware_sim'),
+    # two network namespaces (the robot and the PC) joined by a link: root, iproute2,
+    # iptables.
+    'network': ('test_netlab', 'test_two_hosts'),
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}

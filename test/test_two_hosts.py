@@ -1,0 +1,205 @@
+"""
+The robot and the PC as two hosts: the hardware graph split across a network.
+
+Two network namespaces (:mod:`wmr_backstepping.tools.netlab`) joined by a veth pair, or by
+a TUN relay for delay; in ``robot`` the emulated Arduino and the bridge, in ``pc`` the
+trajectory generator, both controllers and the recorder (``wmr_launch hardware --host``).
+What happened is read from the PC's bag, the bridge's own account of the loop and the
+emulator's ground truth. Needs root, iproute2 and iptables; a machine where namespaces
+cannot be made fails each test with one line saying why.
+"""
+
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+from graph_helpers import domain_id, environment
+import numpy as np
+import pytest
+
+from wmr_backstepping.analysis.metrics import compute_metrics, Settings
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.core.metrics import gaps
+from wmr_backstepping.tools.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
+from wmr_backstepping.tools.split_run import split_run
+
+PROBE = str(Path(__file__).with_name('net_probe.py'))
+#: The bridge's cmd_vel_timeout in hardware.yaml [s].
+CMD_VEL_TIMEOUT = 0.5
+
+
+@pytest.fixture
+def lab_factory():
+    """Build two hosts with the given options; remove every one at the end."""
+    labs = []
+
+    def build(**options) -> TwoHosts:
+        try:
+            lab = TwoHosts(**options).up()
+        except LabError as exc:
+            pytest.fail('cannot build the two hosts: {}'.format(exc), pytrace=False)
+        labs.append(lab)
+        return lab
+
+    yield build
+    for lab in labs:
+        lab.down()
+
+
+# -- discovery ---------------------------------------------------------------------------
+
+def _peers(host: str) -> dict:
+    """Return ROS_STATIC_PEERS naming the other host."""
+    return {'ROS_STATIC_PEERS': ADDRESSES[ROBOT if host == PC else PC]}
+
+
+DISCOVERY = [
+    # (link carries multicast, extra environment of each side (or a callable of the side),
+    #  discovered)
+    pytest.param(True, {}, True, id='multicast-default'),
+    pytest.param(True, {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, False,
+                 id='multicast-localhost-only'),
+    pytest.param(False, {}, False, id='no-multicast-default'),
+    pytest.param(False, lambda host: dict(_peers(host), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
+                 True, id='no-multicast-localhost-static-peers'),
+    pytest.param(False, _peers, True, id='no-multicast-subnet-static-peers'),
+]
+
+
+@pytest.mark.parametrize('multicast,extra,discovered', DISCOVERY)
+def test_discovery_across_the_link(lab_factory, multicast, extra, discovered):
+    """The two hosts find each other as a user would set them up, and only then."""
+    lab = lab_factory(multicast=multicast)
+    env = environment(domain_id(77))
+
+    def side(host: str) -> dict:
+        return dict(env, **(extra(host) if callable(extra) else extra))
+
+    talker = lab.popen(ROBOT, [sys.executable, PROBE, 'talk'], env=side(ROBOT))
+    try:
+        time.sleep(2.0)  # the talker's own announcements are over before the listener starts
+        listener = lab.popen(PC, [sys.executable, PROBE, 'listen', '--timeout',
+                                  '15' if discovered else '8'],
+                             env=side(PC), stdout=subprocess.PIPE, text=True)
+        output, _ = listener.communicate(timeout=40)
+    finally:
+        talker.terminate()
+        talker.wait(timeout=10)
+    assert (listener.returncode == 0) == discovered, output
+
+
+# -- the paper's circle across two hosts -------------------------------------------------
+
+def _check_run(run) -> None:
+    """Check what every run must show: both sides clean, odometry true, tracking tight."""
+    robot, pc = run.robot_log.text(), run.pc_log.text()
+    assert run.robot_status == 0, robot[-3000:]
+    assert 'scenario complete' in robot, robot[-3000:]
+    assert run.pc_status in (0, 130), pc[-3000:]  # 130: the Ctrl-C that ends the PC's part
+    assert 'Traceback' not in robot + pc
+    assert 'closed ' in pc  # the recorder closed its bag
+    assert run.distance_to_truth() < 0.1  # the PC's odometry is the robot's true pose
+
+
+LINKS = [
+    pytest.param({}, 0.0, id='clean'),
+    pytest.param({}, 0.05, id='loss-5-percent'),
+    pytest.param({'link': 'relay', 'delay': 0.02}, 0.0, id='delay-20-ms'),
+]
+
+
+@pytest.mark.parametrize('options,loss', LINKS)
+def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss):
+    """config/hardware.yaml's circle, 40 s real time: RMS of the last 15 s below 2 cm."""
+    lab = lab_factory(**options)
+    lab.set_loss(loss)
+    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0)
+    _check_run(run)
+    _, t, _ = run.errors()
+    assert t.max() - t.min() >= 30.0
+    rms = run.late_rms()
+    assert rms < 0.02, rms
+    loop = run.loop()
+    if loss:
+        assert lab.dropped() > 50  # the loss happened: packets dropped on both sides
+        assert loop['answered'] / loop['sent'] > 0.8, loop
+    elif options:
+        assert loop['p50'] >= 40.0, loop  # the relay's 20 ms, both ways
+    else:
+        assert loop['p50'] < 20.0, loop
+        assert loop['answered'] / loop['sent'] > 0.98, loop
+
+
+def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
+    """config/wifi_qos.yaml under 5 % loss each way: no late repairs, the loss shows as gaps."""
+    lab = lab_factory()
+    lab.set_loss(0.05)
+    profile = str(find_config('wifi_qos.yaml'))
+    run = split_run(lab, tmp_path, environment(domain_id(79)), duration=40.0,
+                    extra_params=[profile])
+    _check_run(run)
+    assert run.late_rms() < 0.02
+    loop = run.loop()
+    # Best effort: an odometry lost on the way is not sent again, its answer never comes;
+    # those answered come back without a retransmission's wait.
+    assert loop['p99'] < 60.0, loop
+    assert 0.75 < loop['answered'] / loop['sent'] < 0.97, loop
+
+
+def _targets(control) -> tuple:
+    """Return the wheel targets the emulated firmware holds."""
+    left, right = control.ask('targets').split()[1:]
+    return int(left), int(right)
+
+
+def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
+    """Cut 3 s: wheels to zero in cmd_vel_timeout, stale reported, back within 1 s."""
+    lab = lab_factory()
+    checks = {}
+
+    def during(control) -> None:
+        control.wait_until(15.0)
+        control.lab.cut()
+        control.note('cut')
+        control.wait_until(15.0 + CMD_VEL_TIMEOUT + 0.3)
+        checks['targets_in_cut'] = _targets(control)
+        control.wait_until(18.0)
+        control.lab.restore()
+        control.note('restore')
+        control.wait_until(19.0)
+        checks['targets_after'] = _targets(control)
+
+    run = split_run(lab, tmp_path, environment(domain_id(80)), duration=40.0, during=during)
+    _check_run(run)
+    events = run.events
+    robot, pc = run.robot_log, run.pc_log
+    # The bridge zeroed the wheels on its own, within its cmd_vel_timeout of the cut.
+    zeroed = robot.first('wheel targets zero', after=events['cut'])
+    assert zeroed is not None and zeroed - events['cut'] < CMD_VEL_TIMEOUT + 0.2, \
+        robot.text()[-3000:]
+    assert checks['targets_in_cut'] == (0, 0)
+    # The controllers said their inputs went stale and that they send zero.
+    for needle in ('kinematic_controller]: stopping: odom stale',
+                   'dynamic_controller]: sending zero'):
+        assert pc.first(needle, after=events['cut']) is not None, pc.text()[-3000:]
+    # Tracking resumes within 1 s of the link's return: commands reach the wheels again.
+    resumed = robot.first('cmd_vel received: driving', after=events['restore'])
+    assert resumed is not None and resumed - events['restore'] < 1.0, robot.text()[-3000:]
+    assert checks['targets_after'] != (0, 0)
+    data, t, _ = run.errors()
+    odom = data.series['odom']
+    back = events['restore_wall'] - data.origin  # the bag's time of the return
+    after = (odom['t'] > back) & (odom['t'] < back + 1.0)
+    assert np.count_nonzero(after) > 20  # odometry flows again within the second
+    assert np.max(np.abs(odom['u'][after])) > 0.1  # and the robot moves
+    assert run.late_rms(window=5.0) < 0.02  # it caught the reference up again
+    # The PC's recorder kept recording; its bag shows one gap, where the link was cut.
+    holes = gaps(odom['t'])
+    assert len(holes) == 1, holes
+    start, end = holes[0]
+    assert abs(start - (events['cut_wall'] - data.origin)) < 0.3
+    assert abs(end - back) < 0.5
+    assert 2.6 < end - start < 3.6
+    metrics, _ = compute_metrics(data, Settings(a=0.2, onset=float('inf')))
+    assert metrics['odom_gaps'] == [[start, end]]
