@@ -41,7 +41,8 @@ apt_install = $(if $(1),$(if $(filter 0,$(shell id -u)),apt-get update -qq && \
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv cli-kit tf2-msgs system-deps demo compare sweep identify planner simulate test test-core lint bench clean
+.PHONY: venv cli-kit tf2-msgs system-deps demo compare sweep identify planner simulate test test-core lint bench \
+	bench-link clean
 
 venv: $(PKG_STAMP)
 
@@ -116,6 +117,10 @@ bench: venv
 	$(BIN)/python benchmarks/bench_graph.py
 	$(BIN)/python benchmarks/bench_identify.py
 	$(BIN)/python benchmarks/bench_sweep.py
+
+# The odom -> cmd_vel loop across two network namespaces per QoS and link (root: netns).
+bench-link: system-deps venv
+	$(BIN)/python benchmarks/bench_link.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -4,14 +4,18 @@
 #   wmr_launch hardware --host pc --extra-params wifi_qos.yaml ...
 #   ros2 launch wmr_backstepping hardware.launch.py host:=pc extra_params_file:=wifi_qos.yaml
 # Measured across two hosts at 5 % loss each way (docs/performance.md, "The robot and the
-# PC"): the default (reliable, depth 10) holds a sample behind a lost one until it is sent
-# again, odom -> cmd_vel p99 ~240 ms; with these the p99 stays at ~25 ms.
-# - odom best_effort, depth 1: a lost odometry is not sent again; by the time a repair
-#   would come the next one (20 ms later at 50 Hz) is there, and the controllers answer
-#   the newest. A best_effort subscription also takes a reliable publisher, not the reverse:
-#   every node on odom needs this file (the recorder adapts by itself).
-# - cmd_vel reliable, depth 1: a lost command is sent again while it is still the newest
-#   (fewer unanswered odometry), and depth 1 means never a queue of stale commands.
+# PC"): at the default depth 10 a reliable reader holds every sample behind a lost one until
+# its repair, odom -> cmd_vel p99 ~235 ms; at depth 1 there is nothing to wait for (the
+# writer keeps only the newest sample) and the p99 is ~25 ms, reliable or best effort.
+# - odom best_effort, depth 1: a repair would come after the next odometry (20 ms later at
+#   50 Hz), which the controllers answer anyway; a lost one is a period without an answer.
+#   A best_effort subscription also takes a reliable publisher (a viewer, the recorder).
+# - cmd_vel reliable, depth 1: a lost command is sent again while it is still the newest,
+#   so fewer odometry go unanswered (9.5 % against 12 % best effort), at the same latency;
+#   depth 1 never queues old commands.
+# Every node on these topics needs this file: a reliable subscription matches no
+# best_effort publisher (the recorder adapts by itself).
+
 /**/arduino_bridge:
   ros__parameters:
     odom_reliability: best_effort

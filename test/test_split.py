@@ -22,16 +22,17 @@ WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter m
 
 
 def test_latency_pairs_each_answer_with_its_odometry():
-    latency = AnswerLatency()
+    latency = AnswerLatency(warmup=0.0)
     rng = np.random.default_rng(3)
     expected = []
-    for k in range(200):
+    for k in range(201):
         stamp = WALL + 0.02 * k
         latency.published(stamp, 10.0 + 0.02 * k)
         if k % 10 == 3:
             continue  # lost: never answered
-        delay = float(rng.uniform(0.002, 0.03))
-        expected.append(delay)
+        delay = float(rng.uniform(0.002, 0.015))  # back before the next odometry
+        if k > 0:  # counted from the odometry after the first answer
+            expected.append(delay)
         # The answer's stamp went through float seconds and back: off by < 1 us.
         back = stamp + float(rng.uniform(-4e-7, 4e-7))
         assert latency.answered_at(back, 10.0 + 0.02 * k + delay) == pytest.approx(delay)
@@ -44,8 +45,23 @@ def test_latency_pairs_each_answer_with_its_odometry():
     assert '180 of 200 odom answered (90.0 %)' in latency.describe()
 
 
+def test_latency_counts_from_the_first_answer_after_a_warm_up():
+    latency = AnswerLatency(warmup=1.0)
+    for k in range(300):  # 50 Hz for 6 s; the PC answers from t = 2 s on, 5 ms later
+        latency.published(WALL + 0.02 * k, 0.02 * k)
+        if k >= 100:
+            latency.answered_at(WALL + 0.02 * k, 0.02 * k + (0.3 if k < 110 else 0.005))
+    summary = latency.summary()
+    # The first second of answers (slow ones: discovery) and everything before is out.
+    assert summary['max'] == pytest.approx(0.005)
+    # Counted: published from 1 s after the first answer (k = 100 at 2.3 s), k >= 165.
+    assert summary['sent'] == 135 and summary['answered_fraction'] == 1.0
+
+
 def test_latency_counts_a_stamp_once_and_ignores_strangers():
-    latency = AnswerLatency(pending=3)
+    latency = AnswerLatency(pending=3, warmup=0.0)
+    latency.published(WALL - 1, -1.0)
+    latency.answered_at(WALL - 1, -0.9)  # the first answer: counting starts
     for k in range(5):
         latency.published(WALL + k, float(k))
     assert latency.answered_at(WALL, 9.0) is None  # fell out of the pending window
@@ -53,7 +69,7 @@ def test_latency_counts_a_stamp_once_and_ignores_strangers():
     assert latency.answered_at(WALL + 4, 4.6) is None  # answered already
     assert latency.answered_at(WALL + 4.5, 4.6) is None  # no odometry of that stamp
     assert latency.answered_at(WALL + 3 + 2e-6, 4.6) is None  # beyond the tolerance
-    assert (latency.answered, latency.unknown) == (1, 4)
+    assert (latency.answered, latency.unknown, latency.sent) == (1, 4, 5)
     assert math.isnan(AnswerLatency().summary()['p50'])
     assert 'no odom answered' in AnswerLatency().describe()
     with pytest.raises(ValueError):
@@ -111,12 +127,16 @@ def test_the_wifi_profile_sets_every_node_of_the_link_alike():
     values = {name: node_values(document, name, NODE_SPECS[name])
               for name in ('arduino_bridge', 'kinematic_controller', 'dynamic_controller',
                            'excitation', 'web_planner')}
-    # Every subscriber of odom is best effort (a reliable one would match no publisher).
+    # Every subscriber of odom is best effort (a reliable one would match no publisher);
+    # cmd_vel is reliable but for the viewer; depth 1 everywhere.
+    for topic in ('odom', 'cmd_vel'):
+        ends = [v for v in values.values() if topic + '_depth' in v]
+        assert len(ends) == (5 if topic == 'odom' else 4)
+        assert {v[topic + '_depth'] for v in ends} == {1}
     assert {v['odom_reliability'] for v in values.values()} == {'best_effort'}
-    assert {v['odom_depth'] for v in values.values()} == {1}
-    assert values['dynamic_controller']['cmd_vel_reliability'] == 'reliable'
-    assert values['arduino_bridge']['cmd_vel_reliability'] == 'reliable'
-    assert values['arduino_bridge']['cmd_vel_depth'] == 1
+    for name in ('arduino_bridge', 'dynamic_controller', 'excitation'):
+        assert values[name]['cmd_vel_reliability'] == 'reliable'
+    assert values['web_planner']['cmd_vel_reliability'] == 'best_effort'
     # The scenario's own values stand.
     assert values['dynamic_controller']['input_timeout'] == 0.2
     plain = node_values(read_parameter_file(find_config('hardware.yaml')), 'arduino_bridge',

@@ -17,10 +17,12 @@ import time
 from graph_helpers import domain_id, environment
 import numpy as np
 import pytest
+from test_firmware import _require, AVR, FIRMWARE, NATIVE
 
 from wmr_backstepping.analysis.metrics import compute_metrics, Settings
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.core.metrics import gaps
+from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
 from wmr_backstepping.tools.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
 from wmr_backstepping.tools.split_run import split_run
 
@@ -91,15 +93,17 @@ def test_discovery_across_the_link(lab_factory, multicast, extra, discovered):
 
 # -- the paper's circle across two hosts -------------------------------------------------
 
-def _check_run(run) -> None:
-    """Check what every run must show: both sides clean, odometry true, tracking tight."""
+def _check_run(run, truth=None) -> None:
+    """Check what every run must show: both sides clean, odometry true, the bag closed."""
     robot, pc = run.robot_log.text(), run.pc_log.text()
     assert run.robot_status == 0, robot[-3000:]
     assert 'scenario complete' in robot, robot[-3000:]
     assert run.pc_status in (0, 130), pc[-3000:]  # 130: the Ctrl-C that ends the PC's part
     assert 'Traceback' not in robot + pc
     assert 'closed ' in pc  # the recorder closed its bag
-    assert run.distance_to_truth() < 0.1  # the PC's odometry is the robot's true pose
+    # The PC's odometry is the robot's true pose (odometry starts at hardware.yaml's (2, 3)).
+    distance = run.distance_to(*truth) if truth else run.distance_to_truth()
+    assert distance < 0.1, distance
 
 
 LINKS = [
@@ -131,6 +135,33 @@ def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss
         assert loop['answered'] / loop['sent'] > 0.98, loop
 
 
+@pytest.fixture(scope='module')
+def firmware_build(tmp_path_factory):
+    """Build the Uno firmware and its simavr harness once (as test_firmware_sim does)."""
+    _require({**NATIVE, **AVR, 'libsimavr-dev': '/usr/include/simavr/sim_avr.h'})
+    build = tmp_path_factory.mktemp('firmware_build')
+    result = subprocess.run(['make', '-C', str(FIRMWARE), 'BUILD_DIR={}'.format(build), 'uno',
+                             'sim'], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return build
+
+
+def test_the_real_firmware_tracks_across_two_hosts_under_loss(
+        tmp_path, lab_factory, firmware_build):
+    """The compiled firmware in simavr behind the robot's bridge, 5 % loss each way."""
+    lab = lab_factory()
+    lab.set_loss(0.05)
+    # The simulated Uno's UART is a pty: a serial device, no network; the bridge on the
+    # robot host opens it.
+    with SimulatedMcu(build_dir=firmware_build) as mcu:
+        run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
+                        port=mcu.url)
+        truth = mcu.truth()
+    _check_run(run, truth=(truth['x'], truth['y']))
+    assert run.late_rms() < 0.02
+    assert lab.dropped() > 50
+
+
 def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
     """config/wifi_qos.yaml under 5 % loss each way: no late repairs, the loss shows as gaps."""
     lab = lab_factory()
@@ -141,8 +172,8 @@ def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
     _check_run(run)
     assert run.late_rms() < 0.02
     loop = run.loop()
-    # Best effort: an odometry lost on the way is not sent again, its answer never comes;
-    # those answered come back without a retransmission's wait.
+    # Depth 1: nothing waits behind a lost sample for its repair; a lost odometry (best
+    # effort) is never answered, a lost command is sent again only while it is the newest.
     assert loop['p99'] < 60.0, loop
     assert 0.75 < loop['answered'] / loop['sent'] < 0.97, loop
 

@@ -5,7 +5,9 @@ The controllers stamp ``cmd_vel`` with the ``odom`` it answers (``docs/topics.md
 robot side can time the whole loop over the network on its own clock: the odometry's
 publish time to the command's arrival. :class:`AnswerLatency` keeps the publish times of
 the recent stamps and the latencies of the recent answers; a stamp answered twice counts
-once, and one never answered (lost either way, or too late) is a gap. Stamps are matched
+once, and one never answered (lost either way, or too late) is a gap. The figures are of
+the loop once it runs: odometry published before the first answer plus a warm-up (while
+the PC's nodes discover the robot's and match one by one) does not count. Stamps are matched
 within :data:`TOLERANCE`: a controller carries the stamp as float seconds, which at
 wall-clock magnitudes keeps it only to a quarter of a microsecond.
 """
@@ -28,11 +30,15 @@ class AnswerLatency:
 
     :param window: answers kept for the statistics (a minute at 50 Hz by default)
     :param pending: stamps awaiting an answer kept at most (older ones count as missed)
+    :param warmup: odometry published within this long of the first answer is not counted
+        [s]
     """
 
-    def __init__(self, window: int = 3000, pending: int = 500) -> None:
-        if window < 1 or pending < 1:
-            raise ValueError('window and pending must be at least 1')
+    def __init__(self, window: int = 3000, pending: int = 500, warmup: float = 2.0) -> None:
+        if window < 1 or pending < 1 or warmup < 0.0:
+            raise ValueError('window and pending must be at least 1, warmup not negative')
+        self._warmup = warmup
+        self._counted_from: Optional[float] = None
         self._sent: 'OrderedDict[int, Tuple[float, float]]' = OrderedDict()
         self._pending = pending
         self._latencies: Deque[float] = deque(maxlen=window)
@@ -48,7 +54,8 @@ class AnswerLatency:
         :param time: when it was published [s] (a monotonic clock)
         """
         self._sent[int(round(stamp / _BUCKET))] = (stamp, time)
-        self.sent += 1
+        if self._counts(time):
+            self.sent += 1
         while len(self._sent) > self._pending:
             self._sent.popitem(last=False)
 
@@ -67,10 +74,17 @@ class AnswerLatency:
         if found is None:
             self.unknown += 1
             return None
-        latency = time - self._sent.pop(found)[1]
-        self._latencies.append(latency)
-        self.answered += 1
+        sent = self._sent.pop(found)[1]
+        if self._counted_from is None:
+            self._counted_from = time + self._warmup
+        latency = time - sent
+        if self._counts(sent):
+            self._latencies.append(latency)
+            self.answered += 1
         return latency
+
+    def _counts(self, published: float) -> bool:
+        return self._counted_from is not None and published >= self._counted_from
 
     def summary(self) -> Dict[str, float]:
         """
@@ -93,7 +107,7 @@ class AnswerLatency:
         """Return the statistics as one line for a log."""
         values = self.summary()
         if not self.answered:
-            return 'no odom answered by a cmd_vel of its stamp ({} sent)'.format(self.sent)
+            return 'no odom answered by a cmd_vel of its stamp after the warm-up'
         return ('odom -> cmd_vel latency p50 {:.1f} ms, p99 {:.1f} ms, max {:.1f} ms; '
                 '{} of {} odom answered ({:.1f} %)'.format(
                     values['p50'] * 1e3, values['p99'] * 1e3, values['max'] * 1e3,

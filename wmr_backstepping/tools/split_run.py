@@ -73,14 +73,15 @@ class RunControl:
 
     :param lab: the two hosts
     :param started: when the robot's launcher started [monotonic s]
-    :param emulator: the emulated Arduino's process (its command line on stdin)
+    :param emulator: the emulated Arduino's process (its command line on stdin), None
+        when the run drives another robot (``port``)
     :param events: name -> when it happened: ``<name>`` monotonic, ``<name>_wall`` wall
         clock [s] (the bag's stamps)
     """
 
     lab: TwoHosts
     started: float
-    emulator: subprocess.Popen
+    emulator: Optional[subprocess.Popen]
     events: Dict[str, float] = field(default_factory=dict)
 
     def note(self, name: str) -> None:
@@ -90,6 +91,8 @@ class RunControl:
 
     def ask(self, command: str) -> str:
         """Send the emulator a command (``pose``, ``targets``) and return its answer."""
+        if self.emulator is None:
+            raise RuntimeError('this run drives a robot of its own, not the emulator')
         self.emulator.stdin.write(command + '\n')
         self.emulator.stdin.flush()
         return self.emulator.stdout.readline().strip()
@@ -101,7 +104,7 @@ class RunControl:
 
 @dataclass
 class SplitRun:
-    """What a split run left: exit statuses, logs, the PC's bag and the true pose."""
+    """What a split run left: exit statuses, logs, the PC's bag, the emulator's pose."""
 
     robot_status: int
     pc_status: int
@@ -139,8 +142,11 @@ class SplitRun:
 
     def distance_to_truth(self) -> float:
         """Return how far the bag's last odometry is from the emulator's true pose [m]."""
+        return self.distance_to(self.pose[0], self.pose[1])
+
+    def distance_to(self, x: float, y: float) -> float:
+        """Return how far the bag's last odometry is from a true position (x, y) [m]."""
         odom = self.data().series['odom']
-        x, y, _ = self.pose
         return math.hypot(odom['x'][-1] - START[0] - x, odom['y'][-1] - START[1] - y)
 
 
@@ -150,7 +156,7 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
               robot_env: Optional[Dict[str, str]] = None,
               pc_sets: Sequence[str] = (), robot_sets: Sequence[str] = (),
               params: Optional[Path] = None, extra_params: Sequence[str] = (),
-              timeout: float = 150.0) -> SplitRun:
+              port: Optional[str] = None, timeout: float = 150.0) -> SplitRun:
     """
     Run the hardware graph split across the two hosts for ``duration`` seconds.
 
@@ -166,8 +172,11 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
     :param robot_sets: ``--set`` arguments of the robot's launcher
     :param params: parameter file of both (default: the shipped hardware.yaml)
     :param extra_params: parameter files both apply after it (``wifi_qos.yaml``)
+    :param port: the bridge's port of a robot of the caller's (the firmware in simavr: a
+        serial device has no network, so where it runs does not matter); None starts the
+        emulated Arduino on the robot host
     :param timeout: wall-time limit of the robot's run [s]
-    :returns: the run; every process it started has ended
+    :returns: the run (``pose`` empty with ``port``); every process it started has ended
     """
     bag = Path(folder) / 'bag'
     file_args = ['--params', str(params)] if params else []
@@ -175,14 +184,17 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
         file_args += ['--extra-params', str(path)]
     processes: Dict[str, subprocess.Popen] = {}
     try:
-        emulator = lab.popen('robot', [sys.executable, '-m', EMULATOR, '--link',
-                                       str(Path(folder) / 'ttyEMU'), '--seed', '2'],
-                             env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        processes['emulator'] = emulator
-        line = emulator.stdout.readline()
-        if not line.startswith('emulated_arduino: url '):
-            raise RuntimeError('the emulated Arduino did not start: {!r}'.format(line))
-        url = line.split()[-1]
+        emulator = None
+        if port is None:
+            emulator = lab.popen('robot', [sys.executable, '-m', EMULATOR, '--link',
+                                           str(Path(folder) / 'ttyEMU'), '--seed', '2'],
+                                 env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 text=True)
+            processes['emulator'] = emulator
+            line = emulator.stdout.readline()
+            if not line.startswith('emulated_arduino: url '):
+                raise RuntimeError('the emulated Arduino did not start: {!r}'.format(line))
+            port = line.split()[-1]
         pc_argv = [sys.executable, '-m', LAUNCHER, 'hardware', '--host', 'pc', '--record',
                    str(bag), *file_args]
         for item in pc_sets:
@@ -192,7 +204,7 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
         processes['pc'] = pc
         pc_log = Output(pc)
         robot_argv = [sys.executable, '-m', LAUNCHER, 'hardware', '--host', 'robot',
-                      '--duration', str(duration), '--set', 'arduino_bridge:port:=' + url,
+                      '--duration', str(duration), '--set', 'arduino_bridge:port:=' + port,
                       *file_args]
         for item in robot_sets:
             robot_argv += ['--set', item]
@@ -204,7 +216,8 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
         if during is not None:
             during(control)
         robot.wait(timeout=timeout)
-        pose = tuple(float(value) for value in control.ask('pose').split()[1:])
+        pose = tuple(float(value) for value in control.ask('pose').split()[1:]) \
+            if emulator is not None else ()
         os.killpg(pc.pid, signal.SIGINT)  # the user's Ctrl-C on the PC: the bag closes
         pc.wait(timeout=30.0)
         return SplitRun(robot.returncode, pc.returncode, robot_log, pc_log, bag, pose,
