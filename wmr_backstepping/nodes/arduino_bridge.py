@@ -13,6 +13,10 @@ wheel targets cannot be sent is ignored (not finite) or clamped (beyond what the
 carries), with a throttled warning. Wheel targets go to zero when ``cmd_vel`` is older than
 ``cmd_vel_timeout``; on shutdown the bridge sends stop before closing the device. A run
 with ``duration`` that never reached the robot ends with exit status 1, not "complete".
+The bridge also times the loop through the controllers (and the network, when they run on
+another host): from each odometry's publish to the arrival of the ``cmd_vel`` carrying its
+stamp, in ``diagnostics`` and in its closing line (``core/latency.py``). The QoS of ``odom``
+and ``cmd_vel`` are parameters (``config/wifi_qos.yaml`` for a lossy link).
 """
 
 import collections
