@@ -91,6 +91,17 @@ def test_discovery_across_the_link(lab_factory, multicast, extra, discovered):
     assert (listener.returncode == 0) == discovered, output
 
 
+def test_the_graph_runs_on_static_peers_where_the_link_has_no_multicast(
+        tmp_path, lab_factory):
+    """The README's recipe for a network without multicast, with the whole split graph."""
+    lab = lab_factory(multicast=False)
+    run = split_run(lab, tmp_path, environment(domain_id(82)), duration=20.0,
+                    pc_env=_peers(PC), robot_env=_peers(ROBOT))
+    _check_run(run)
+    loop = run.loop()
+    assert loop['answered'] / loop['sent'] > 0.98, loop
+
+
 # -- the paper's circle across two hosts -------------------------------------------------
 
 def _check_run(run, truth=None) -> None:

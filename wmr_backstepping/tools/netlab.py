@@ -234,10 +234,11 @@ class TwoHosts:
             for host in (PC, ROBOT):
                 self.ip(host, 'link', 'set', self.devices[host], 'up')
                 # A host sends multicast by a route (a real one has its default route);
-                # a link without multicast (an access point that drops it) loses it.
+                # a link without multicast (an access point that drops it) loses it on the
+                # way, while each host's own multicast loopback still works.
                 self.ip(host, 'route', 'add', MULTICAST, 'dev', self.devices[host])
                 if not self.multicast:
-                    self.iptables(host, '-A', 'OUTPUT', '-o', self.devices[host], '-d',
+                    self.iptables(host, '-A', 'INPUT', '-i', self.devices[host], '-d',
                                   MULTICAST, '-j', 'DROP')
         except BaseException:
             self.down()
