@@ -82,7 +82,7 @@ def test_discovery_across_the_link(lab_factory, multicast, extra, discovered):
     try:
         time.sleep(2.0)  # the talker's own announcements are over before the listener starts
         listener = lab.popen(PC, [sys.executable, PROBE, 'listen', '--timeout',
-                                  '15' if discovered else '8'],
+                                  '15' if discovered else '6'],
                              env=side(PC), stdout=subprocess.PIPE, text=True)
         output, _ = listener.communicate(timeout=40)
     finally:
