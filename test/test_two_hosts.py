@@ -10,6 +10,7 @@ cannot be made fails each test with one line saying why.
 """
 
 from pathlib import Path
+import math
 import subprocess
 import sys
 import time
@@ -96,7 +97,7 @@ def test_the_graph_runs_on_static_peers_where_the_link_has_no_multicast(
     """The README's recipe for a network without multicast, with the whole split graph."""
     lab = lab_factory(multicast=False)
     run = split_run(lab, tmp_path, environment(domain_id(82)), duration=20.0,
-                    pc_env=_peers(PC), robot_env=_peers(ROBOT))
+                    pc_env=_peers(PC), robot_env=_peers(ROBOT), during=truth_at(15.0))
     _check_run(run)
     loop = run.loop()
     assert loop['answered'] / loop['sent'] > 0.98, loop
@@ -104,7 +105,7 @@ def test_the_graph_runs_on_static_peers_where_the_link_has_no_multicast(
 
 # -- the paper's circle across two hosts -------------------------------------------------
 
-def _check_run(run, truth=None) -> None:
+def _check_run(run) -> None:
     """Check what every run must show: both sides clean, odometry true, the bag closed."""
     robot, pc = run.robot_log.text(), run.pc_log.text()
     assert run.robot_status == 0, robot[-3000:]
@@ -112,9 +113,33 @@ def _check_run(run, truth=None) -> None:
     assert run.pc_status in (0, 130), pc[-3000:]  # 130: the Ctrl-C that ends the PC's part
     assert 'Traceback' not in robot + pc
     assert 'closed ' in pc  # the recorder closed its bag
-    # The PC's odometry is the robot's true pose (odometry starts at hardware.yaml's (2, 3)).
-    distance = run.distance_to(*truth) if truth else run.distance_to_truth()
-    assert distance < 0.1, distance
+    # The PC's odometry is the robot's true pose, at an instant of the run (at the end the
+    # last odometry in flight may be lost, and the robot rolls on after its stop).
+    wall, x, y = run.events['truth']
+    odom_x, odom_y = run.odometry_at(wall)
+    assert math.hypot(odom_x - x, odom_y - y) < 0.05, ((odom_x, odom_y), (x, y))
+
+
+def sample_truth(control, at: float, read=None) -> None:
+    """
+    Note the robot's true position at ``at`` s into the run, with the wall time.
+
+    :param control: the run's RunControl
+    :param at: when [s after the robot's start]
+    :param read: returns (x, y) [m]; the emulated Arduino's ``pose`` by default
+    """
+    control.wait_until(at)
+    wall = time.time()
+    if read is None:
+        x, y = (float(value) for value in control.ask('pose').split()[1:3])
+    else:
+        x, y = read()
+    control.events['truth'] = (wall, x, y)
+
+
+def truth_at(at: float, read=None):
+    """Return the impairment script that only samples the truth at ``at`` s."""
+    return lambda control: sample_truth(control, at, read)
 
 
 LINKS = [
@@ -129,7 +154,8 @@ def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss
     """config/hardware.yaml's circle, 40 s real time: RMS of the last 15 s below 2 cm."""
     lab = lab_factory(**options)
     lab.set_loss(loss)
-    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0)
+    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0,
+                    during=truth_at(30.0))
     _check_run(run)
     _, t, _ = run.errors()
     assert t.max() - t.min() >= 30.0
@@ -165,10 +191,13 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
     # The simulated Uno's UART is a pty: a serial device, no network; the bridge on the
     # robot host opens it.
     with SimulatedMcu(build_dir=firmware_build) as mcu:
+        def position() -> tuple:
+            truth = mcu.truth()
+            return truth['x'], truth['y']
+
         run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
-                        port=mcu.url)
-        truth = mcu.truth()
-    _check_run(run, truth=(truth['x'], truth['y']))
+                        port=mcu.url, during=truth_at(30.0, position))
+    _check_run(run)
     assert run.late_rms() < 0.02
     assert lab.dropped() > 50
 
@@ -179,7 +208,7 @@ def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
     lab.set_loss(0.05)
     profile = str(find_config('wifi_qos.yaml'))
     run = split_run(lab, tmp_path, environment(domain_id(79)), duration=40.0,
-                    extra_params=[profile])
+                    extra_params=[profile], during=truth_at(30.0))
     _check_run(run)
     assert run.late_rms() < 0.02
     loop = run.loop()
@@ -211,6 +240,7 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
         control.note('restore')
         control.wait_until(19.0)
         checks['targets_after'] = _targets(control)
+        sample_truth(control, 35.0)
 
     run = split_run(lab, tmp_path, environment(domain_id(80)), duration=40.0, during=during)
     _check_run(run)

@@ -24,7 +24,7 @@ import sys
 import tempfile
 import threading
 import time
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class RunControl:
     lab: TwoHosts
     started: float
     emulator: Optional[subprocess.Popen]
-    events: Dict[str, float] = field(default_factory=dict)
+    events: Dict[str, Any] = field(default_factory=dict)
 
     def note(self, name: str) -> None:
         """Write down that ``name`` happens now."""
@@ -113,7 +113,7 @@ class SplitRun:
     bag: Path
     pose: tuple
     started: float
-    events: Dict[str, float] = field(default_factory=dict)
+    events: Dict[str, Any] = field(default_factory=dict)
 
     def data(self) -> RunData:
         """Return the PC's bag as time series."""
@@ -143,6 +143,19 @@ class SplitRun:
     def distance_to_truth(self) -> float:
         """Return how far the bag's last odometry is from the emulator's true pose [m]."""
         return self.distance_to(self.pose[0], self.pose[1])
+
+    def odometry_at(self, wall_time: float) -> tuple:
+        """
+        Return the bag's odometry position at a wall-clock instant, in the robot's frame.
+
+        :param wall_time: the instant (``time.time()``) [s]
+        :returns: (x, y) [m], interpolated between the odometry around it, less the start
+        """
+        data = self.data()
+        odom = data.series['odom']
+        t = wall_time - data.origin
+        return (float(np.interp(t, odom['t'], odom['x'])) - START[0],
+                float(np.interp(t, odom['t'], odom['y'])) - START[1])
 
     def distance_to(self, x: float, y: float) -> float:
         """Return how far the bag's last odometry is from a true position (x, y) [m]."""
