@@ -9,8 +9,8 @@ emulator's ground truth. Needs root, iproute2 and iptables; a machine where name
 cannot be made fails each test with one line saying why.
 """
 
-from pathlib import Path
 import math
+from pathlib import Path
 import subprocess
 import sys
 import time
