@@ -14,7 +14,6 @@ the gaps in the PC's odometry. The tests and ``benchmarks/bench_link.py`` use
 
 import argparse
 from dataclasses import dataclass, field
-import math
 import os
 from pathlib import Path
 import re
@@ -140,10 +139,6 @@ class SplitRun:
         return {'p50': float(p50), 'p99': float(p99), 'max': float(largest),
                 'answered': int(answered), 'sent': int(sent)}
 
-    def distance_to_truth(self) -> float:
-        """Return how far the bag's last odometry is from the emulator's true pose [m]."""
-        return self.distance_to(self.pose[0], self.pose[1])
-
     def odometry_at(self, wall_time: float) -> tuple:
         """
         Return the bag's odometry position at a wall-clock instant, in the robot's frame.
@@ -156,11 +151,6 @@ class SplitRun:
         t = wall_time - data.origin
         return (float(np.interp(t, odom['t'], odom['x'])) - START[0],
                 float(np.interp(t, odom['t'], odom['y'])) - START[1])
-
-    def distance_to(self, x: float, y: float) -> float:
-        """Return how far the bag's last odometry is from a true position (x, y) [m]."""
-        odom = self.data().series['odom']
-        return math.hypot(odom['x'][-1] - START[0] - x, odom['y'][-1] - START[1] - y)
 
 
 def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float = 40.0,
