@@ -113,10 +113,13 @@ class SplitRun:
     pose: tuple
     started: float
     events: Dict[str, Any] = field(default_factory=dict)
+    _data: Optional[RunData] = field(default=None, repr=False)
 
     def data(self) -> RunData:
-        """Return the PC's bag as time series."""
-        return read_run(self.bag)
+        """Return the PC's bag as time series (read once: the bag is closed)."""
+        if self._data is None:
+            self._data = read_run(self.bag)
+        return self._data
 
     def errors(self, a: float = 0.2):
         """Return (run data, t, distance error) from the bag's odom and reference [s, m]."""
