@@ -362,14 +362,6 @@ class TwoHosts:
             self.iptables(host, '-D', *rule)
         self._cut_rules = []
 
-    def counters(self, host: str) -> Dict[str, int]:
-        """Return the link device's packet counters on a host (tx, rx)."""
-        base = '/sys/class/net/{}/statistics/'.format(self.devices[host])
-        script = 'cat {0}tx_packets {0}rx_packets'.format(base)
-        result = _run(self.prefix(host) + ['sh', '-c', script])
-        tx, rx = (int(value) for value in result.stdout.split())
-        return {'tx': tx, 'rx': rx}
-
 
 def _relay_main(options) -> int:
     relay = Relay(options.tun_a, options.tun_b, options.delay, options.jitter, options.seed)
