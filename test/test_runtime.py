@@ -4,6 +4,7 @@ import random
 
 import pytest
 
+from wmr_backstepping.config import scenario
 from wmr_backstepping.core.dynamic import DynamicGains, make_controller
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import preset, RobotParameters, RobotState
@@ -186,3 +187,32 @@ def test_velocity_stage_answers_an_instant_sent_again_with_the_same_answer():
     (again,) = stage.add_velocity_reference(0.005, (0.3, 0.1))
     assert again == second and stage.controller.tau == tau
     assert stage.add_velocity_reference(0.0, (0.3, 0.1)) == []  # an older instant: dropped
+
+
+def test_velocity_stage_integrates_a_late_instant_in_steps_no_longer_than_the_period():
+    # config/hardware.yaml's gains: tau' has a -(k1 + k2) tau = -30 tau term, so one
+    # forward-Euler step longer than 2 / 30 s overshoots. Taken in one step each, instants
+    # 0.15 s apart (under the 0.2 s input_timeout) drove cmd_vel to 1e29 within 100, and the
+    # graph on the simulated Uno once asked the bridge for 2e9 counts/s.
+    robot = scenario.robot_parameters({'robot': 'custom', 'mass': 1.5, 'inertia': 0.03,
+                                       'theta': [0.1, 0.1, 0.0, 1.0, 0.0, 1.0]})
+    gains = DynamicGains(k1=(20.0, 10.0), k2=(10.0, 5.0), gamma=(1.0, 1.0))
+
+    def run(gap: float, steps: int) -> list:
+        stage = VelocityStage(make_controller('backstepping', robot.dynamics, gains), robot,
+                              0.02, 0.2)
+        answers = []
+        for k in range(1, steps + 1):
+            stage.add_odom(k * gap, (0.3, 0.0))
+            answers += stage.add_velocity_reference(k * gap, (0.35, 0.1))
+        return answers
+
+    def peak(answers: list) -> float:
+        return max(max(abs(c) for c in answer.command) for answer in answers)
+
+    # Instants 0.16 s apart land where eight 0.02 s instants with the same inputs land
+    # (both runs start with one control_period step), and never beyond them.
+    late, regular = run(0.16, 100), run(0.02, 1 + 99 * 8)
+    assert len(late) == 100 and not any(answer.stopped for answer in late)
+    assert late[-1].command == pytest.approx(regular[-1].command, rel=1e-9)
+    assert peak(late) <= peak(regular) + 1e-9

@@ -15,8 +15,9 @@ Backstepping with force estimator (docs/derivation.md section 3), per channel-ve
 ``tau`` is a controller state (the system is dynamically extended because the paper's law
 contains ``u_ref''``). Discretization: ``v_c'`` and ``v_c''`` come from a critically damped
 second-order command filter on ``v_c`` discretized exactly (command-filtered backstepping),
-and ``tau`` and ``d_hat`` are advanced by forward Euler once per sample; the command sent
-for the coming period is the updated ``tau``. The sampled loop is stable only for a
+and ``tau`` and ``d_hat`` are advanced by forward Euler once per sample (a sample later than
+the control period in sub-steps of at most the period: ``advance``); the command sent for the
+coming period is the updated ``tau``. The sampled loop is stable only for a
 bounded gain x period product: :mod:`wmr_backstepping.core.stability` checks it.
 """
 
@@ -31,6 +32,8 @@ Vector2 = Tuple[float, float]
 
 #: Controller modes: the proposed one first, then the baselines.
 MODES = ('backstepping', 'inverse_dynamics', 'adaptive_inverse_dynamics', 'kinematic')
+#: A ``dt`` within this share of a whole number of sub-steps takes that many (rounding).
+SUB_STEP_TOLERANCE = 1e-6
 
 
 def _pair(name: str, value, positive: bool = True) -> Vector2:
@@ -178,6 +181,25 @@ class VelocityController:
         :returns: tau = (u_ref [m/s], w_ref [rad/s])
         """
         raise NotImplementedError('subclasses implement step()')
+
+    def advance(self, v_c: Vector2, v: Vector2, dt: float, max_step: float) -> Vector2:
+        """
+        Step over ``dt`` in equal sub-steps no longer than ``max_step``, the inputs held.
+
+        The laws integrate forward-Euler: a late sample (a lost or delayed input, ``dt``
+        several periods long) taken in one step would overshoot where ``step`` at the
+        checked period does not.
+
+        :param v_c: velocity reference (u_c [m/s], w_c [rad/s])
+        :param v: measured velocity (u [m/s], w [rad/s])
+        :param dt: time since the last sample [s], > 0
+        :param max_step: longest sub-step [s], > 0 (the control period)
+        :returns: tau after ``dt``
+        """
+        count = max(1, math.ceil(dt / max_step - SUB_STEP_TOLERANCE))
+        for _ in range(count):
+            tau = self.step(v_c, v, dt / count)
+        return tau
 
     def _start_filter(self, v: Vector2) -> None:
         # Start the command filter at rest on the measured velocity, so that the first

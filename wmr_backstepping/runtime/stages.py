@@ -212,6 +212,6 @@ class VelocityStage:
             if dt <= 0.0:
                 return None  # reordered sample
         self._last = time
-        command = self.controller.step(v_c, odom[1], dt)
+        command = self.controller.advance(v_c, odom[1], dt, self.control_period)
         self._last_answer = Answer(time, command, '', self.force())
         return self._last_answer
