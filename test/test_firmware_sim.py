@@ -9,6 +9,8 @@ Free-running (3-5x real time) where timing is not under test.
 """
 
 import math
+import os
+import signal
 import subprocess
 import time
 
@@ -96,6 +98,24 @@ def test_handshake_version_and_report_rate_in_real_time(build_dir):
             assert not samples[-1].status & StatusFlag.BOOT
         finally:
             link.close()
+
+
+def test_the_mcu_clock_catches_up_with_real_time_after_the_harness_is_held_up(build_dir):
+    # The host busy: the harness gets no CPU for 0.6 s. A real MCU's clock runs on; the
+    # harness catches up instead of carrying the lag (it once carried up to 2 s behind the
+    # wall clock, and the bridge's odometry stamps with it, so the controllers saw stale odom).
+    with SimulatedMcu(build_dir=build_dir) as mcu:
+        time.sleep(1.0)
+        before, wall_before = mcu.truth(), time.monotonic()
+        os.kill(mcu.pid, signal.SIGSTOP)
+        time.sleep(0.6)
+        os.kill(mcu.pid, signal.SIGCONT)
+        time.sleep(1.0)
+        after, wall_after = mcu.truth(), time.monotonic()
+    elapsed = after['t'] - before['t']
+    assert elapsed == pytest.approx(wall_after - wall_before, abs=0.05), (elapsed, after)
+    assert after['lag_max'] >= 0.5 and after['lag_lost'] == 0.0, after
+    assert abs(after['lag']) < 0.05, after
 
 
 @pytest.mark.parametrize('left, right', [(1500, -1500), (4000, 2500), (-6000, 7000)])
@@ -319,8 +339,10 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
     assert_gone(started_pids(output))
+    # The MCU's clock kept real time (it catches up when the host holds it up briefly).
+    assert truth['lag_lost'] == 0.0, truth
     times, errors = recording.distance_error()
-    assert times.max() - times.min() >= 35.0, output[-3000:]
+    assert times.max() - times.min() >= 35.0, (truth, output[-3000:])
     late = times >= times.max() - 15.0
     assert float(np.sqrt(np.mean(errors[late] ** 2))) < 0.02, output[-3000:]
     assert errors[times >= times.max() - 5.0].max() < 0.02

@@ -1,10 +1,12 @@
-"""Tests of the ROS-free wheel odometry: kinematics, counter wrap, MCU resets, integration."""
+"""Tests of the ROS-free odometry: kinematics, counter wrap, MCU resets, integration, stamps."""
 
 import math
 import random
 
+import numpy as np
 import pytest
 
+from wmr_backstepping.core.clock import StampMapper
 from wmr_backstepping.core.odometry import CounterUnwrapper
 from wmr_backstepping.core.odometry import DiffDriveKinematics
 from wmr_backstepping.core.odometry import DiffDriveOdometry
@@ -230,3 +232,32 @@ def test_odometry_is_continuous_across_an_mcu_reset(kinematics):
     assert odometry.y == pytest.approx(radius * (1 - math.cos(yaw)), abs=1e-3)
     assert odometry.linear == pytest.approx(linear, rel=0.05)
     assert tracker.restarts == 1
+
+
+def test_stamps_follow_the_mcu_clock_without_the_delivery_jitter():
+    # 50 Hz samples, delivered 2-12 ms late, MCU crystal 500 ppm slow.
+    mapper = StampMapper()
+    rng = random.Random(3)
+    stamps = []
+    for k in range(3000):
+        mcu = 0.02 * k
+        host = 1000.0 + mcu * (1.0 + 5e-4) + 0.002 + 0.01 * rng.random()
+        stamps.append((mapper.stamp(mcu, host), host))
+    # The sample instants on the host's clock (the fastest delivery, 2 ms), to within 1 ms of
+    # the 10 ms jitter: the offset follows the slow crystal.
+    errors = [stamp - (1000.002 + 0.02 * k * (1.0 + 5e-4)) for k, (stamp, _) in enumerate(stamps)]
+    assert max(abs(error) for error in errors[50:]) < 1e-3
+    assert all(stamp <= host for stamp, host in stamps)  # never later than the arrival
+    assert np.all(np.diff([stamp for stamp, _ in stamps[50:]]) > 0.019)
+
+
+def test_stamps_stay_distinct_when_buffered_samples_arrive_in_one_read():
+    # The first sample waited 0.3 s in a buffer and the next 14 arrive with it in one read
+    # (on a port opened late, or the simulated MCU catching up with real time): the offset
+    # falls 0.3 s. Stamps never repeat or go back, and rejoin the arrivals afterwards.
+    mapper = StampMapper()
+    stamps = [mapper.stamp(0.02 * k, 100.3) for k in range(15)]
+    stamps += [mapper.stamp(0.02 * k, 100.0 + 0.02 * k + 0.001) for k in range(15, 200)]
+    steps = np.diff(stamps)
+    assert np.all(steps >= 0.5 * 0.02 - 1e-9), steps.min()
+    assert stamps[-1] == pytest.approx(100.0 + 0.02 * 199 + 0.001, abs=1e-9)

@@ -197,6 +197,9 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
 
         run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
                         port=mcu.url, during=truth_at(30.0, position))
+        kept = mcu.truth()
+    # The MCU's clock kept real time (it catches up when the host holds it up briefly).
+    assert kept['lag_lost'] == 0.0, kept
     _check_run(run)
     assert run.late_rms() < 0.02
     assert lab.dropped() > 50

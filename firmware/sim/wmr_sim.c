@@ -13,7 +13,9 @@
  *   every 25 us; a settable load torque per wheel;
  * - x4 quadrature edges on the encoder pins (A0..A3 = PC0..PC3, pin-change
  *   interrupt PCINT1), at most one edge per wheel per step (40 k counts/s);
- * - paced to real time, or --free-running;
+ * - paced to real time, or --free-running: behind real time (the host busy) it runs flat
+ *   out until it has caught up, as a real MCU's clock never waits for the host; only a
+ *   lag over CATCH_UP_LIMIT (the harness stopped, a debugger) is given up, and counted;
  * - a line-based control channel on stdin/stdout (see usage()).
  *
  * A simavr reset (the "reset" command or the AVR watchdog) drops the cycle
@@ -44,6 +46,7 @@
 #define POLL_CYCLES 16000UL   /* 1 ms: host I/O, control channel, pacing */
 #define DUTY_WINDOW 41         /* steps: one Timer0 PWM period (1.024 ms) */
 #define PINC_ADDR 0x26        /* ATmega328P PINC in data space */
+#define CATCH_UP_LIMIT 2.0    /* [s] behind real time beyond which the lag is given up */
 #define PI 3.14159265358979323846
 
 /* One wheel: pins (board_config.h, Uno), model and encoder state. */
@@ -85,6 +88,9 @@ static int reset_seen;
 static unsigned long resets, uart_dropped;
 static avr_cycle_count_t last_step;
 static FILE *ctl;               /* the control channel: the original stdout */
+static double wall0, sim0;      /* pacing anchors: wall and sim time that correspond */
+static double lag_max;          /* largest lag behind real time seen [s] */
+static double lag_lost;         /* lag given up (over CATCH_UP_LIMIT) [s] */
 
 static double sim_time(void) { return (double)avr->cycle / FREQUENCY; }
 
@@ -185,6 +191,9 @@ static avr_cycle_count_t step(struct avr_t *a, avr_cycle_count_t when, void *par
   return when + STEP_CYCLES;
 }
 
+/* How far the simulation is behind real time [s] (negative: ahead, waiting). */
+static double lag(void) { return (wall_time() - wall0) - (sim_time() - sim0); }
+
 static void (*core_reset)(struct avr_t *a);
 
 static void on_reset(struct avr_t *a)
@@ -232,12 +241,13 @@ static void command(char *line)
   if (!strcmp(word, "truth")) {
     fprintf(ctl, "TRUTH t=%.6f left=%.6f right=%.6f left_speed=%.5f right_speed=%.5f "
             "left_duty=%.4f right_duty=%.4f x=%.5f y=%.5f theta=%.5f left_counts=%ld "
-            "right_counts=%ld resets=%lu\n", sim_time(),
+            "right_counts=%ld resets=%lu lag=%.4f lag_max=%.4f lag_lost=%.4f\n", sim_time(),
             wheels[0].sign * wheels[0].angle, wheels[1].sign * wheels[1].angle,
             wheels[0].sign * wheels[0].speed, wheels[1].sign * wheels[1].speed,
             wheels[0].sign * wheels[0].duty, wheels[1].sign * wheels[1].duty,
             pose_x, pose_y, pose_th, wheels[0].sign * wheels[0].counts,
-            wheels[1].sign * wheels[1].counts, resets);
+            wheels[1].sign * wheels[1].counts, resets, free_running ? 0.0 : lag(), lag_max,
+            lag_lost);
   } else if (!strcmp(word, "load") && (n = sscanf(line, "%*s %lf %lf %lf", &l, &r, &at)) >= 2) {
     wheels[0].pending_load = l;
     wheels[1].pending_load = r;
@@ -385,7 +395,8 @@ int main(int argc, char **argv)
 
   resets = (unsigned long)-1;
   after_reset();
-  double wall0 = wall_time(), sim0 = sim_time();
+  wall0 = wall_time();
+  sim0 = sim_time();
   avr_cycle_count_t next_poll = avr->cycle + POLL_CYCLES;
   for (;;) {
     if (reset_seen) after_reset();
@@ -399,11 +410,15 @@ int main(int argc, char **argv)
     next_poll = avr->cycle + POLL_CYCLES;
     double wait = 0.0;
     if (!free_running) {
-      double ahead = (sim_time() - sim0) - (wall_time() - wall0);
-      if (ahead > 0.0) {
-        wait = ahead;
-      } else if (ahead < -0.2) {
-        wall0 += -ahead;  /* far behind (a slow host): do not try to catch up in a burst */
+      double behind = lag();
+      if (behind < 0.0) {
+        wait = -behind;
+      } else {
+        if (behind > lag_max) lag_max = behind;
+        if (behind > CATCH_UP_LIMIT) {  /* stopped, not slow: start afresh from now */
+          wall0 += behind;
+          lag_lost += behind;
+        }
       }
     }
     poll_io(wait);

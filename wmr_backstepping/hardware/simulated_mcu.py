@@ -18,10 +18,31 @@ from typing import Dict, Optional
 ROOT = pathlib.Path(__file__).resolve().parent.parent.parent
 BUILD_DIR = ROOT / 'firmware' / 'build'
 START_TIMEOUT = 10.0  # [s] for the harness to print its pty
+#: The harness's nice value where it may be raised: a real MCU does not share the host's cores.
+PRIORITY = -10
 
 
 class SimulatedMcuError(RuntimeError):
     """The harness is missing, did not start or stopped answering."""
+
+
+def raise_priority(pid: int, nice: int) -> bool:
+    """
+    Give a process that leads its own session a nice value, and its autogroup too.
+
+    :param pid: the process
+    :param nice: the nice value (negative: needs root)
+    :returns: whether it was applied
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+    except OSError:
+        return False  # not root: the host's default priority
+    try:
+        pathlib.Path(f'/proc/{pid}/autogroup').write_text(f'{nice}\n')
+    except OSError:
+        pass  # no autogroup scheduling: the process's nice value is what counts
+    return True
 
 
 class SimulatedMcu:
@@ -31,7 +52,7 @@ class SimulatedMcu:
                  binary: Optional[os.PathLike] = None, elf: Optional[os.PathLike] = None,
                  free_running: bool = False, max_speed: float = 25.0,
                  time_constant: float = 0.08, stall_torque: float = 0.5,
-                 counts_per_turn: int = 2400) -> None:
+                 counts_per_turn: int = 2400, priority: Optional[int] = PRIORITY) -> None:
         """
         Start the harness and wait for its pty.
 
@@ -43,6 +64,8 @@ class SimulatedMcu:
         :param time_constant: the motor's first-order time constant [s]
         :param stall_torque: torque at full duty, standstill [N m]
         :param counts_per_turn: decoded (x4) encoder counts per wheel turn
+        :param priority: nice value for the harness, applied where permitted (root);
+            None: the host's default
         :raises SimulatedMcuError: a file is missing or the harness did not start
         """
         build = pathlib.Path(build_dir) if build_dir is not None else BUILD_DIR
@@ -64,13 +87,18 @@ class SimulatedMcu:
         self.free_running = free_running
         self._lock = threading.Lock()
         self._stderr = tempfile.TemporaryFile()
+        # A session of its own: with autogroup scheduling the host's sessions share the CPU
+        # equally whatever their nice values, so its priority is its session's.
         self._process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=self._stderr, text=True, bufsize=1)
+                                         stderr=self._stderr, text=True, bufsize=1,
+                                         start_new_session=True)
         first = self._read_line(START_TIMEOUT)
         if not first.startswith('PTY '):
             self.close()
             raise SimulatedMcuError(f'the harness did not start: {first!r} {self.log()}')
         self.url = first.split(' ', 1)[1].strip()
+        #: Whether the harness runs at ``priority`` (False: not permitted, or None asked).
+        self.prioritized = priority is not None and raise_priority(self._process.pid, priority)
 
     def _read_line(self, timeout: float) -> str:
         result = []
@@ -104,8 +132,11 @@ class SimulatedMcu:
         :returns: ``t`` (MCU time [s]), wheel angles ``left``, ``right`` [rad] and
             speeds ``left_speed``, ``right_speed`` [rad/s] (forward positive),
             ``left_duty``, ``right_duty`` (-1..1), pose ``x``, ``y`` [m], ``theta``
-            [rad], encoder counts on the pins ``left_counts``, ``right_counts`` and
-            ``resets`` (MCU resets so far)
+            [rad], encoder counts on the pins ``left_counts``, ``right_counts``,
+            ``resets`` (MCU resets so far), and paced to real time: ``lag`` (how far MCU
+            time is behind real time now [s]; negative: ahead), ``lag_max`` (the largest
+            lag it caught up from [s]) and ``lag_lost`` (lag given up because it exceeded
+            2 s: the harness was stopped [s])
         """
         reply = self._ask('truth')
         if not reply.startswith('TRUTH '):

@@ -34,6 +34,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from wmr_backstepping.config.specs import ARDUINO_BRIDGE
+from wmr_backstepping.core.clock import StampMapper
 from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
@@ -46,9 +47,6 @@ from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
 SAMPLE_BACKLOG = 1000
-
-#: Largest MCU clock drift against the host's tracked by the stamp mapping (1000 ppm).
-CLOCK_DRIFT = 1e-3
 
 #: Shortest interval between two warnings of the same kind [s].
 WARN_PERIOD = 5.0
@@ -138,37 +136,6 @@ def diagnostic_status(name: str, hardware_id: str, stats: LinkStats) -> Diagnost
     return DiagnosticStatus(level=LEVELS[stats.state], name=name, message=message,
                             hardware_id=hardware_id,
                             values=[KeyValue(key=k, value=v) for k, v in values.items()])
-
-
-class StampMapper:
-    """
-    Map MCU sample times onto the node clock, without the delivery jitter.
-
-    The offset (node time - MCU time) is the smallest seen, i.e. the fastest delivery,
-    allowed to grow by :data:`CLOCK_DRIFT` per second so a slow MCU crystal is followed;
-    stamps are then as regular as the MCU's clock and never later than the arrival.
-    """
-
-    def __init__(self) -> None:
-        self._offset: Optional[float] = None
-        self._mcu_time = 0.0
-
-    def stamp(self, mcu_time: float, node_time: float) -> float:
-        """
-        Return the node time of a sample.
-
-        :param mcu_time: the sample's MCU time [s], continuous
-        :param node_time: the node clock at its arrival [s]
-        :returns: its stamp [s]
-        """
-        measured = node_time - mcu_time
-        if self._offset is None:
-            self._offset = measured
-        else:
-            allowed = self._offset + CLOCK_DRIFT * max(0.0, mcu_time - self._mcu_time)
-            self._offset = min(allowed, measured)
-        self._mcu_time = mcu_time
-        return mcu_time + self._offset
 
 
 class ArduinoBridge(Node):
