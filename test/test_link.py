@@ -110,7 +110,7 @@ def test_handshake_and_sample_rate(tmp_path, transport):
     assert 36.0 <= stats.frame_rate <= 44.0, stats
     assert 25 <= len(samples) <= 35
     periods = [b.time - a.time for a, b in zip(samples, samples[1:])]
-    assert all(p == pytest.approx(0.025, abs=1e-3) for p in periods)  # MCU clock, not arrival
+    assert all(p == pytest.approx(0.025, abs=1e-3) for p in periods), periods  # MCU clock
     assert all(s.gap == 0 for s in samples)
     assert stats.frames_bad == 0 and stats.frames_dropped == 0
     assert recorder.states[:2] == [LinkState.CONNECTING, LinkState.OK]
