@@ -18,6 +18,7 @@ from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
+from wmr_backstepping.nodes.common import InputWatchdog
 from wmr_backstepping.runtime.simulator import simulate
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
@@ -136,6 +137,26 @@ def test_kinematic_baseline_keeps_an_error(tmp_path):
     times, errors = recording.distance_error()
     assert times.max() >= 57.0
     assert errors[(times >= 54.0)].min() > 0.05
+
+
+def test_a_late_message_of_one_input_does_not_revive_another():
+    # Under load a velocity_reference stamped before odom went stale arrived after the
+    # watchdog said so: it was taken as the time to judge odom at, cleared the stop, and the
+    # held references paired with the old odom until the next check (a nonzero command
+    # among the zeros of test_stale_odom_stops_the_robot_and_resumes, in a CI run).
+    watchdog = InputWatchdog(None, ['velocity_reference', 'odom'], 'sending zero', 'resumed',
+                             stopped=False, timeout=0.2)
+    watchdog.seen('odom', 10.0)
+    watchdog.seen('velocity_reference', 10.24)
+    assert watchdog.check(10.25) == 'odom stale for more than 0.20 s'
+    watchdog.seen('velocity_reference', 10.1)  # late delivery
+    assert watchdog.stale_reason == 'odom stale for more than 0.20 s'
+    watchdog.seen('velocity_reference', 10.27)
+    assert watchdog.stale_reason == 'odom stale for more than 0.20 s'
+    watchdog.seen('odom', 10.28)  # odom is back
+    assert watchdog.stale_reason is None
+    # The late reference did not make the references look older than they are.
+    assert watchdog.check(10.46) is None
 
 
 def test_stale_odom_stops_the_robot_and_resumes(tmp_path):

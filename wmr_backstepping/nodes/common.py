@@ -8,6 +8,7 @@ reason. :func:`run_node` is the one ``main()`` of every executable: it turns a b
 or a bad parameter file into one clear error line and a non-zero exit, never a traceback.
 """
 
+import math
 import signal
 import socket
 import sys
@@ -577,6 +578,7 @@ class InputWatchdog:
         self.stopped = stopped
         self.timeout = timeout
         self.stale_reason: Optional[str] = None
+        self._checked = -math.inf  # the node clock at the last check [s]
 
     def seen(self, name: str, stamp: float) -> None:
         """
@@ -585,9 +587,12 @@ class InputWatchdog:
         :param name: the input
         :param stamp: its stamp [s]
         """
-        self._last[name] = stamp
+        last = self._last[name]
+        self._last[name] = stamp if last is None else max(last, stamp)  # a late one is older
         if self.stale_reason is not None:
-            self.stale_reason = self._stale(stamp)
+            # Judged at the last check's clock or later: a message stamped before the stop,
+            # delivered late, must not make another input look fresh again.
+            self.stale_reason = self._stale(max(self._checked, stamp))
 
     def check(self, now: float) -> Optional[str]:
         """
@@ -596,6 +601,7 @@ class InputWatchdog:
         :param now: the node clock [s]
         :returns: the reason to stop (also kept in :attr:`stale_reason`), or None
         """
+        self._checked = now
         self.stale_reason = self._stale(now)
         return self.stale_reason
 
