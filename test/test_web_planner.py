@@ -331,9 +331,10 @@ async def _websocket_checks(port: int, topics: Topics, fake: FakeGraph) -> None:
                 session.ws_connect(url, origin='http://localhost:{}'.format(port)) as other:
             hello = await _receive_until(ws, lambda data: data['type'] == 'hello')
             assert hello['limits']['max_waypoints'] == 5
-            state = await _receive_until(
-                ws, lambda data: data['type'] == 'state' and data['mode'] == 'kinematic')
-            assert state['execution'] == 'idle'
+            # The mode (a parameter poll) and the latched execution_state come in either
+            # order: 'unknown' until each is known (once seen as the mode came first).
+            await _receive_until(ws, lambda data: data['type'] == 'state' and
+                                 (data['mode'], data['execution']) == ('kinematic', 'idle'))
             await _receive_until(other, lambda data: data['type'] == 'state')
             # Malformed messages: each answered with an error, none does anything.
             bad = ['not json', '[1, 2]', '{"type": "fly"}', '{"type": "stop", "x": 1}',
