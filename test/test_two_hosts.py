@@ -185,9 +185,14 @@ def firmware_build(tmp_path_factory):
 
 def test_the_real_firmware_tracks_across_two_hosts_under_loss(
         tmp_path, lab_factory, firmware_build):
-    """The compiled firmware in simavr behind the robot's bridge, 5 % loss each way."""
+    """The compiled firmware in simavr behind the robot's bridge, 5 % loss, Wi-Fi profile."""
     lab = lab_factory()
     lab.set_loss(0.05)
+    # With the default QoS (reliable, depth 10) a lost sample holds the later ones back
+    # until it is repaired, and this loop then tracked to 7-14 mm on a quiet machine, 29 mm
+    # in a CI run and 51-620 mm beside two CPU hogs; config/wifi_qos.yaml, made for such a link,
+    # 0.2-1 mm (docs/performance.md). The emulated Arduino's runs above keep the defaults.
+    profile = str(find_config('wifi_qos.yaml'))
     # The simulated Uno's UART is a pty: a serial device, no network; the bridge on the
     # robot host opens it.
     with SimulatedMcu(build_dir=firmware_build) as mcu:
@@ -196,7 +201,7 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
             return truth['x'], truth['y']
 
         run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
-                        port=mcu.url, during=truth_at(30.0, position))
+                        port=mcu.url, extra_params=[profile], during=truth_at(30.0, position))
         kept = mcu.truth()
     # The MCU's clock kept real time (it catches up when the host holds it up briefly).
     assert kept['lag_lost'] == 0.0, kept
