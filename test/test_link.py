@@ -60,6 +60,13 @@ def _emulator(tmp_path, transport, **kwargs):
     return EmulatedArduino(transport=transport, link_path=link_path, **kwargs)
 
 
+def _until(condition, timeout: float) -> None:
+    """Wait until ``condition()`` holds or ``timeout`` [s] passes (the asserts judge)."""
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def _link(emulator, recorder, **kwargs):
     options = dict(FAST)
     options.update(kwargs)
@@ -523,16 +530,17 @@ def test_pid_gains_are_sent_on_every_connection_and_checked_by_their_ack(tmp_pat
         link.set_pid(gains)  # before start: sent once the handshake is done
         with link:
             assert link.wait_for_state(LinkState.OK, 2.0)
-            time.sleep(0.2)
+            _until(lambda: link.stats().pid_status == 'acknowledged', 2.0)
             first = (link.stats().pid_status, emulator.gains())
             emulator.disconnect(downtime=0.3, reset=True)  # the firmware's defaults again
             assert link.wait_for_state(LinkState.DISCONNECTED, 1.0)
             assert link.wait_for_state(LinkState.OK, 3.0)
-            time.sleep(0.2)
+            _until(lambda: link.stats().pid_status == 'acknowledged', 2.0)
             second = (link.stats().pid_status, emulator.gains())
             emulator.unsupported(protocol.MsgType.SET_PID)  # an older firmware
             link.set_pid(gains)
-            time.sleep(0.2)
+            # Answered within 0.2 s on a quiet host; a CI run once read it before.
+            _until(lambda: link.stats().pid_status != 'acknowledged', 2.0)
             refused = link.stats()
     for status, on_mcu in (first, second):
         assert status == 'acknowledged'
