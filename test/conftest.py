@@ -10,6 +10,8 @@ Test tiers: every test module belongs to exactly one, marked here rather than in
 fails collection, so that a new test file cannot escape the tiers.
 """
 
+import signal
+
 import pytest
 
 TIERS = {
@@ -34,6 +36,21 @@ TIERS = {
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}
+
+
+def pytest_configure(config):
+    """
+    Give SIGINT a handler when the run inherited it ignored.
+
+    A shell's ``&`` without job control starts the run with SIGINT ignored, and an ignored
+    signal is passed on to every process the tests start: ``ros2 launch`` then never hears
+    the Ctrl-C the tests send it (seen: six test_cli stops timing out). A handler, unlike
+    an ignore, is reset to the default in each started program.
+
+    :param config: the pytest configuration (unused)
+    """
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.hookimpl(tryfirst=True)
