@@ -550,6 +550,25 @@ def test_pid_gains_are_sent_on_every_connection_and_checked_by_their_ack(tmp_pat
     assert 'SET_PID' in refused.last_error or 'PID' in refused.last_error
 
 
+def test_a_fault_injected_before_a_command_is_written_applies_to_that_command(tmp_path):
+    # The emulator used to apply injections at its next tick: a command that arrived while it
+    # waited in select() was answered as before (test_link's PID-gain test saw 'acknowledged').
+    with _emulator(tmp_path, 'pty') as emulator, serial.Serial(emulator.url, timeout=0.5) as port:
+        parser = protocol.FrameParser()
+        port.write(protocol.encode(protocol.Hello(host_version=protocol.PROTOCOL_VERSION), 0))
+        time.sleep(0.05)  # the emulator idles in select() again
+        emulator.unsupported(protocol.MsgType.SET_PID)
+        port.write(protocol.encode(protocol.SetPid(kp=0.02, ki=0.25, kd=0.0, kf=0.03), 1))
+        acks = []
+        deadline = time.monotonic() + 2.0
+        while not acks and time.monotonic() < deadline:
+            acks = [packet.message for packet in parser.feed(port.read(256))
+                    if isinstance(packet.message, protocol.Ack) and packet.message.cmd_seq == 1]
+        gains = emulator.gains()
+    assert [ack.result for ack in acks] == [protocol.AckResult.UNSUPPORTED]
+    assert (gains.kp, gains.ki, gains.kf) != pytest.approx((0.02, 0.25, 0.03))
+
+
 def test_rosarduino_reset_while_connected_keeps_odometry_continuous(tmp_path):
     # That firmware cannot say it restarted: a bootloader's silence, then counts near zero.
     recorder = Recorder()

@@ -296,19 +296,23 @@ class EmulatedArduino:
             if self._transport.write(data) and is_report:
                 self.sent_reports += 1
 
+    def _apply_requests(self, now: float) -> None:
+        # Called with the lock held.
+        requests, self._requests = self._requests, []
+        for action in requests:
+            action(now)
+
     def _run(self) -> None:
         while not self._stop_event.is_set():
             now = time.monotonic() - self._start_wall
             with self._lock:
-                requests, self._requests = self._requests, []
+                self._apply_requests(now)
                 if self._reopen_at is not None and now >= self._reopen_at:
                     try:
                         self._transport.listen()
                         self._reopen_at = None
                     except OSError:
                         self._reopen_at = now + 0.1
-                for action in requests:
-                    action(now)
                 if self.mcu.next_event() < now - MAX_LAG:
                     # Suspended for a while: skip, rather than race through, the backlog.
                     self._advance(now)
@@ -331,6 +335,11 @@ class EmulatedArduino:
                 time.sleep(timeout)
             for fd in readable:
                 with self._lock:
+                    # An injection requested before these bytes were written applies to them
+                    # (after a disconnect they are not read: the descriptor is closed).
+                    self._apply_requests(time.monotonic() - self._start_wall)
+                    if fd not in self._transport.fds():
+                        continue
                     try:
                         data = self._transport.on_readable(fd)
                     except OSError:
