@@ -539,7 +539,6 @@ def test_pid_gains_are_sent_on_every_connection_and_checked_by_their_ack(tmp_pat
             second = (link.stats().pid_status, emulator.gains())
             emulator.unsupported(protocol.MsgType.SET_PID)  # an older firmware
             link.set_pid(gains)
-            # A CI run read "acknowledged" for the whole wait: a race not yet found (issue note).
             _until(lambda: link.stats().pid_status != 'acknowledged', 2.0)
             refused = link.stats()
     for status, on_mcu in (first, second):
