@@ -350,8 +350,14 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     # any point of the circle is >= 1.6 m from the start (2, 3) (odometry's frame).
     assert math.hypot(truth['x'], truth['y']) > 1.0
     # The firmware's wheel-speed PID takes most of the load itself (as on a real base with
-    # an inner speed loop), so the force the estimator sees is small; it settles.
+    # an inner speed loop), so the force the estimator sees is small; it settles. What is
+    # left is the estimator's answer to 50 Hz velocities quantized to 2.3 mm/s and 23 mrad/s
+    # and to the wheel loops' small limit cycle under load (u rippling by up to 5 mm/s at
+    # about 1.3 Hz in some runs, not in others): a spread of 0.010-0.048 N over ten runs
+    # here, 0.074 N in one CI run; a 5 s window holding the load's transient spreads
+    # 0.27-0.29 N. The bound lies between the two.
     force = np.array(sorted(recording.force))
     settled = force[force[:, 0] > force[-1, 0] - 5.0, 1]
     assert len(settled) > 100 and np.all(np.isfinite(settled))
-    assert np.std(settled) < 0.05, np.std(settled)
+    assert np.std(settled) < 0.15, np.std(settled)
+    assert abs(np.mean(settled)) < 0.05, np.mean(settled)  # no drift
