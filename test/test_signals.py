@@ -68,8 +68,11 @@ STOP_TIMEOUT = 20.0
 
 
 def _start(argv, domain, log_path, cwd):
+    # faulthandler: a node that does not stop is sent SIGABRT, which prints every thread's
+    # stack into its log (see _wait_all).
+    env = dict(environment(domain), PYTHONFAULTHANDLER='1')
     with open(log_path, 'wb') as log:
-        return subprocess.Popen(argv, env=environment(domain), stdout=log,
+        return subprocess.Popen(argv, env=env, stdout=log,
                                 stderr=subprocess.STDOUT, cwd=str(cwd),
                                 start_new_session=True)
 
@@ -121,6 +124,13 @@ def _wait_all(processes, timeout):
             statuses[name] = process.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             statuses[name] = 'still running after {:.0f} s'.format(timeout)
+    for name, status in statuses.items():
+        if isinstance(status, str):  # where it hangs, for the report
+            processes[name].send_signal(signal.SIGABRT)
+            try:
+                processes[name].wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
     return statuses
 
 
