@@ -34,7 +34,8 @@ class EmulatedArduino:
     """
     The emulated robot and its firmware, served over a pty or TCP by a thread.
 
-    Ground truth (pose, wheel speeds) and fault injection are thread-safe.
+    Ground truth (pose, wheel speeds) and fault injection are thread-safe. An injected fault
+    takes effect before the emulator handles any byte the host writes after the call returns.
     """
 
     def __init__(self, protocol_name: str = 'wmr', transport: str = 'pty',
