@@ -139,6 +139,38 @@ def test_driving_odometry_matches_ground_truth(tmp_path, transport):
     assert odometry.yaw == pytest.approx(yaw, abs=0.02)
 
 
+def test_no_sample_at_the_firmware_default_rate_is_handed_on_after_ok(tmp_path):
+    # OK comes with the HELLO reply, the sample rate with SET_CONFIG just after it: a report
+    # at the firmware's own rate could slip in between (a CI run saw one period off 0.025 s).
+    # A fast default rate makes that likely; five connections.
+    for attempt in range(5):
+        recorder = Recorder()
+        with _emulator(tmp_path, 'pty', sample_rate=200.0, seed=attempt) as emulator, \
+                _link(emulator, recorder, sample_rate=40.0) as link:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            start = len(recorder.snapshot())
+            time.sleep(0.3)
+            samples = recorder.snapshot()
+        periods = [b.time - a.time for a, b in zip(samples, samples[1:])]
+        assert len(periods) >= 8, (attempt, periods)
+        off = [p for p in periods if p != pytest.approx(0.025, abs=1e-3)]
+        assert not off, (attempt, start, periods)
+
+
+def test_a_firmware_that_refuses_set_config_still_delivers_at_its_own_rate(tmp_path):
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty') as emulator:
+        emulator.unsupported(protocol.MsgType.SET_CONFIG)  # an older firmware
+        with _link(emulator, recorder, sample_rate=40.0) as link:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            assert recorder.wait_samples(10)
+            error = link.stats().last_error
+            samples = recorder.snapshot()
+    periods = [b.time - a.time for a, b in zip(samples, samples[1:])]
+    assert all(p == pytest.approx(0.02, abs=1e-3) for p in periods), periods  # its 50 Hz
+    assert 'SET_CONFIG' in error and 'UNSUPPORTED' in error, error
+
+
 def test_garbage_and_dropped_frames_are_counted_not_sampled(tmp_path, transport):
     recorder = Recorder()
     with _emulator(tmp_path, transport) as emulator, _link(emulator, recorder) as link:
@@ -537,9 +569,12 @@ def test_pid_gains_are_sent_on_every_connection_and_checked_by_their_ack(tmp_pat
             assert link.wait_for_state(LinkState.OK, 3.0)
             _until(lambda: link.stats().pid_status == 'acknowledged', 2.0)
             second = (link.stats().pid_status, emulator.gains())
+            # The reset is detected (its own last_error) at the new connection's first report,
+            # which may come after the ACK: let it come before the refusal.
+            assert recorder.wait_samples(len(recorder.snapshot()) + 1)
             emulator.unsupported(protocol.MsgType.SET_PID)  # an older firmware
             link.set_pid(gains)
-            _until(lambda: link.stats().pid_status != 'acknowledged', 2.0)
+            _until(lambda: link.stats().pid_status not in ('acknowledged', 'sent'), 2.0)
             refused = link.stats()
     for status, on_mcu in (first, second):
         assert status == 'acknowledged'

@@ -2,10 +2,10 @@
 The wmr protocol's side of the serial link (ours, ``docs/serial_protocol.md``).
 
 :class:`WmrSession` greets the MCU with HELLO until it answers, configures
-its sample period, watchdog and PID gains (checked by their ACK), keeps the watchdog fed with the
-link's wheel targets, turns encoder reports into continuous samples (across
-clock and counter wrap and MCU resets; none is handed on before HELLO is
-answered), watches the ACKs and, when the link closes, stops the motors and
+its sample period, watchdog and PID gains (checked by their ACK), keeps the watchdog fed with
+the link's wheel targets, turns encoder reports into continuous samples (across
+clock and counter wrap and MCU resets; none is handed on before HELLO and
+SET_CONFIG are answered), watches the ACKs and, when the link closes, stops the motors and
 waits for the STOP's ACK.
 """
 
@@ -25,8 +25,9 @@ from wmr_backstepping.hardware.protocol import AckResult, StatusFlag
 if TYPE_CHECKING:  # link imports this module: no import at run time
     from wmr_backstepping.hardware.link import SerialLink
 
-#: SET_PID is sent this many times at most (each ``handshake_timeout`` without its ACK).
-PID_TRIES = 3
+#: SET_PID and SET_CONFIG are sent this many times at most (each ``handshake_timeout``
+#: without their ACK).
+ACK_TRIES = 3
 
 
 @dataclasses.dataclass
@@ -37,6 +38,11 @@ class _Connection:
     hello_sent: float = -math.inf
     handshake_done: bool = False
     configure: bool = False
+    configured: bool = False  # SET_CONFIG answered, or given up
+    config: Optional[protocol.SetConfig] = None  # SET_CONFIG awaiting its answer
+    config_seq: int = -1
+    config_sent: float = -math.inf
+    config_tries: int = 0
     last_valid: float = dataclasses.field(default=0.0)
     last_report: Optional[float] = None
     last_seq: Optional[int] = None
@@ -122,15 +128,24 @@ class WmrSession(LinkSession):
             else:
                 if connection.configure:
                     connection.configure = False
-                    self._send(port, protocol.SetConfig(
+                    connection.config_tries = 0
+                    self._send_config(port, protocol.SetConfig(
                         sample_period_ms=int(round(1000.0 / link.sample_rate)),
-                        watchdog_ms=int(round(1000.0 * link.watchdog_timeout))))
+                        watchdog_ms=int(round(1000.0 * link.watchdog_timeout))), now, connection)
                     if pid is not None:
                         self._send_pid(port, self.pid_message(pid), now, connection)
                 self._send_commands(port, now, connection)
+                if connection.config is not None and \
+                        now - connection.config_sent >= link.handshake_timeout:
+                    if connection.config_tries >= ACK_TRIES:
+                        connection.config = None  # samples come at the firmware's own rate
+                        connection.configured = True
+                        link._error('no ACK for SET_CONFIG: samples at the firmware rate')
+                    else:
+                        self._send_config(port, connection.config, now, connection)
                 if connection.pid is not None and \
                         now - connection.pid_sent >= link.handshake_timeout:
-                    if connection.pid_tries >= PID_TRIES:
+                    if connection.pid_tries >= ACK_TRIES:
                         connection.pid = None
                         link._pid_result('no ACK')
                     else:
@@ -158,6 +173,14 @@ class WmrSession(LinkSession):
             self._send(port, protocol.SetSpeed(left=target[0], right=target[1]))
             connection.sent_target = target
             connection.target_sent = now
+
+    def _send_config(self, port: serial.SerialBase, message: protocol.SetConfig, now: float,
+                     connection: _Connection) -> None:
+        # Samples wait for its answer (see _on_report); re-sent if none comes (see serve).
+        connection.config_tries += 1
+        connection.config = message
+        connection.config_seq = self._send(port, message)
+        connection.config_sent = now
 
     def _send_pid(self, port: serial.SerialBase, message: protocol.SetPid, now: float,
                   connection: _Connection, retry: bool = False) -> None:
@@ -189,6 +212,11 @@ class WmrSession(LinkSession):
             self._on_report(packet.seq, gap, message, now, connection)
         elif isinstance(message, protocol.Ack):
             connection.acks.append((message.cmd_type, message.cmd_seq))
+            if connection.config is not None and \
+                    message.cmd_type == protocol.MsgType.SET_CONFIG and \
+                    message.cmd_seq == connection.config_seq:
+                connection.config = None  # refused: the firmware's rate (the error says so)
+                connection.configured = True
             if connection.pid is not None and message.cmd_type == protocol.MsgType.SET_PID \
                     and message.cmd_seq == connection.pid_seq:
                 connection.pid = None
@@ -220,6 +248,7 @@ class WmrSession(LinkSession):
         if not connection.handshake_done:
             connection.handshake_done = True
             connection.configure = True
+            connection.configured = False
             link._reached_ok = True
             link._set_state(LinkState.OK)
 
@@ -252,9 +281,10 @@ class WmrSession(LinkSession):
                 link._mcu_rx_errors += (report.rx_errors - self._last_rx_errors) & 0xFF
             self._last_rx_errors = report.rx_errors
         connection.last_report = now
-        if not connection.handshake_done:
-            # Tracked (for the continuity and reset detection), never handed on:
-            # no sample before the firmware has answered HELLO with our version.
+        if not connection.handshake_done or not connection.configured:
+            # Tracked (for the continuity and reset detection), never handed on: no sample
+            # before the firmware has answered HELLO with our version, and none at its
+            # default rate before it has answered SET_CONFIG.
             return
         link._set_state(LinkState.OK)
         link._deliver(EncoderSample(
