@@ -170,12 +170,39 @@ def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
     return process, output, recording
 
 
+class _TruthLog:
+    """The emulated robot's true position against the wall clock, sampled by a thread."""
+
+    def __init__(self, emulator: EmulatedArduino, period: float = 0.005) -> None:
+        self.rows = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(emulator, period), daemon=True)
+        self._thread.start()
+
+    def _run(self, emulator: EmulatedArduino, period: float) -> None:
+        while not self._stop.wait(period):
+            x, y, _ = emulator.pose()
+            self.rows.append((time.time(), x, y))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def at(self, stamp: float):
+        """Return the true (x, y) [m] at a wall-clock ``stamp`` [s] (interpolated)."""
+        times, xs, ys = np.array(self.rows).T
+        assert times[0] <= stamp <= times[-1], (stamp, times[0], times[-1])
+        return float(np.interp(stamp, times, xs)), float(np.interp(stamp, times, ys))
+
+
 def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     # The closed loop with sim_plant replaced by the bridge and the emulated Arduino.
     emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=2).start()
+    truth = _TruthLog(emulator)
     try:
         process, output, recording = run_hardware_graph(emulator.url, domain_id(22), tmp_path)
     finally:
+        truth.close()
         emulator.stop()
     assert process.returncode == 0, output[-3000:]
     assert 'scenario complete' in output, output[-3000:]
@@ -189,8 +216,12 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     assert rms < 0.02, (rms, output[-3000:])
     x, y, _ = emulator.pose()
     with recording.lock:
-        last = sorted(recording.odom, key=lambda item: item[0])[-1][1]
-    assert math.hypot(last.x - 2.0 - x, last.y - 3.0 - y) < 0.05  # odometry = ground truth
+        stamp, last = sorted(recording.odom, key=lambda item: item[0])[-1]
+    # Odometry = ground truth, at the last odom's stamp: the robot moves on after it (a CI
+    # run compared with the pose after the stop and found the 6 cm of the deceleration).
+    # Measured 1.4 mm; 2 cm is 60 ms of stamp error at the circle's speed.
+    true_x, true_y = truth.at(stamp)
+    assert math.hypot(last.x - 2.0 - true_x, last.y - 3.0 - true_y) < 0.02, (stamp, last)
     # It started at (2, 3), 3 m from the circle's start (2, 0): whatever the observer saw
     # of a real-time start (its discovery takes seconds), the robot came a long way.
     assert math.hypot(x, y) > 1.0  # any point of the circle is >= 1.6 m from (2, 3)
