@@ -199,7 +199,8 @@ def test_host_silence_stops_the_motors_after_the_watchdog_period(build_dir):
             port.write(protocol.encode(protocol.SetSpeed(left=3000, right=3000), seq))
         port.flush()
         last_sent = mcu.truth()  # within ~1 ms of the frame's arrival
-        assert last_sent['left_duty'] > 0.1
+        # lag_max says whether the harness fell behind (then the MCU may have seen a gap).
+        assert last_sent['left_duty'] > 0.1, last_sent
         stopped = None
         while stopped is None and mcu.truth()['t'] < last_sent['t'] + 1.5:
             truth = mcu.truth()
