@@ -215,7 +215,7 @@ class WmrSession(LinkSession):
             if connection.config is not None and \
                     message.cmd_type == protocol.MsgType.SET_CONFIG and \
                     message.cmd_seq == connection.config_seq:
-                connection.config = None  # refused: the firmware's rate (the error says so)
+                connection.config = None  # answered; refused: the firmware rate (error below)
                 connection.configured = True
             if connection.pid is not None and message.cmd_type == protocol.MsgType.SET_PID \
                     and message.cmd_seq == connection.pid_seq:
