@@ -38,7 +38,6 @@ class _Connection:
     hello_sent: float = -math.inf
     handshake_done: bool = False
     configure: bool = False
-    configured: bool = False  # SET_CONFIG answered, or given up
     config: Optional[protocol.SetConfig] = None  # SET_CONFIG awaiting its answer
     config_seq: int = -1
     config_sent: float = -math.inf
@@ -128,7 +127,6 @@ class WmrSession(LinkSession):
             else:
                 if connection.configure:
                     connection.configure = False
-                    connection.config_tries = 0
                     self._send_config(port, protocol.SetConfig(
                         sample_period_ms=int(round(1000.0 / link.sample_rate)),
                         watchdog_ms=int(round(1000.0 * link.watchdog_timeout))), now, connection)
@@ -139,10 +137,10 @@ class WmrSession(LinkSession):
                         now - connection.config_sent >= link.handshake_timeout:
                     if connection.config_tries >= ACK_TRIES:
                         connection.config = None  # samples come at the firmware's own rate
-                        connection.configured = True
                         link._error('no ACK for SET_CONFIG: samples at the firmware rate')
                     else:
-                        self._send_config(port, connection.config, now, connection)
+                        self._send_config(port, connection.config, now, connection,
+                                          retry=True)
                 if connection.pid is not None and \
                         now - connection.pid_sent >= link.handshake_timeout:
                     if connection.pid_tries >= ACK_TRIES:
@@ -175,9 +173,9 @@ class WmrSession(LinkSession):
             connection.target_sent = now
 
     def _send_config(self, port: serial.SerialBase, message: protocol.SetConfig, now: float,
-                     connection: _Connection) -> None:
+                     connection: _Connection, retry: bool = False) -> None:
         # Samples wait for its answer (see _on_report); re-sent if none comes (see serve).
-        connection.config_tries += 1
+        connection.config_tries = connection.config_tries + 1 if retry else 1
         connection.config = message
         connection.config_seq = self._send(port, message)
         connection.config_sent = now
@@ -216,7 +214,6 @@ class WmrSession(LinkSession):
                     message.cmd_type == protocol.MsgType.SET_CONFIG and \
                     message.cmd_seq == connection.config_seq:
                 connection.config = None  # answered; refused: the firmware rate (error below)
-                connection.configured = True
             if connection.pid is not None and message.cmd_type == protocol.MsgType.SET_PID \
                     and message.cmd_seq == connection.pid_seq:
                 connection.pid = None
@@ -248,7 +245,6 @@ class WmrSession(LinkSession):
         if not connection.handshake_done:
             connection.handshake_done = True
             connection.configure = True
-            connection.configured = False
             link._reached_ok = True
             link._set_state(LinkState.OK)
 
@@ -281,10 +277,11 @@ class WmrSession(LinkSession):
                 link._mcu_rx_errors += (report.rx_errors - self._last_rx_errors) & 0xFF
             self._last_rx_errors = report.rx_errors
         connection.last_report = now
-        if not connection.handshake_done or not connection.configured:
+        if not connection.handshake_done or connection.configure or \
+                connection.config is not None:
             # Tracked (for the continuity and reset detection), never handed on: no sample
             # before the firmware has answered HELLO with our version, and none at its
-            # default rate before it has answered SET_CONFIG.
+            # default rate before it has answered SET_CONFIG (not yet sent, or awaited).
             return
         link._set_state(LinkState.OK)
         link._deliver(EncoderSample(
