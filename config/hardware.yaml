@@ -8,6 +8,12 @@
 # lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
 # Its excitation section drives the robot open-loop for identification instead
 # (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): README, "Bring up a robot".
+# QoS of odom and cmd_vel, on every node of them: reliable (any subscriber matches, a viewer
+# or `ros2 topic echo` too), depth 1. A control loop wants the newest sample only, and at
+# depth 10 a reliable reader holds every sample behind a lost one until its repair: across a
+# link with 5 % loss each way odom -> cmd_vel p99 ~200-240 ms against ~25 ms at depth 1
+# (docs/topics.md, section 8). On one machine or a wire nothing is lost and both are alike.
+# config/wifi_qos.yaml (odom best effort) is the profile for a link where repairs cost air time.
 /**:
   ros__parameters:
     control_period: 0.02         # [s] 50 Hz: one encoder report per period
@@ -32,6 +38,8 @@
     ky: 1.0
     lx: 0.4
     ly: 0.4
+    odom_reliability: reliable
+    odom_depth: 1
 
 /**/dynamic_controller:
   ros__parameters:
@@ -45,6 +53,10 @@
     gamma: [1.0, 1.0]            # low: the estimator sees 50 Hz quantized velocities
     filter_frequency: 20.0
     input_timeout: 0.2           # [s] ten periods without odom: send zero
+    odom_reliability: reliable
+    odom_depth: 1
+    cmd_vel_reliability: reliable
+    cmd_vel_depth: 1
 
 /**/arduino_bridge:
   ros__parameters:
@@ -61,6 +73,10 @@
     initial_y: 3.0
     initial_yaw: 0.0
     duration: 0.0                # run until stopped
+    odom_reliability: reliable
+    odom_depth: 1
+    cmd_vel_reliability: reliable
+    cmd_vel_depth: 1
 
 /**/excitation:
   ros__parameters:
@@ -73,9 +89,20 @@
     ramp_time: 2.0
     settle_time: 2.0
     seed: 1
+    odom_reliability: reliable
+    odom_depth: 1
+    cmd_vel_reliability: reliable
+    cmd_vel_depth: 1
     linear:
       x:
         max_velocity: 0.8        # [m/s] the emulated robot's wheels top out at 0.875 m/s
     angular:
       z:
         max_velocity: 8.0        # [rad/s]
+
+/**/web_planner:                 # when a page watches the robot
+  ros__parameters:
+    odom_reliability: reliable
+    odom_depth: 1
+    cmd_vel_reliability: reliable
+    cmd_vel_depth: 1

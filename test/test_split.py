@@ -139,6 +139,27 @@ def test_the_wifi_profile_sets_every_node_of_the_link_alike():
     assert values['web_planner']['cmd_vel_reliability'] == 'best_effort'
     # The scenario's own values stand.
     assert values['dynamic_controller']['input_timeout'] == 0.2
-    plain = node_values(read_parameter_file(find_config('hardware.yaml')), 'arduino_bridge',
-                        NODE_SPECS['arduino_bridge'])
-    assert (plain['odom_reliability'], plain['odom_depth']) == ('reliable', 10)
+
+
+LINK_NODES = ('arduino_bridge', 'kinematic_controller', 'dynamic_controller', 'excitation',
+              'web_planner')
+
+
+def _link_qos(scenario: str) -> dict:
+    """Return {(node, parameter): value} of the odom and cmd_vel QoS a scenario gives."""
+    document = read_parameter_file(find_config(scenario))
+    return {(name, key): value for name in LINK_NODES
+            for key, value in node_values(document, name, NODE_SPECS[name]).items()
+            if key.startswith(('odom_', 'cmd_vel_')) and key.endswith(('_reliability', '_depth'))}
+
+
+def test_the_hardware_scenario_keeps_only_the_newest_sample_on_the_link():
+    # Real time over any link: reliable (any subscriber matches) and depth 1 on every end of
+    # odom and cmd_vel, so nothing waits behind a lost sample for its repair.
+    qos = _link_qos('hardware.yaml')
+    assert len([key for key in qos if key[1] == 'odom_depth']) == 5
+    assert len([key for key in qos if key[1] == 'cmd_vel_depth']) == 4
+    for (name, key), value in qos.items():
+        assert value == (1 if key.endswith('_depth') else 'reliable'), (name, key, value)
+    # Lock-step needs every message: the simulated scenario keeps the nodes' defaults.
+    assert set(_link_qos('paper_circle.yaml').values()) == {'reliable', 10}

@@ -165,6 +165,9 @@ def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss
     if loss:
         assert lab.dropped() > 50  # the loss happened: packets dropped on both sides
         assert loop['answered'] / loop['sent'] > 0.8, loop
+        # No command waits behind a lost sample for its repair (at depth 10 the p99 was
+        # ~200-240 ms: a tenth of the circle late, and an RMS near the bound).
+        assert loop['p99'] < 60.0, loop
     elif options:
         assert loop['p50'] >= 40.0, loop  # the relay's 20 ms, both ways
     else:
@@ -185,14 +188,12 @@ def firmware_build(tmp_path_factory):
 
 def test_the_real_firmware_tracks_across_two_hosts_under_loss(
         tmp_path, lab_factory, firmware_build):
-    """The compiled firmware in simavr behind the robot's bridge, 5 % loss, Wi-Fi profile."""
+    """The compiled firmware in simavr behind the robot's bridge, 5 % loss, hardware.yaml."""
     lab = lab_factory()
     lab.set_loss(0.05)
-    # With the default QoS (reliable, depth 10) a lost sample holds the later ones back
-    # until it is repaired, and this loop then tracked to 7-14 mm on a quiet machine, 29 mm
-    # in a CI run and 51-620 mm beside two CPU hogs; config/wifi_qos.yaml, made for such a link,
-    # 0.2-1 mm (docs/performance.md). The emulated Arduino's runs above keep the defaults.
-    profile = str(find_config('wifi_qos.yaml'))
+    # hardware.yaml's QoS (reliable, depth 1): with the nodes' default depth 10 a lost sample
+    # held the later ones back until its repair, and this loop then tracked to 7-14 mm on a
+    # quiet machine, 29 mm in a CI run and 51-620 mm beside two CPU hogs (docs/performance.md).
     # The simulated Uno's UART is a pty: a serial device, no network; the bridge on the
     # robot host opens it.
     with SimulatedMcu(build_dir=firmware_build) as mcu:
@@ -201,13 +202,14 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
             return truth['x'], truth['y']
 
         run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
-                        port=mcu.url, extra_params=[profile], during=truth_at(30.0, position))
+                        port=mcu.url, during=truth_at(30.0, position))
         kept = mcu.truth()
     # The MCU's clock kept real time (it catches up when the host holds it up briefly).
     assert kept['lag_lost'] == 0.0, kept
     _check_run(run)
     assert run.late_rms() < 0.02
     assert lab.dropped() > 50
+    assert run.loop()['p99'] < 60.0, run.loop()  # nothing waited for a repair
 
 
 def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
