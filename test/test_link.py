@@ -18,6 +18,7 @@ from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.hardware.link import LinkState
 from wmr_backstepping.hardware.link import PidGains
 from wmr_backstepping.hardware.link import SerialLink
+from wmr_backstepping.hardware.link_wmr import ACK_TRIES
 
 # Short timeouts so that faults and recoveries fit in a second or two.
 FAST = {'reconnect_timeout': 0.5, 'backoff_initial': 0.05, 'backoff_max': 0.3,
@@ -169,6 +170,41 @@ def test_a_firmware_that_refuses_set_config_still_delivers_at_its_own_rate(tmp_p
     periods = [b.time - a.time for a, b in zip(samples, samples[1:])]
     assert all(p == pytest.approx(0.02, abs=1e-3) for p in periods), periods  # its 50 Hz
     assert 'SET_CONFIG' in error and 'UNSUPPORTED' in error, error
+
+
+def test_an_unanswered_set_config_is_sent_three_times_then_the_firmware_rate_stands(
+        tmp_path):
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty') as emulator:
+        emulator.leave_unanswered(protocol.MsgType.SET_CONFIG)  # every one lost on the way
+        with _link(emulator, recorder, sample_rate=40.0) as link:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            assert recorder.wait_samples(10)  # none until the link gave up on its ACK
+            error = link.stats().last_error
+            samples = recorder.snapshot()
+            tries = emulator.dropped_commands(protocol.MsgType.SET_CONFIG)
+    assert tries == ACK_TRIES
+    assert error == 'no ACK for SET_CONFIG: samples at the firmware rate', error
+    periods = [b.time - a.time for a, b in zip(samples, samples[1:])]
+    assert all(p == pytest.approx(0.02, abs=1e-3) for p in periods), periods  # its 50 Hz
+
+
+def test_unanswered_pid_gains_are_sent_three_times_then_reported(tmp_path):
+    recorder = Recorder()
+    with _emulator(tmp_path, 'pty') as emulator:
+        emulator.leave_unanswered(protocol.MsgType.SET_PID)
+        link = _link(emulator, recorder)
+        link.set_pid(PidGains(kp=0.02, ki=0.25, kd=0.001, kf=0.03))
+        with link:
+            assert link.wait_for_state(LinkState.OK, 2.0)
+            _until(lambda: link.stats().pid_status == 'no ACK', 2.0)
+            stats = link.stats()
+            tries = emulator.dropped_commands(protocol.MsgType.SET_PID)
+            gains = emulator.gains()
+    assert stats.pid_status == 'no ACK', stats
+    assert stats.last_error == 'PID gains no ACK', stats
+    assert tries == ACK_TRIES
+    assert gains.kp != pytest.approx(0.02)  # never applied
 
 
 def test_garbage_and_dropped_frames_are_counted_not_sampled(tmp_path, transport):

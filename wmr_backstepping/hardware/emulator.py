@@ -185,6 +185,13 @@ class EmulatedArduino:
         with self._lock:
             return self.mcu.gains
 
+    def dropped_commands(self, msg_type: protocol.MsgType) -> int:
+        """Return how many commands of a type were read and left unanswered (wmr only)."""
+        with self._lock:
+            if isinstance(self.mcu, WmrMcu):
+                return self.mcu.dropped_commands.get(int(msg_type), 0)
+            return 0
+
     # -- faults ----------------------------------------------------------------
     def _request(self, action: Callable[[float], None]) -> None:
         with self._lock:
@@ -225,6 +232,17 @@ class EmulatedArduino:
         def action(now: float) -> None:
             if isinstance(self.mcu, WmrMcu):
                 self.mcu.unsupported.add(int(msg_type))
+        self._request(action)
+
+    def leave_unanswered(self, msg_type: protocol.MsgType) -> None:
+        """
+        Read commands of a type and drop them without an ACK, as if lost (wmr only).
+
+        :param msg_type: the host -> MCU message type (SET_PID, SET_CONFIG, ...)
+        """
+        def action(now: float) -> None:
+            if isinstance(self.mcu, WmrMcu):
+                self.mcu.unanswered.add(int(msg_type))
         self._request(action)
 
     def answer_hello(self, answer: bool = True) -> None:

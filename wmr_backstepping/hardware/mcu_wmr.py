@@ -9,7 +9,7 @@ watchdog.  It exchanges bytes, not a transport: ``emulator`` carries them.
 
 import math
 import random
-from typing import Callable, List, Set, Tuple
+from typing import Callable, Dict, List, Set, Tuple
 
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, MAX_PWM
@@ -50,6 +50,8 @@ class WmrMcu:
         self._counter_start = counter_start
         self.answer_hello = True  # fault injection: False ignores HELLO (not greeted)
         self.unsupported: Set[int] = set()  # fault injection: types answered UNSUPPORTED
+        self.unanswered: Set[int] = set()  # fault injection: types read, dropped, unanswered
+        self.dropped_commands: Dict[int, int] = {}  # type -> how many were dropped
         self.boot(0.0, first=True)
 
     # -- state ---------------------------------------------------------------
@@ -148,6 +150,10 @@ class WmrMcu:
         self.last_rx = now
         if int(packet.msg_type) in self.unsupported:
             return [self._ack(packet, AckResult.UNSUPPORTED)]
+        if int(packet.msg_type) in self.unanswered:
+            kind = int(packet.msg_type)
+            self.dropped_commands[kind] = self.dropped_commands.get(kind, 0) + 1
+            return []
         if isinstance(message, protocol.Hello):
             if not self.answer_hello:
                 return []
