@@ -53,6 +53,8 @@
     gamma: [1.0, 1.0]            # low: the estimator sees 50 Hz quantized velocities
     filter_frequency: 20.0
     input_timeout: 0.2           # [s] ten periods without odom: send zero
+    command_feedback: true       # step only while the bridge echoes its commands
+                                 # (cmd_vel_applied): no wind-up before they reach the robot
     odom_reliability: reliable
     odom_depth: 1
     cmd_vel_reliability: reliable

@@ -18,7 +18,7 @@ from test_nodes import Recording
 from tf2_msgs.msg import TFMessage
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
-from wmr_backstepping.messages.conversions import odometry_state, twist_stamped
+from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'
@@ -29,15 +29,26 @@ class BridgeWatch:
 
     def __init__(self, observer: Observer) -> None:
         self.lock = threading.Lock()
-        self.odom, self.levels, self.transforms = [], [], []
+        self.odom, self.levels, self.transforms, self.applied = [], [], [], []
         node = observer.node
         node.create_subscription(Odometry, 'odom', self._on_odom, DEEP)
+        node.create_subscription(TwistStamped, 'cmd_vel_applied', self._on_applied, DEEP)
         node.create_subscription(TFMessage, '/tf', self._on_tf, DEEP)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
 
     def _on_odom(self, msg) -> None:
         with self.lock:
             self.odom.append((time.monotonic(), odometry_state(msg)))
+
+    def _on_applied(self, msg) -> None:
+        with self.lock:
+            self.applied.append((to_seconds(msg.header.stamp), msg.twist.linear.x,
+                                 msg.twist.angular.z))
+
+    def applied_count(self) -> int:
+        """Return the number of cmd_vel_applied messages received."""
+        with self.lock:
+            return len(self.applied)
 
     def _on_tf(self, msg) -> None:
         with self.lock:
@@ -68,11 +79,13 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
     # TwistStamped: the bridge's default cmd_vel type, as Jazzy's diff_drive_controller.
     cmd_pub = observer.node.create_publisher(TwistStamped, 'cmd_vel', 10)
     command = {'on': True}
+    sent = []  # the stamps of the commands published (appended by the observer's thread)
 
     def tick() -> None:
         if command['on']:
-            cmd_pub.publish(twist_stamped(observer.node.get_clock().now().to_msg(), 'base_link',
-                                          0.2, 0.5))
+            stamp = observer.node.get_clock().now().to_msg()
+            sent.append(to_seconds(stamp))
+            cmd_pub.publish(twist_stamped(stamp, 'base_link', 0.2, 0.5))
 
     timer = observer.node.create_timer(0.05, tick)
     process = subprocess.Popen(
@@ -107,6 +120,14 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         last = transforms[-1]
         assert (last.header.frame_id, last.child_frame_id) == ('odom', 'base_link')
         assert 2.0 < last.transform.translation.x < 2.0 + x + 0.05
+        # Each command sent to the wheels is echoed with its stamp on cmd_vel_applied.
+        with watch.lock:
+            applied = list(watch.applied)
+        assert len(applied) > 10
+        stamps = np.array(sent[:])  # a list's copy is atomic
+        for stamp, _, _ in applied:  # through float seconds and back: within a microsecond
+            assert np.abs(stamps - stamp).min() < 1e-6, stamp
+        assert applied[-1][1:] == pytest.approx((0.2, 0.5), abs=1e-6)
 
         # cmd_vel stops -> wheel targets zero within cmd_vel_timeout (plus one resend).
         assert observer.wait_for(lambda: emulator.targets() == (0, 0), 2.0)
@@ -116,12 +137,15 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         # Link loss: ERROR, no odom; the link comes back by itself: OK, odom again.
         emulator.disconnect(downtime=2.0)
         assert observer.wait_for(lambda: watch.level() == DiagnosticStatus.ERROR, 1.5)
+        command['on'] = True  # commands that cannot reach the wheels: no echo
         time.sleep(0.2)  # messages already in flight
-        count = watch.odom_count()
+        count, echoes = watch.odom_count(), watch.applied_count()
         time.sleep(1.0)
         assert watch.odom_count() == count
+        assert watch.applied_count() == echoes
         assert observer.wait_for(lambda: watch.level() == DiagnosticStatus.OK, 10.0)
         assert observer.wait_for(lambda: watch.odom_count() > count + 20, 5.0)
+        assert observer.wait_for(lambda: watch.applied_count() > echoes + 10, 5.0)
     finally:
         timer.cancel()
         kill_tree(process)

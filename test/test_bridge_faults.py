@@ -63,6 +63,10 @@ def test_a_huge_cmd_vel_is_refused_and_the_bridge_keeps_driving(tmp_path):
                                       command['linear'], command['angular']))
 
     timer = observer.node.create_timer(0.05, tick)
+    applied = []  # (linear, angular) of each cmd_vel_applied
+    observer.node.create_subscription(
+        TwistStamped, 'cmd_vel_applied',
+        lambda msg: applied.append((msg.twist.linear.x, msg.twist.angular.z)), DEEP)
     process = _bridge(emulator.url, domain)
     try:
         assert observer.wait_for(lambda: len(odom.snapshot()) > 10, 20.0)
@@ -71,6 +75,9 @@ def test_a_huge_cmd_vel_is_refused_and_the_bridge_keeps_driving(tmp_path):
             command.update(linear=linear, angular=angular)
             time.sleep(0.3)
             assert process.poll() is None
+        # Only the clamped command went to the wheels, and its echo says what was sent.
+        echoes = list(applied)
+        assert echoes and all(0.0 < u < 1e6 and w == 0.0 for u, w in echoes), echoes[:5]
         command.update(linear=0.2, angular=0.0)
         assert observer.wait_for(lambda: emulator.pose()[0] > 0.05, 5.0)
         assert process.poll() is None

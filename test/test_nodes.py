@@ -203,6 +203,58 @@ def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
         observer.close()
     output = process.stdout.read()
     assert 'sending zero' in output and 'inputs present' in output
+
+
+def test_with_command_feedback_the_controller_steps_only_while_its_commands_are_applied():
+    domain = domain_id(6)
+    observer = Observer(domain)
+    node = observer.node
+    commands = []
+    state = {'echo': False}
+    applied_pub = node.create_publisher(TwistStamped, 'cmd_vel_applied', 10)
+
+    def on_cmd(msg) -> None:
+        commands.append((node.get_clock().now().nanoseconds * 1e-9, msg.twist.linear.x,
+                         msg.twist.angular.z))
+        if state['echo']:  # as the bridge does: the command, with its stamp
+            applied_pub.publish(msg)
+
+    node.create_subscription(TwistStamped, 'cmd_vel', on_cmd, DEEP)
+    odom_pub = node.create_publisher(Odometry, 'odom', 10)
+    ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
+    process = subprocess.Popen(
+        python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args', '-p',
+                      'input_timeout:=0.2', '-p', 'command_feedback:=true'),
+        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+
+    def tick() -> None:
+        stamp = node.get_clock().now().to_msg()
+        odom_pub.publish(odometry_message(stamp, RobotState(0.0, 0.0, 0.0, 0.1, 0.0),
+                                          'odom', 'base_link'))
+        ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
+
+    timer = node.create_timer(0.01, tick)
+    try:
+        # Nobody applies the commands: zero, and nothing winds up.
+        assert observer.wait_for(lambda: len(commands) > 50, 20.0)
+        assert all((u, w) == (0.0, 0.0) for _, u, w in commands)
+        state['echo'] = True
+        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)  # controlling
+        silent_at = node.get_clock().now().nanoseconds * 1e-9
+        state['echo'] = False
+        assert observer.wait_for(
+            lambda: commands[-1][0] > silent_at + 0.3 and commands[-1][1:] == (0.0, 0.0), 3.0)
+        state['echo'] = True  # the robot answers again: a clean restart
+        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)
+    finally:
+        timer.cancel()
+        kill_tree(process)
+        observer.close()
+    output = process.stdout.read()
+    assert output.count('waiting for the robot to apply cmd_vel') == 1, output  # INFO, once
+    assert 'sending zero: the robot applies no cmd_vel' in output, output  # WARN: it stopped
+    assert 'inputs present: controlling' in output, output
     assert_gone([process.pid])
 
 

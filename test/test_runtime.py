@@ -12,7 +12,8 @@ from wmr_backstepping.core.trajectory import make_trajectory
 from wmr_backstepping.runtime.lockstep import crossed, LockStep
 from wmr_backstepping.runtime.pairing import Held, StampedSeries
 from wmr_backstepping.runtime.reference import reference_points, ReferenceBuffer
-from wmr_backstepping.runtime.stages import PositionStage, VelocityStage
+from wmr_backstepping.runtime.stages import (
+    NOT_APPLIED, NOT_YET_APPLIED, PositionStage, VelocityStage)
 
 CIRCLE = make_trajectory('circle', center=(0.0, 0.0), radius=2.0, period=40.0)
 ROBOT = RobotParameters(preset('pioneer3dx_laser'), 1.5, 0.03)
@@ -144,6 +145,68 @@ def test_velocity_stage_stops_without_odom_and_on_the_watchdog_veto():
     vetoed.add_odom(0.0, (0.0, 0.0))
     (answer,) = vetoed.add_velocity_reference(0.0, (0.3, 0.1))
     assert answer.reason.startswith('odom stale') and answer.command == (0.0, 0.0)
+
+
+def _hardware_stage(feedback: bool) -> VelocityStage:
+    """Return config/hardware.yaml's velocity stage (model, gains, period, timeout)."""
+    robot = scenario.robot_parameters({'robot': 'custom', 'mass': 1.5, 'inertia': 0.03,
+                                       'theta': [0.1, 0.1, 0.0, 1.0, 0.0, 1.0]})
+    gains = DynamicGains(k1=(20.0, 10.0), k2=(10.0, 5.0), gamma=(1.0, 1.0))
+    return VelocityStage(make_controller('backstepping', robot.dynamics, gains), robot,
+                         0.02, 0.2, command_feedback=feedback)
+
+
+def _robot_deaf_at_first(stage: VelocityStage, deaf_until: float, steps: int = 100) -> list:
+    """
+    Run a stage on a robot that gets no command before ``deaf_until`` [s].
+
+    The robot is the model the stage believes (0.1 s lags); once it gets the commands, it
+    says so (``applied``) before its next odometry, as the bridge's cmd_vel_applied does.
+    """
+    velocity, answers = (0.0, 0.0), []
+    for k in range(steps):
+        time = 0.02 * k
+        stage.add_odom(time, velocity)
+        (answer,) = stage.add_velocity_reference(time, (0.5, 0.3))
+        answers.append(answer)
+        if time >= deaf_until:
+            stage.applied(time)
+            velocity = tuple(v + 0.02 * (c - v) / 0.1 for v, c in zip(velocity, answer.command))
+    return answers
+
+
+def test_with_command_feedback_nothing_winds_up_while_the_commands_go_nowhere():
+    # Across two hosts the PC's odometry can come 0.6-0.8 s before its commands reach the
+    # robot (the two directions are discovered apart): the force estimate wound up to
+    # 65-75 N meanwhile, and unwound over tens of seconds (2-25 mm RMS a run later).
+    plain = _robot_deaf_at_first(_hardware_stage(False), 0.8)
+    fed = _robot_deaf_at_first(_hardware_stage(True), 0.8)
+    assert max(abs(a.force[0]) for a in plain) > 20.0  # the wind-up this prevents
+    deaf = [a for a in fed if a.time <= 0.8]
+    assert all(a.reason == NOT_YET_APPLIED and a.command == (0.0, 0.0) for a in deaf)
+    assert all(a.force == (0.0, 0.0) for a in deaf)
+    assert not any(a.stopped for a in fed if a.time > 0.8)  # controls from the first echo
+    assert max(abs(a.force[0]) for a in fed) < 2.0
+    # ... and tracks: the robot reaches the reference as the plain law's robot does.
+    assert fed[-1].command == pytest.approx(plain[-1].command, abs=0.05)
+
+
+def test_with_command_feedback_a_silent_robot_stops_the_loop_until_it_answers_again():
+    stage = _hardware_stage(True)
+    for k in range(10):
+        stage.add_odom(0.02 * k, (0.0, 0.0))
+        (answer,) = stage.add_velocity_reference(0.02 * k, (0.5, 0.3))
+        stage.applied(0.02 * k)
+    assert not answer.stopped
+    stage.applied(0.05)  # a late, older word changes nothing
+    for k in range(10, 22):  # 0.24 s without a word from the robot
+        stage.add_odom(0.02 * k, (0.0, 0.0))
+        (answer,) = stage.add_velocity_reference(0.02 * k, (0.5, 0.3))
+    assert answer.reason == NOT_APPLIED and answer.command == (0.0, 0.0)
+    stage.applied(0.02 * 21)
+    stage.add_odom(0.02 * 22, (0.0, 0.0))
+    (answer,) = stage.add_velocity_reference(0.02 * 22, (0.5, 0.3))
+    assert not answer.stopped
 
 
 def test_lock_step_advances_only_on_the_answer_of_the_awaited_instant():

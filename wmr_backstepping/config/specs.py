@@ -218,6 +218,11 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
               choices=('exact', 'encoder'), read_only=True),
     ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this (node clock) '
               'sends zero [s]', min_value=1e-3, max_value=60.0),
+    ParamSpec('command_feedback', False, "take the robot's cmd_vel_applied (arduino_bridge "
+              'publishes it): the loop steps only while the robot applied a command stamped '
+              'within input_timeout of the odometry it answers, and sends zero otherwise, so '
+              'that nothing winds up while the commands do not reach the robot; sim_plant '
+              'publishes none', read_only=True),
     CMD_VEL_STAMPED,
     *ODOM_QOS,
     *CMD_VEL_QOS,

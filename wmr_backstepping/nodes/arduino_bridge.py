@@ -16,7 +16,9 @@ with ``duration`` that never reached the robot ends with exit status 1, not "com
 The bridge also times the loop through the controllers (and the network, when they run on
 another host): from each odometry's publish to the arrival of the ``cmd_vel`` carrying its
 stamp, in ``diagnostics`` and in its closing line (``core/latency.py``). The QoS of ``odom``
-and ``cmd_vel`` are parameters (``config/wifi_qos.yaml`` for a lossy link).
+and ``cmd_vel`` are parameters (``config/wifi_qos.yaml`` for a lossy link). Each ``cmd_vel``
+sent to the wheels is echoed on ``cmd_vel_applied`` (what was sent, after clamping, with the
+command's stamp), so a controller knows its commands reach the robot.
 """
 
 import collections
@@ -41,7 +43,8 @@ from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometr
 from wmr_backstepping.hardware.link import (
     EncoderSample, LinkState, LinkStats, PidGains, SerialLink)
 from wmr_backstepping.messages.conversions import (
-    command_velocities, from_seconds, joint_state, odometry_message, to_seconds)
+    command_velocities, fill_twist_stamped, from_seconds, joint_state, odometry_message,
+    to_seconds)
 from wmr_backstepping.nodes.common import builds, declare_parameters, link_qos, run_node
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 
@@ -168,6 +171,10 @@ class ArduinoBridge(Node):
         stamped = values['cmd_vel_stamped']
         self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd,
                                  link_qos(values, 'cmd_vel'))
+        # Announced before odom: whoever discovers odom has discovered this one too.
+        self.applied_pub = self.create_publisher(TwistStamped, 'cmd_vel_applied',
+                                                 link_qos(values, 'cmd_vel'))
+        self._applied = TwistStamped()  # refilled for every echo
         self.odom_pub = self.create_publisher(Odometry, 'odom', link_qos(values, 'odom'))
         # The round trip over the network, odom out to the cmd_vel of its stamp back.
         self.latency = AnswerLatency()
@@ -255,6 +262,13 @@ class ArduinoBridge(Node):
                                       throttle_duration_sec=WARN_PERIOD)
             return
         self._last_cmd = time.monotonic()
+        if self.link.state == LinkState.OK:  # on its way to the wheels, not queued
+            stamp = to_seconds(msg.header.stamp) if hasattr(msg, 'header') \
+                else self.get_clock().now().nanoseconds * 1e-9
+            applied = self.kinematics.wheels_to_body(
+                left / self.kinematics.counts_per_rad, right / self.kinematics.counts_per_rad)
+            self.applied_pub.publish(fill_twist_stamped(
+                self._applied, stamp, self.params['base_frame_id'], *applied))
         if not self._commanding:
             self._commanding = True
             self.get_logger().info('cmd_vel received: driving')

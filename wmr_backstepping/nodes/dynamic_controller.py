@@ -10,6 +10,9 @@ start-up and on every parameter change, with the command latency and measurement
 told (``stability_command_latency``, ``stability_measurement``); a pair whose sampled loop
 would diverge is refused with what to change. When an input goes stale (``input_timeout`` on
 the node clock) it sends zero (throttled warning) and restarts cleanly when inputs return.
+With ``command_feedback`` it also takes the robot's ``cmd_vel_applied`` and steps only while
+the robot applies its commands (the states of the law would otherwise wind up against a robot
+that does not get them), sending zero until it does.
 """
 
 import sys
@@ -28,7 +31,7 @@ from wmr_backstepping.messages.conversions import (
     fill_twist, fill_twist_stamped, fill_wrench_stamped, to_seconds)
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node)
-from wmr_backstepping.runtime.stages import Answer, VelocityStage
+from wmr_backstepping.runtime.stages import Answer, NOT_YET_APPLIED, VelocityStage
 
 
 def check_stability(values: Dict[str, Any]) -> float:
@@ -61,6 +64,9 @@ class DynamicControllerNode(Node):
         # Inputs before outputs: a lock-step plant starts once it sees cmd_vel's publisher.
         self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
         self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
+        if values['command_feedback']:
+            self.create_subscription(TwistStamped, 'cmd_vel_applied', self._on_applied,
+                                     link_qos(values, 'cmd_vel'))
         stamped = values['cmd_vel_stamped']
         self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
                                              link_qos(values, 'cmd_vel'))
@@ -72,7 +78,8 @@ class DynamicControllerNode(Node):
                                       timeout=timeout)
         self.stage = VelocityStage(self._build(), scenario.robot_parameters(values),
                                    values['control_period'], timeout,
-                                   veto=lambda: self.watchdog.stale_reason)
+                                   veto=lambda: self.watchdog.stale_reason,
+                                   command_feedback=values['command_feedback'])
         # On the steady clock: a sim-clock timer costs work at every /clock value.
         self.create_timer(timeout / 4.0, self._watchdog,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -107,6 +114,9 @@ class DynamicControllerNode(Node):
         v_c = (msg.twist.linear.x, msg.twist.angular.z)
         self._publish(self.stage.add_velocity_reference(stamp, v_c))
 
+    def _on_applied(self, msg: TwistStamped) -> None:
+        self.stage.applied(to_seconds(msg.header.stamp))
+
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:
             # The command first: the plant waits for it; the rest is off the path.
@@ -117,7 +127,10 @@ class DynamicControllerNode(Node):
             self.cmd_pub.publish(self._command)
             self.force_pub.publish(fill_wrench_stamped(self._force, answer.time, self._frame,
                                                        *answer.force))
-            self.watchdog.account(answer.reason)
+            if answer.reason == NOT_YET_APPLIED:  # every start with command_feedback
+                self.get_logger().info(answer.reason, once=True)
+            else:
+                self.watchdog.account(answer.reason)
 
     def _watchdog(self) -> None:
         now = node_seconds(self)

@@ -115,6 +115,12 @@ class PositionStage:
                                                     desired.position, desired.velocity))
 
 
+#: Why a stage with command feedback stops: the robot applied none of its recent commands.
+NOT_APPLIED = 'the robot applies no cmd_vel (no cmd_vel_applied within input_timeout)'
+#: ... or none yet: the usual start, until the robot's first word.
+NOT_YET_APPLIED = 'waiting for the robot to apply cmd_vel (cmd_vel_applied)'
+
+
 class VelocityStage:
     """
     Velocity reference + odometry -> command, each velocity reference with its odometry.
@@ -127,16 +133,23 @@ class VelocityStage:
         restarts the loop [s]
     :param veto: asked before each step; a reason it returns makes the step a stop (the
         node's stale-input watchdog)
+    :param command_feedback: step only while the robot says it applies the commands
+        (:meth:`applied`, stamped like the odometry): otherwise the answer is a stop, so that
+        no state of the law winds up against a robot that does not get its commands (a link
+        one way only, a driver not yet listening)
     """
 
     def __init__(self, controller: VelocityController, robot: RobotParameters,
                  control_period: float, input_timeout: float,
-                 veto: Callable[[], Optional[str]] = lambda: None) -> None:
+                 veto: Callable[[], Optional[str]] = lambda: None,
+                 command_feedback: bool = False) -> None:
         self.controller = controller
         self.robot = robot
         self.control_period = control_period
         self.input_timeout = input_timeout
         self._veto = veto
+        self.command_feedback = command_feedback
+        self._applied: Optional[float] = None  # stamp of the newest command applied [s]
         self._odoms: StampedSeries[Vector2] = StampedSeries(ODOM_HISTORY)
         self._held: Held[Vector2] = Held()
         self._last: Optional[float] = None
@@ -165,6 +178,15 @@ class VelocityStage:
             self._held.hold(time, v_c)
             return []
         return self._steps([(time, v_c)])
+
+    def applied(self, time: float) -> None:
+        """
+        Take the robot's word that it applied the command of a stamp.
+
+        :param time: the command's stamp (that of the odometry it answered) [s]
+        """
+        if self._applied is None or time > self._applied:
+            self._applied = time
 
     def expire(self, now: float) -> List[Answer]:
         """
@@ -202,6 +224,11 @@ class VelocityStage:
         reason = self._veto()
         if reason is not None:  # stamps can still pair after the watchdog stopped the robot
             return self.stop(time, reason)
+        if self.command_feedback:
+            if self._applied is None:
+                return self.stop(time, NOT_YET_APPLIED)
+            if time - self._applied > self.input_timeout:
+                return self.stop(time, NOT_APPLIED)
         if self._last is None or time - self._last > self.input_timeout:
             dt = self.control_period  # first sample, or restart after a gap
             self.controller.reset(d_hat=self.controller.d_hat)  # the load likely persists
