@@ -159,21 +159,26 @@ def test_a_late_message_of_one_input_does_not_revive_another():
     assert watchdog.check(10.46) is None
 
 
-def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
-    domain = domain_id(3)
-    observer = Observer(domain)
+def _feed_dynamic_controller(observer: Observer, domain: int, state: dict, *parameters: str):
+    """
+    Start dynamic_controller and feed it odom and a velocity reference at 100 Hz.
+
+    :param observer: the test's node
+    :param domain: its ROS_DOMAIN_ID
+    :param state: odom is sent while ``state['odom']`` is true
+    :param parameters: ``name:=value`` for the node
+    :returns: (the node's process, the feeding timer)
+    """
     node = observer.node
-    commands = []
-    node.create_subscription(TwistStamped, 'cmd_vel', lambda m: commands.append(
-        (node.get_clock().now().nanoseconds * 1e-9, m.twist.linear.x, m.twist.angular.z)), DEEP)
     odom_pub = node.create_publisher(Odometry, 'odom', 10)
     ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
+    argv = ['--ros-args']
+    for parameter in parameters:
+        argv += ['-p', parameter]
     process = subprocess.Popen(
-        python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args', '-p',
-                      'input_timeout:=0.2', '-p', 'mode:=inverse_dynamics'),
-        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True)
-    state = {'odom': True}
+        python_module('wmr_backstepping.nodes.dynamic_controller', *argv),
+        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True, start_new_session=True)
 
     def tick() -> None:
         stamp = node.get_clock().now().to_msg()
@@ -182,7 +187,19 @@ def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
                                               'odom', 'base_link'))
         ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
 
-    timer = node.create_timer(0.01, tick)
+    return process, node.create_timer(0.01, tick)
+
+
+def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
+    domain = domain_id(3)
+    observer = Observer(domain)
+    node = observer.node
+    commands = []
+    node.create_subscription(TwistStamped, 'cmd_vel', lambda m: commands.append(
+        (node.get_clock().now().nanoseconds * 1e-9, m.twist.linear.x, m.twist.angular.z)), DEEP)
+    state = {'odom': True}
+    process, timer = _feed_dynamic_controller(observer, domain, state, 'input_timeout:=0.2',
+                                              'mode:=inverse_dynamics')
     try:
         assert observer.wait_for(lambda: len(commands) > 50, 20.0)
         assert abs(commands[-1][1]) > 0.05  # driving
@@ -210,7 +227,7 @@ def test_with_command_feedback_the_controller_steps_only_while_its_commands_are_
     observer = Observer(domain)
     node = observer.node
     commands = []
-    state = {'echo': False}
+    state = {'echo': False, 'odom': True}
     applied_pub = node.create_publisher(TwistStamped, 'cmd_vel_applied', 10)
 
     def on_cmd(msg) -> None:
@@ -220,21 +237,8 @@ def test_with_command_feedback_the_controller_steps_only_while_its_commands_are_
             applied_pub.publish(msg)
 
     node.create_subscription(TwistStamped, 'cmd_vel', on_cmd, DEEP)
-    odom_pub = node.create_publisher(Odometry, 'odom', 10)
-    ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
-    process = subprocess.Popen(
-        python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args', '-p',
-                      'input_timeout:=0.2', '-p', 'command_feedback:=true'),
-        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True)
-
-    def tick() -> None:
-        stamp = node.get_clock().now().to_msg()
-        odom_pub.publish(odometry_message(stamp, RobotState(0.0, 0.0, 0.0, 0.1, 0.0),
-                                          'odom', 'base_link'))
-        ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
-
-    timer = node.create_timer(0.01, tick)
+    process, timer = _feed_dynamic_controller(observer, domain, state, 'input_timeout:=0.2',
+                                              'command_feedback:=true')
     try:
         # Nobody applies the commands: zero, and nothing winds up.
         assert observer.wait_for(lambda: len(commands) > 50, 20.0)
