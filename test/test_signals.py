@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import time
 
 from graph_helpers import (
@@ -183,6 +184,46 @@ def test_every_node_stops_cleanly(tmp_path, executor, stop):
         assert not [word for word in FORBIDDEN if word in output], report
     assert 'closed {}'.format(bag) in outputs['recorder'], report
     _assert_finished_bag(bag)
+
+
+#: A node whose shutdown hangs for a while: its destroy_node sleeps 6 s.
+SLOW_STOP = """
+import time
+from rclpy.node import Node
+from wmr_backstepping.nodes.common import run_node
+
+
+class SlowStop(Node):
+    def __init__(self):
+        super().__init__('slow_stop')
+
+    def destroy_node(self):
+        time.sleep(6.0)
+        super().destroy_node()
+
+
+raise SystemExit(run_node(SlowStop, name='slow_stop'))
+"""
+
+
+def test_a_node_that_hangs_while_stopping_prints_where(tmp_path):
+    # A shutdown that hangs (seen once in a CI run: sim_plant under ros2 launch, which then
+    # escalated to SIGTERM and SIGKILL, and nothing said where it was) prints every
+    # thread's stack STOP_STACK_DUMP s after the signal, and ends normally when it can.
+    process = subprocess.Popen([sys.executable, '-c', SLOW_STOP],
+                               env=environment(domain_id(93)), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, cwd=str(tmp_path),
+                               start_new_session=True)
+    try:
+        time.sleep(3.0)  # up and spinning
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=30)
+    finally:
+        kill_tree(process)
+    assert process.returncode == 0, output
+    assert 'most recent call first' in output, output
+    assert 'in destroy_node' in output, output  # where it hung
+    assert 'Traceback' not in output, output
 
 
 def test_events_executor_refuses_a_node_with_guard_conditions(tmp_path):

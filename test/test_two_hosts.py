@@ -241,13 +241,13 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
 
     def during(control) -> None:
         control.wait_until(15.0)
+        control.note('cut')  # before: the link goes during the call
         control.lab.cut()
-        control.note('cut')
         control.wait_until(15.0 + CMD_VEL_TIMEOUT + 0.3)
         checks['targets_in_cut'] = _targets(control)
         control.wait_until(18.0)
-        control.lab.restore()
-        control.note('restore')
+        control.note('restore')  # before: the link is back during the call, which
+        control.lab.restore()    # answers later (a resumption was seen before the note)
         control.wait_until(19.0)
         checks['targets_after'] = _targets(control)
         sample_truth(control, 35.0)

@@ -8,6 +8,7 @@ reason. :func:`run_node` is the one ``main()`` of every executable: it turns a b
 or a bad parameter file into one clear error line and a non-zero exit, never a traceback.
 """
 
+import faulthandler
 import math
 import signal
 import socket
@@ -271,6 +272,11 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Longest wait of the events executor between two checks of the stop request [s].
 STOP_POLL = 0.1
 
+#: A node still stopping this long after its stop signal prints every thread's stack on
+#: stderr (faulthandler, which needs no GIL), so that a hang says where it is; under
+#: ``ros2 launch`` that is before the SIGTERM of its 5 s escalation [s].
+STOP_STACK_DUMP = 4.0
+
 
 class StopRequest:
     """
@@ -352,6 +358,8 @@ class _SignalWatch:
                 return
             for signum in data:
                 if signum in STOP_SIGNALS:
+                    if not self.stop.requested:
+                        faulthandler.dump_traceback_later(STOP_STACK_DUMP, exit=False)
                     self.stop.request(signal.Signals(signum).name)
 
     def ignore(self) -> None:
@@ -505,6 +513,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
         rclpy.try_shutdown()
         if watch is not None:
             watch.close()
+            faulthandler.cancel_dump_traceback_later()  # stopped in time
     return status
 
 

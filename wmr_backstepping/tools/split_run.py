@@ -246,11 +246,11 @@ def link_cut(start: float, length: float) -> Callable[[RunControl], None]:
     """
     def during(control: RunControl) -> None:
         control.wait_until(start)
+        control.note('cut')  # before: the link goes during the call
         control.lab.cut()
-        control.note('cut')
         control.wait_until(start + length)
-        control.lab.restore()
-        control.note('restore')
+        control.note('restore')  # before: the link is back during the call, which
+        control.lab.restore()    # answers later (a resumption was seen before the note)
     return during
 
 
