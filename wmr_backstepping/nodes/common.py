@@ -454,6 +454,10 @@ def _spin(node: Node, stop: Optional[StopRequest]) -> None:
                 # Blocks until work arrives; the stop's future wakes it (guard condition).
                 executor.spin_until_future_complete(stop.future)
     finally:
+        # Taken out first: the node's destroy_node waits until no executor uses it, and
+        # under the events executor that wait hung in two CI runs (its shutdown alone did
+        # not always let go of the node).
+        executor.remove_node(node)
         executor.shutdown()
 
 
