@@ -455,8 +455,7 @@ def _spin(node: Node, stop: Optional[StopRequest]) -> None:
                 executor.spin_until_future_complete(stop.future)
     finally:
         # Taken out first: the node's destroy_node waits until no executor uses it, and
-        # under the events executor that wait hung in two CI runs (its shutdown alone did
-        # not always let go of the node).
+        # under the events executor that wait once never ended (a CI run's stack dump).
         executor.remove_node(node)
         executor.shutdown()
 
