@@ -46,12 +46,15 @@ class MultiRecording:
         self.clock = []
         self._decoded = {}
         node = observer.node
+        # /clock first: the plant starts once it sees this node's odom subscriptions, and
+        # the endpoints are announced in order, so /clock's is known by then (created last,
+        # it once missed the first 0.26 s of a CI run's clock).
+        node.create_subscription(ClockMsg, '/clock', self.clock.append, DEEP, raw=True)
         for k in range(1, robots + 1):
             node.create_subscription(Odometry, '/robot{}/odom'.format(k),
                                      self.odom[k].append, LATCHED, raw=True)
             node.create_subscription(WrenchStamped, '/robot{}/force_estimate'.format(k),
                                      self.force[k].append, DEEP, raw=True)
-        node.create_subscription(ClockMsg, '/clock', self.clock.append, DEEP, raw=True)
 
     def odometry(self, k: int) -> list:
         """Return robot k's (stamp, message) pairs (decoded once, after the run)."""
