@@ -257,13 +257,8 @@ def test_velocity_stage_integrates_a_late_instant_in_steps_no_longer_than_the_pe
     # forward-Euler step longer than 2 / 30 s overshoots. Taken in one step each, instants
     # 0.15 s apart (under the 0.2 s input_timeout) drove cmd_vel to 1e29 within 100, and the
     # graph on the simulated Uno once asked the bridge for 2e9 counts/s.
-    robot = scenario.robot_parameters({'robot': 'custom', 'mass': 1.5, 'inertia': 0.03,
-                                       'theta': [0.1, 0.1, 0.0, 1.0, 0.0, 1.0]})
-    gains = DynamicGains(k1=(20.0, 10.0), k2=(10.0, 5.0), gamma=(1.0, 1.0))
-
     def run(gap: float, steps: int) -> list:
-        stage = VelocityStage(make_controller('backstepping', robot.dynamics, gains), robot,
-                              0.02, 0.2)
+        stage = _hardware_stage(False)
         answers = []
         for k in range(1, steps + 1):
             stage.add_odom(k * gap, (0.3, 0.0))
