@@ -235,8 +235,9 @@ class ArduinoBridge(Node):
     # -- executor ---------------------------------------------------------------------
 
     def _on_cmd(self, msg) -> None:
-        if hasattr(msg, 'header'):
-            self.latency.answered_at(to_seconds(msg.header.stamp), time.monotonic())
+        stamp = to_seconds(msg.header.stamp) if hasattr(msg, 'header') else None
+        if stamp is not None:
+            self.latency.answered_at(stamp, time.monotonic())
         linear, angular = command_velocities(msg)
         if not (math.isfinite(linear) and math.isfinite(angular)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
@@ -263,8 +264,8 @@ class ArduinoBridge(Node):
             return
         self._last_cmd = time.monotonic()
         if self.link.state == LinkState.OK:  # on its way to the wheels, not queued
-            stamp = to_seconds(msg.header.stamp) if hasattr(msg, 'header') \
-                else self.get_clock().now().nanoseconds * 1e-9
+            if stamp is None:  # a plain Twist: stamped on arrival
+                stamp = self.get_clock().now().nanoseconds * 1e-9
             applied = self.kinematics.wheels_to_body(
                 left / self.kinematics.counts_per_rad, right / self.kinematics.counts_per_rad)
             self.applied_pub.publish(fill_twist_stamped(
