@@ -5,7 +5,8 @@ The compiled Uno firmware executed in simavr, against the host's link as it runs
 temporary BUILD_DIR; :class:`SimulatedMcu` runs them, the UART on a pty, the motor pins
 driving a simulated wheel and quadrature edges fed back on the encoder pins.  Needs
 libsimavr-dev besides the AVR toolchain; a missing package fails in one line naming it.
-Free-running (3-5x real time) where timing is not under test.
+Paced at SCALE times real time where timing is not under test: as fast as a free run, yet
+the same MCU time per host second on every host (a free run's speed is the host's).
 """
 
 import math
@@ -28,6 +29,11 @@ from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
 
 SIM = {'libsimavr-dev': '/usr/include/simavr/sim_avr.h'}
 COUNTS_PER_RAD = 2400 / (2.0 * math.pi)
+#: MCU seconds per host second of the tests that do not time the MCU.
+SCALE = 3.0
+#: The firmware's host-silence watchdog in those tests [MCU s]: at SCALE, the link's
+#: re-sent targets (every 0.1 host s) stay well within it even when the host is busy.
+SCALED_WATCHDOG = 2.0
 
 
 @pytest.fixture(scope='module')
@@ -44,9 +50,14 @@ def build_dir(tmp_path_factory):
 
 @pytest.fixture
 def mcu(build_dir):
-    """Start a free-running simulated Uno; killed after the test."""
-    with SimulatedMcu(build_dir=build_dir, free_running=True) as simulated:
+    """Start a simulated Uno paced at SCALE; killed after the test."""
+    with SimulatedMcu(build_dir=build_dir, time_scale=SCALE) as simulated:
         yield simulated
+
+
+def _scaled_link(mcu) -> SerialLink:
+    """Start a link to a simulated Uno paced at SCALE."""
+    return SerialLink(mcu.url, queue_size=100000, watchdog_timeout=SCALED_WATCHDOG).start()
 
 
 def _hold(link, left, right, duration):
@@ -120,10 +131,10 @@ def test_the_mcu_clock_catches_up_with_real_time_after_the_harness_is_held_up(bu
 
 @pytest.mark.parametrize('left, right', [(1500, -1500), (4000, 2500), (-6000, 7000)])
 def test_wheels_follow_the_targets(mcu, left, right):
-    link = SerialLink(mcu.url, queue_size=100000).start()
+    link = _scaled_link(mcu)
     try:
         assert link.wait_for_state(LinkState.OK, 2.0)
-        _hold(link, left, right, 1.0)  # settle (about 4 s of MCU time)
+        _hold(link, left, right, 1.0)  # settle (3 s of MCU time)
         before = mcu.truth()
         _drain(link)
         _hold(link, left, right, 0.8)
@@ -143,7 +154,7 @@ def test_wheels_follow_the_targets(mcu, left, right):
 
 
 def test_mcu_reset_is_seen_and_odometry_stays_continuous(mcu):
-    link = SerialLink(mcu.url, queue_size=100000).start()
+    link = _scaled_link(mcu)
     try:
         assert link.wait_for_state(LinkState.OK, 2.0)
         _hold(link, 3000, 3000, 1.0)
@@ -174,12 +185,12 @@ def test_mcu_reset_is_seen_and_odometry_stays_continuous(mcu):
 
 
 def test_reconnect_without_reset_continues(mcu):
-    link = SerialLink(mcu.url, queue_size=100000).start()
+    link = _scaled_link(mcu)
     assert link.wait_for_state(LinkState.OK, 2.0)
     _hold(link, 2000, 2000, 0.5)
     link.close()
     first = _drain(link)[-1]
-    link = SerialLink(mcu.url, queue_size=100000).start()
+    link = _scaled_link(mcu)
     try:
         assert link.wait_for_state(LinkState.OK, 2.0)
         assert link.stats().boot_id == 1
@@ -243,11 +254,11 @@ def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
     # The uno-test build starts its counters 3000 counts below 2^31 and its clock 3 s
     # below 2^32 us: both wrap within seconds of driving forward.
     elf = build_dir / 'uno-test' / 'wmr_firmware.elf'
-    with SimulatedMcu(build_dir=build_dir, elf=elf, free_running=True) as mcu:
-        link = SerialLink(mcu.url, queue_size=100000).start()
+    with SimulatedMcu(build_dir=build_dir, elf=elf, time_scale=SCALE) as mcu:
+        link = _scaled_link(mcu)
         try:
             assert link.wait_for_state(LinkState.OK, 2.0)
-            _hold(link, 3000, 3000, 2.0)  # about 8 s of MCU time
+            _hold(link, 3000, 3000, 2.0)  # 6 s of MCU time
             samples = _drain(link)
             truth = mcu.truth()
         finally:
@@ -310,8 +321,8 @@ def test_late_pid_ticks_still_hold_the_wheel_speed(build_dir):
     # by the nominal 10 ms reads 2.5 times the speed on those ticks and settles about 16 %
     # slow; with the measured interval the wheels hold their targets.
     elf = build_dir / 'uno-late' / 'wmr_firmware.elf'
-    with SimulatedMcu(build_dir=build_dir, elf=elf, free_running=True) as mcu:
-        link = SerialLink(mcu.url, queue_size=100000).start()
+    with SimulatedMcu(build_dir=build_dir, elf=elf, time_scale=SCALE) as mcu:
+        link = _scaled_link(mcu)
         try:
             assert link.wait_for_state(LinkState.OK, 2.0)
             _hold(link, 3000, -2000, 1.0)  # settle

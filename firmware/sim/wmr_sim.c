@@ -13,9 +13,11 @@
  *   every 25 us; a settable load torque per wheel;
  * - x4 quadrature edges on the encoder pins (A0..A3 = PC0..PC3, pin-change
  *   interrupt PCINT1), at most one edge per wheel per step (40 k counts/s);
- * - paced to real time, or --free-running: behind real time (the host busy) it runs flat
- *   out until it has caught up, as a real MCU's clock never waits for the host; only a
- *   lag over CATCH_UP_LIMIT (the harness stopped, a debugger) is given up, and counted;
+ * - paced to real time (or to --time-scale K times real time, K >= 1, so that MCU time per
+ *   host second is the same on every host), or --free-running: behind its pace (the host
+ *   busy) it runs flat out until it has caught up, as a real MCU's clock never waits for
+ *   the host; only a lag over CATCH_UP_LIMIT (the harness stopped, a debugger) is given
+ *   up, and counted;
  * - a line-based control channel on stdin/stdout (see usage()).
  *
  * A simavr reset (the "reset" command or the AVR watchdog) drops the cycle
@@ -80,6 +82,7 @@ static double wheel_radius = 0.035, track = 0.20;
 static double pose_x, pose_y, pose_th;
 static double load_at = -1.0;   /* sim time at which pending loads apply, < 0: none */
 static int free_running;
+static double time_scale = 1.0; /* MCU seconds per host second when paced */
 static int master_fd = -1, slave_fd = -1;
 static uint8_t rx_buf[4096], tx_buf[4096];
 static size_t rx_len, tx_len;
@@ -192,7 +195,8 @@ static avr_cycle_count_t step(struct avr_t *a, avr_cycle_count_t when, void *par
 }
 
 /* How far the simulation is behind real time [s] (negative: ahead, waiting). */
-static double lag(void) { return (wall_time() - wall0) - (sim_time() - sim0); }
+/* How far the MCU is behind its pace [host s]. */
+static double lag(void) { return (wall_time() - wall0) - (sim_time() - sim0) / time_scale; }
 
 static void (*core_reset)(struct avr_t *a);
 
@@ -315,7 +319,8 @@ static void poll_io(double wait)
 static void usage(const char *name)
 {
   fprintf(stderr,
-          "usage: %s [--free-running] [--max-speed RAD_S] [--tau S] [--stall-torque NM]\n"
+          "usage: %s [--free-running | --time-scale K] [--max-speed RAD_S] [--tau S]\n"
+          "          [--stall-torque NM]\n"
           "          [--counts-per-turn N] FIRMWARE.elf\n"
           "stdout: 'PTY <path>' first, then one reply line per control command.\n"
           "stdin commands: truth | load LEFT_NM RIGHT_NM [AT_SIM_S] | reset | quit\n", name);
@@ -327,6 +332,7 @@ int main(int argc, char **argv)
   const char *elf = NULL;
   for (int i = 1; i < argc; ++i) {
     if (!strcmp(argv[i], "--free-running")) free_running = 1;
+    else if (!strcmp(argv[i], "--time-scale") && i + 1 < argc) time_scale = atof(argv[++i]);
     else if (!strcmp(argv[i], "--max-speed") && i + 1 < argc) w_max = atof(argv[++i]);
     else if (!strcmp(argv[i], "--tau") && i + 1 < argc) tau = atof(argv[++i]);
     else if (!strcmp(argv[i], "--stall-torque") && i + 1 < argc) stall_torque = atof(argv[++i]);
@@ -335,7 +341,8 @@ int main(int argc, char **argv)
     else if (argv[i][0] == '-' || elf) usage(argv[0]);
     else elf = argv[i];
   }
-  if (!elf || w_max <= 0 || tau <= 0 || stall_torque <= 0 || counts_per_turn <= 0) usage(argv[0]);
+  if (!elf || w_max <= 0 || tau <= 0 || stall_torque <= 0 || counts_per_turn <= 0 ||
+      !(time_scale >= 1.0)) usage(argv[0]);
 
   /* The control channel keeps the real stdout; simavr's own prints go to stderr. */
   ctl = fdopen(dup(1), "w");

@@ -50,7 +50,8 @@ class SimulatedMcu:
 
     def __init__(self, build_dir: Optional[os.PathLike] = None,
                  binary: Optional[os.PathLike] = None, elf: Optional[os.PathLike] = None,
-                 free_running: bool = False, max_speed: float = 25.0,
+                 free_running: bool = False, time_scale: float = 1.0,
+                 max_speed: float = 25.0,
                  time_constant: float = 0.08, stall_torque: float = 0.5,
                  counts_per_turn: int = 2400, priority: Optional[int] = PRIORITY) -> None:
         """
@@ -60,6 +61,8 @@ class SimulatedMcu:
         :param binary: the harness (default ``<build_dir>/sim/wmr_sim``)
         :param elf: the firmware (default ``<build_dir>/uno/wmr_firmware.elf``)
         :param free_running: run as fast as the host allows instead of in real time
+        :param time_scale: paced runs keep this many MCU seconds per host second (>= 1):
+            faster than real time, yet the same on every host that keeps up
         :param max_speed: wheel speed at full duty, no load [rad/s]
         :param time_constant: the motor's first-order time constant [s]
         :param stall_torque: torque at full duty, standstill [N m]
@@ -83,8 +86,13 @@ class SimulatedMcu:
                    '--counts-per-turn', str(int(counts_per_turn))]
         if free_running:
             command.append('--free-running')
+        elif time_scale != 1.0:
+            if not time_scale >= 1.0:
+                raise SimulatedMcuError(f'time_scale must be >= 1, got {time_scale!r}')
+            command += ['--time-scale', repr(float(time_scale))]
         command.append(str(self.elf))
         self.free_running = free_running
+        self.time_scale = 1.0 if free_running else float(time_scale)
         self._lock = threading.Lock()
         self._stderr = tempfile.TemporaryFile()
         # A session of its own: with autogroup scheduling the host's sessions share the CPU
@@ -133,10 +141,10 @@ class SimulatedMcu:
             speeds ``left_speed``, ``right_speed`` [rad/s] (forward positive),
             ``left_duty``, ``right_duty`` (-1..1), pose ``x``, ``y`` [m], ``theta``
             [rad], encoder counts on the pins ``left_counts``, ``right_counts``,
-            ``resets`` (MCU resets so far), and paced to real time: ``lag`` (how far MCU
-            time is behind real time now [s]; negative: ahead), ``lag_max`` (the largest
-            lag it caught up from [s]) and ``lag_lost`` (lag given up because it exceeded
-            2 s: the harness was stopped [s])
+            ``resets`` (MCU resets so far), and when paced: ``lag`` (how far MCU time is
+            behind its pace now [host s]; negative: ahead), ``lag_max`` (the largest
+            lag it caught up from [host s]) and ``lag_lost`` (lag given up because it
+            exceeded 2 s: the harness was stopped [host s])
         """
         reply = self._ask('truth')
         if not reply.startswith('TRUTH '):
