@@ -20,6 +20,7 @@ TIERS = {
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_pep257', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
         'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
+        'test_clock',
         # package.xml with catkin_pkg and a colcon build into a scratch workspace: only what
         # the venv installs, no rclpy context, no DDS, about 10 s.
         'test_package'),
@@ -33,6 +34,7 @@ TIERS = {
     # two network namespaces (the robot and the PC) joined by a link: root, iproute2,
     # iptables.
     'network': ('test_netlab', 'test_two_hosts'),
+    'realtime': ('test_link_transports',),
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}

@@ -1,5 +1,9 @@
 """
-MCU sample times onto the host's clock.
+Clocks as inputs, and MCU sample times onto the host's clock.
+
+Code that waits, times out or measures a rate reads time from a :class:`Clock` it is given
+(:class:`MonotonicClock` when it runs for real, a node's rclpy clock in a node,
+:class:`ManualClock` in a test, which only moves when told), never from ``time`` itself.
 
 The MCU stamps each encoder sample with its own clock; the host sees the sample some time
 later, after the UART, the USB-serial adapter and its own scheduling. :class:`StampMapper`
@@ -13,12 +17,90 @@ but advance at least :data:`MIN_ADVANCE` times as fast as the MCU's clock until 
 the new offset, so no two samples share a stamp and none goes back in time.
 """
 
-from typing import Optional
+import time
+from typing import Optional, Protocol
 
 #: Largest MCU clock drift against the host's tracked by the mapping (1000 ppm).
 CLOCK_DRIFT = 1e-3
 #: Stamps advance by at least this share of the MCU time between two samples.
 MIN_ADVANCE = 0.5
+
+
+class Clock(Protocol):
+    """A source of time: seconds on a clock that never goes back."""
+
+    def now(self) -> float:
+        """Return the time [s]."""
+
+
+class MonotonicClock:
+    """The host's steady clock (``time.monotonic``)."""
+
+    def now(self) -> float:
+        """Return the time [s]."""
+        return time.monotonic()
+
+
+class ManualClock:
+    """
+    A clock that moves only when told: the time of a stepped test or emulation.
+
+    :param start: its time at creation [s]
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._now = float(start)
+
+    def now(self) -> float:
+        """Return the time [s]."""
+        return self._now
+
+    def advance(self, seconds: float) -> float:
+        """
+        Move the clock on.
+
+        :param seconds: how far [s], >= 0
+        :returns: the new time [s]
+        :raises ValueError: on a negative step (the clock never goes back)
+        """
+        if not seconds >= 0.0:
+            raise ValueError(f'a clock never goes back: step {seconds!r} s')
+        self._now += seconds
+        return self._now
+
+
+class TokenBucket:
+    """
+    A rate limit: ``rate`` events per second on average, bursts of up to ``capacity``.
+
+    :param rate: tokens added per second
+    :param capacity: most tokens held (the longest burst)
+    :param clock: the time the tokens are refilled by
+    """
+
+    def __init__(self, rate: float, capacity: float, clock: Clock) -> None:
+        if not rate > 0.0 or not capacity >= 1.0:
+            raise ValueError(f'a token bucket needs rate > 0 and capacity >= 1, got {rate!r}, '
+                             f'{capacity!r}')
+        self.rate = float(rate)
+        self.capacity = float(capacity)
+        self._clock = clock
+        self._tokens = self.capacity
+        self._refilled = clock.now()
+
+    def take(self) -> bool:
+        """
+        Take a token if one is there.
+
+        :returns: whether the event may go ahead
+        """
+        now = self._clock.now()
+        self._tokens = min(self.capacity, self._tokens + (now - self._refilled) * self.rate)
+        self._refilled = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
 
 
 class StampMapper:

@@ -4,11 +4,14 @@ Emulated Arduino: the robot's firmware and wheels, reachable over a pty or TCP.
 It speaks the wmr protocol (``docs/serial_protocol.md``) or ROSArduinoBridge's,
 behind a real serial device (a pty, optionally behind a stable symlink) or a
 TCP listener on 127.0.0.1, so the host side is tested through the same
-pyserial code paths as a real robot.  This module is the front: the thread
-that runs the firmware mirror (``mcu_wmr``, ``mcu_rosarduino``) over the
-physics (``emulated_robot``) and a transport (``transports``), the ground
-truth, and fault injection: garbage bytes, dropped frames, empty or corrupted
-replies, an unanswered HELLO, an MCU reset, a disconnect followed by a reconnect.
+pyserial code paths as a real robot, or in memory, for a link stepped beside it
+on the same :class:`~wmr_backstepping.core.clock.ManualClock`.  This module is the
+front: :meth:`EmulatedArduino.step`, one non-blocking turn at the clock's time
+that runs the firmware mirror (``mcu_wmr``, ``mcu_rosarduino``) over the physics
+(``emulated_robot``) and a transport (``transports``), the thread that steps it
+in real time (:meth:`EmulatedArduino.start`), the ground truth, and fault
+injection: garbage bytes, dropped frames, empty or corrupted replies, an
+unanswered HELLO, an MCU reset, a disconnect followed by a reconnect.
 
 Its command line is ``emulated_arduino`` (``wmr_backstepping.tools.emulated_arduino``).
 """
@@ -16,24 +19,31 @@ Its command line is ``emulated_arduino`` (``wmr_backstepping.tools.emulated_ardu
 import random
 import select
 import threading
-import time
 from typing import Callable, List, Optional, Sequence, Tuple, Union
 
+from wmr_backstepping.core.clock import Clock, MonotonicClock
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, RobotParams
 from wmr_backstepping.hardware.mcu_rosarduino import RosArduinoMcu
 from wmr_backstepping.hardware.mcu_wmr import WmrMcu
-from wmr_backstepping.hardware.transports import PtyTransport, TcpTransport
+from wmr_backstepping.hardware.transports import MemoryPort, MemoryTransport, PtyTransport, \
+    TcpTransport
 
 PROTOCOLS = ('wmr', 'rosarduino')
-# Falling further behind the wall clock than this [s] skips time instead of catching up.
+TRANSPORTS = ('pty', 'tcp', 'memory')
+# Falling further behind the clock than this [s] skips time instead of catching up.
 MAX_LAG = 0.5
+# Longest wait of the thread between two steps [s].
+TICK = 0.005
 
 
 class EmulatedArduino:
     """
-    The emulated robot and its firmware, served over a pty or TCP by a thread.
+    The emulated robot and its firmware, served over a pty, TCP or memory, stepped on a clock.
 
+    :meth:`start` opens the transport and steps it in a thread on the wall clock;
+    :meth:`begin` only opens it, for an owner that calls :meth:`step` (the memory
+    transport, on a :class:`~wmr_backstepping.core.clock.ManualClock`, is stepped so).
     Ground truth (pose, wheel speeds) and fault injection are thread-safe. An injected fault
     takes effect before the emulator handles any byte the host writes after the call returns.
     """
@@ -43,12 +53,13 @@ class EmulatedArduino:
                  params: Optional[RobotParams] = None, sample_rate: float = 50.0,
                  watchdog: float = 0.5, pid_rate: float = 100.0, seed: Optional[int] = None,
                  garbage_rate: float = 0.0, drop_rate: float = 0.0, clock_start_us: int = 0,
-                 counter_start: int = 0, corrupt_rate: float = 0.0) -> None:
+                 counter_start: int = 0, corrupt_rate: float = 0.0,
+                 clock: Optional[Clock] = None) -> None:
         """
         Configure (nothing runs until :meth:`start`).
 
         :param protocol_name: 'wmr' or 'rosarduino'
-        :param transport: 'pty' or 'tcp'
+        :param transport: 'pty', 'tcp' or 'memory'
         :param link_path: for pty, a symlink path kept pointing at the current slave
         :param host: for tcp, the address to listen on (loopback)
         :param port: for tcp, the port; 0 picks a free one
@@ -63,12 +74,13 @@ class EmulatedArduino:
         :param counter_start: counters at the first boot (to exercise their wrap)
         :param corrupt_rate: rosarduino: probability that a reply's line end is
             corrupted, so the host waits for its reply timeout
+        :param clock: the emulation's time (default: the host's steady clock)
         :raises ValueError: on any invalid argument
         """
         if protocol_name not in PROTOCOLS:
             raise ValueError(f'protocol must be one of {PROTOCOLS}, got {protocol_name!r}')
-        if transport not in ('pty', 'tcp'):
-            raise ValueError(f"transport must be 'pty' or 'tcp', got {transport!r}")
+        if transport not in TRANSPORTS:
+            raise ValueError(f'transport must be one of {TRANSPORTS}, got {transport!r}')
         for name, value, low, high in (('sample_rate', sample_rate, 1.0, 200.0),
                                        ('watchdog', watchdog, 0.05, 10.0),
                                        ('pid_rate', pid_rate, 10.0, 1000.0),
@@ -91,17 +103,21 @@ class EmulatedArduino:
                               1.0 / pid_rate, clock_start_us, counter_start)
         else:
             self.mcu = RosArduinoMcu(self.robot, counter_start, self._rng, corrupt_rate)
-        self._transport: Union[PtyTransport, TcpTransport]
+        self._transport: Union[PtyTransport, TcpTransport, MemoryTransport]
         if transport == 'pty':
             self._transport = PtyTransport(link_path)
-        else:
+        elif transport == 'tcp':
             self._transport = TcpTransport(host, port)
+        else:
+            self._transport = MemoryTransport()
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
         self._lock = threading.RLock()
         self._requests: List[Callable[[float], None]] = []
         self._stop_event = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._sim_time = 0.0
-        self._start_wall = 0.0
+        self._start_time = 0.0
+        self._opened = False
         self._reopen_at: Optional[float] = None
         self._drop_next = 0
         self._next_garbage = 0.0
@@ -118,18 +134,54 @@ class EmulatedArduino:
         """Return the address the host opens: the pty path or a socket:// address."""
         return self._transport.url
 
-    def start(self) -> 'EmulatedArduino':
+    def begin(self) -> 'EmulatedArduino':
         """
-        Open the transport and start the emulation thread.
+        Open the transport; emulation time starts now (the owner calls :meth:`step`).
 
         :returns: self
         """
         self._transport.listen()
-        self._start_wall = time.monotonic()
+        self._start_time = self.clock.now()
+        self._opened = True
+        return self
+
+    def start(self) -> 'EmulatedArduino':
+        """
+        Open the transport and start the thread that steps the emulation.
+
+        :returns: self
+        :raises ValueError: on the memory transport, which is stepped by its owner
+        """
+        if isinstance(self._transport, MemoryTransport):
+            raise ValueError('the memory transport is stepped: use begin() and step()')
+        self.begin()
         self._thread = threading.Thread(target=self._run, name='emulated_arduino',
                                         daemon=True)
         self._thread.start()
         return self
+
+    def open_port(self) -> MemoryPort:
+        """
+        Open the host's end of the memory transport (a link's ``open_port``).
+
+        :returns: the port
+        :raises serial.SerialException: while the emulator is disconnected
+        :raises ValueError: on another transport (the host opens :attr:`url`)
+        """
+        if not isinstance(self._transport, MemoryTransport):
+            raise ValueError(f'open {self.url} with pyserial: only memory has open_port')
+        return self._transport.open_port()
+
+    @property
+    def connected(self) -> bool:
+        """Return whether the device is plugged in (opened, and not disconnected)."""
+        with self._lock:
+            return self._opened and self._reopen_at is None
+
+    @property
+    def time(self) -> float:
+        """Return the emulation time: the clock's since :meth:`begin` [s]."""
+        return self.clock.now() - self._start_time
 
     def stop(self) -> None:
         """Stop the thread and close the transport (removing the symlink)."""
@@ -321,52 +373,55 @@ class EmulatedArduino:
         for action in requests:
             action(now)
 
+    def step(self) -> None:
+        """
+        Take one turn at the clock's time, without waiting.
+
+        Injected faults first, then a due reconnect, the firmware's ticks and reports due
+        by now, random garbage, and what the host wrote since the last turn (the wheels
+        advanced to now before the firmware reads it).
+        """
+        now = self.time
+        with self._lock:
+            self._apply_requests(now)
+            if self._reopen_at is not None and now >= self._reopen_at:
+                try:
+                    self._transport.listen()
+                    self._reopen_at = None
+                except OSError:
+                    self._reopen_at = now + 0.1
+            if self.mcu.next_event() < now - MAX_LAG:
+                # Suspended for a while: skip, rather than race through, the backlog.
+                self._advance(now)
+                self.mcu.next_pid = now
+                if isinstance(self.mcu, WmrMcu):
+                    self.mcu.next_sample = now
+            self._emit(self.mcu.run_due(now, self._advance))
+            if self._garbage_rate and now >= self._next_garbage:
+                self._send_garbage(self._rng.randrange(1, 32))
+                self._next_garbage = now + self._rng.expovariate(self._garbage_rate)
+            data = self._transport.receive()
+            if data:
+                self.rx_bytes += len(data)
+                # Commands see the wheels as they are now, not at the last tick.
+                self._advance(now)
+                self._emit(self.mcu.receive(data, now))
+
+    def next_event(self) -> float:
+        """Return the emulation time of the firmware's next tick or report [s]."""
+        with self._lock:
+            return self.mcu.next_event()
+
     def _run(self) -> None:
         while not self._stop_event.is_set():
-            now = time.monotonic() - self._start_wall
+            self.step()
             with self._lock:
-                self._apply_requests(now)
-                if self._reopen_at is not None and now >= self._reopen_at:
-                    try:
-                        self._transport.listen()
-                        self._reopen_at = None
-                    except OSError:
-                        self._reopen_at = now + 0.1
-                if self.mcu.next_event() < now - MAX_LAG:
-                    # Suspended for a while: skip, rather than race through, the backlog.
-                    self._advance(now)
-                    self.mcu.next_pid = now
-                    if isinstance(self.mcu, WmrMcu):
-                        self.mcu.next_sample = now
-                self._emit(self.mcu.run_due(now, self._advance))
-                if self._garbage_rate and now >= self._next_garbage:
-                    self._send_garbage(self._rng.randrange(1, 32))
-                    self._next_garbage = now + self._rng.expovariate(self._garbage_rate)
                 fds = self._transport.fds()
-                timeout = max(0.0, min(self.mcu.next_event() - now, 0.005))
-            readable = []
+                timeout = max(0.0, min(self.mcu.next_event() - self.time, TICK))
             if fds:
                 try:
-                    readable, _, _ = select.select(fds, [], [], timeout)
+                    select.select(fds, [], [], timeout)
                 except (OSError, ValueError):
-                    readable = []
+                    pass  # closed by a disconnect meanwhile: the next step says so
             else:
-                time.sleep(timeout)
-            for fd in readable:
-                with self._lock:
-                    # An injection requested before these bytes were written applies to them
-                    # (after a disconnect they are not read: the descriptor is closed).
-                    self._apply_requests(time.monotonic() - self._start_wall)
-                    if fd not in self._transport.fds():
-                        continue
-                    try:
-                        data = self._transport.on_readable(fd)
-                    except OSError:
-                        data = b''
-                    if data:
-                        self.rx_bytes += len(data)
-                        now = time.monotonic() - self._start_wall
-                        # Commands see the wheels as they are now, not at the last tick.
-                        self._emit(self.mcu.run_due(now, self._advance))
-                        self._advance(now)
-                        self._emit(self.mcu.receive(data, now))
+                self._stop_event.wait(timeout)

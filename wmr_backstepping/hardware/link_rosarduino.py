@@ -11,26 +11,60 @@ port is opened: the first reading of each connection rebases the counters, so
 the samples continue where the last connection left them (the motion while the
 link was away is lost, never turned into a jump); so does a reading after a
 silence of :data:`RESET_SILENCE` (a bootloader's) with both counters nearer zero
-than before, a reset while connected.
+than before, a reset while connected.  One command is in flight at a time: it is
+answered, malformed or timed out before the next goes.
 """
 
+import collections
+import dataclasses
 import math
-import time
-from typing import Optional, Tuple, TYPE_CHECKING
-
-import serial
+from typing import Deque, Optional, Tuple
 
 from wmr_backstepping.core.odometry import CounterUnwrapper
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware import rosarduino
 from wmr_backstepping.hardware.link_types import (
-    EncoderSample, LinkLost, LinkSession, LinkState, PidGains, READ_TIMEOUT)
-
-if TYPE_CHECKING:  # link imports this module: no import at run time
-    from wmr_backstepping.hardware.link import SerialLink
+    Command, EncoderSample, LinkLost, LinkSession, LinkState, PidGains, SessionHost)
 
 #: No reading for this long, then counters back near zero: the board restarted [s].
 RESET_SILENCE = 0.25
+
+
+@dataclasses.dataclass
+class _Exchange:
+    """A command sent, awaiting its reply line."""
+
+    kind: str  # 'command', 'target', 'poll' or 'stop'
+    data: bytes
+    sent_at: float
+    deadline: float
+    command: Optional[Command] = None
+    frame_target: Optional[Tuple[int, int]] = None
+
+
+@dataclasses.dataclass
+class _Connection:
+    """State of one connection (a reconnect starts a new one)."""
+
+    start: float
+    replay_pid: Optional[Command] = None  # the gains to send once the board answers
+    reader: rosarduino.LineReader = dataclasses.field(default_factory=rosarduino.LineReader)
+    last_valid: float = 0.0
+    last_sample: Optional[float] = None
+    sent_target: Optional[Tuple[int, int]] = None
+    target_sent: float = -math.inf
+    next_poll: float = 0.0
+    connected: bool = False
+    commands: Deque[Command] = dataclasses.field(default_factory=collections.deque)
+    pending: Optional[_Exchange] = None
+    stray: bytearray = dataclasses.field(default_factory=bytearray)
+    closing: bool = False
+    stop_sent: bool = False
+    closed: bool = False
+
+    def __post_init__(self) -> None:
+        self.last_valid = self.start
+        self.next_poll = self.start
 
 
 class RosArduinoSession(LinkSession):
@@ -41,14 +75,15 @@ class RosArduinoSession(LinkSession):
     on each connection's first reading.
     """
 
-    def __init__(self, link: 'SerialLink') -> None:
-        """Create the session of ``link``: no counter read yet."""
-        super().__init__(link)
-        self._compat_left = CounterUnwrapper(link.counter_bits)
-        self._compat_right = CounterUnwrapper(link.counter_bits)
+    def __init__(self, host: SessionHost) -> None:
+        """Create the session of a link: no counter read yet."""
+        super().__init__(host)
+        self._compat_left = CounterUnwrapper(self.settings.counter_bits)
+        self._compat_right = CounterUnwrapper(self.settings.counter_bits)
         self._last_counts: Optional[Tuple[int, int]] = None  # raw, on any connection
         self._last_counts_at = -math.inf
         self.restarts = 0  # restarts seen while connected (after a silence)
+        self._connection = _Connection(start=0.0, closed=True)
 
     def _restarted(self, counts: Tuple[int, int], now: float) -> bool:
         # A reset while connected: a silence (its bootloader), then both counters
@@ -67,9 +102,9 @@ class RosArduinoSession(LinkSession):
         if self._last_counts is not None and (first or self._restarted(counts, now)):
             if not first:
                 self.restarts += 1
-                with self._link._lock:
-                    self._link._mcu_resets += 1
-                    self._link._last_error = 'MCU reset detected; odometry continued'
+                with self._host.counters() as counts_now:
+                    counts_now.mcu_resets += 1
+                self._host.report_error('MCU reset detected; odometry continued')
             self._compat_left.rebase(counts[0])
             self._compat_right.rebase(counts[1])
         self._last_counts = counts
@@ -86,132 +121,210 @@ class RosArduinoSession(LinkSession):
         return ('pid', rosarduino.encode_pid(int(round(gains.kp)), int(round(gains.kd)),
                                              int(round(gains.ki)), int(round(gains.ko))))
 
-    def _transact(self, port: serial.SerialBase, reader: rosarduino.LineReader,
-                  command: bytes) -> Optional[str]:
-        link = self._link
-        # No sequence numbers: discard anything unsolicited so it cannot be
-        # taken for the reply to this command.
-        stray = link._read(port, 0.0)
-        if stray:
-            link._count('_frames_bad', sum(1 for _ in reader.feed(stray)) or 1)
-        reader.clear()
-        link._write(port, command)
-        deadline = time.monotonic() + link.reply_timeout
-        while time.monotonic() < deadline:
-            for line in reader.feed(link._read(port)):
-                if line is None or line == '':
-                    link._count('_frames_bad')
-                    link._error(f'bad or empty reply to {command!r}')
-                    return None
-                return line
-        link._count('_timeouts')
-        link._error(f'no reply to {command!r} within {link.reply_timeout} s')
-        return None
+    # -- the link's steps --------------------------------------------------------
+    def connect(self, now: float) -> None:
+        """
+        Begin a connection: the first poll goes at the next step.
 
-    def _expect_ok(self, port: serial.SerialBase, reader: rosarduino.LineReader,
-                   command: bytes) -> bool:
-        link = self._link
-        reply = self._transact(port, reader, command)
+        :param now: the link's clock [s]
+        """
+        pid = self._host.begin_connection()
+        self._connection = _Connection(
+            start=now, replay_pid=None if pid is None else self.pid_message(pid))
+
+    def begin_close(self, now: float) -> None:
+        """
+        Send ``m 0 0`` (when the board ever answered) once the exchange in flight ends.
+
+        :param now: the link's clock [s]
+        """
+        self._connection.closing = True
+
+    def closed(self) -> bool:
+        """Return whether the close is complete."""
+        return self._connection.closed
+
+    def step(self, now: float, data: bytes) -> None:
+        """
+        Take the reply in flight, then send the next command, target or poll that is due.
+
+        :param now: the link's clock [s]
+        :param data: the bytes read since the last step
+        :raises LinkLost: no valid reply for ``reconnect_timeout``
+        """
+        connection = self._connection
+        if connection.closed:
+            return
+        if data:
+            if connection.pending is None:
+                connection.stray += data  # unsolicited: counted before the next command
+            else:
+                self._take_reply(now, data)
+        pending = connection.pending
+        if pending is not None and now >= pending.deadline:
+            with self._host.counters() as counts:
+                counts.timeouts += 1
+            self._host.report_error(
+                f'no reply to {pending.data!r} within {self.settings.reply_timeout} s')
+            self._complete(now, None)
+        if connection.pending is None:
+            self._start_next(now)
+        if connection.closing:
+            return
+        if now - connection.last_valid > self.settings.reconnect_timeout:
+            raise LinkLost(f'no valid reply for {now - connection.last_valid:.2f} s')
+        if connection.connected and \
+                now - (connection.last_sample or connection.start) > self.settings.stale_timeout:
+            self._host.set_state(LinkState.STALE)
+
+    def next_event(self, now: float) -> float:
+        """
+        Return when the reply in flight times out, or the next poll or target is due.
+
+        :param now: the link's clock [s]
+        :returns: that time [s]
+        """
+        connection = self._connection
+        if connection.pending is not None:
+            return connection.pending.deadline
+        if connection.connected and not connection.closing:
+            return min(connection.next_poll,
+                       connection.target_sent + self.settings.tx_period)
+        return connection.next_poll
+
+    # -- exchanges ---------------------------------------------------------------
+    def _send(self, now: float, kind: str, data: bytes, **extra) -> None:
+        connection = self._connection
+        # No sequence numbers: anything unsolicited since the last reply is discarded so
+        # that it cannot be taken for the reply to this command.
+        if connection.stray:
+            lines = sum(1 for _ in connection.reader.feed(bytes(connection.stray)))
+            with self._host.counters() as counts:
+                counts.frames_bad += lines or 1
+            connection.stray.clear()
+        connection.reader.clear()
+        self._host.write(data)
+        connection.pending = _Exchange(kind, data, now, now + self.settings.reply_timeout,
+                                       **extra)
+
+    def _take_reply(self, now: float, data: bytes) -> None:
+        connection = self._connection
+        for line in connection.reader.feed(data):
+            if line is None or line == '':
+                with self._host.counters() as counts:
+                    counts.frames_bad += 1
+                self._host.report_error(
+                    f'bad or empty reply to {connection.pending.data!r}')
+                self._complete(now, None)
+            else:
+                self._complete(now, line)
+            return  # what came with the reply is not for the next command
+
+    def _start_next(self, now: float) -> None:
+        connection = self._connection
+        if connection.closing:
+            if connection.connected and not connection.stop_sent:
+                connection.stop_sent = True
+                self._send(now, 'stop', rosarduino.encode_motor_speeds(0, 0))
+            else:
+                connection.closed = True
+            return
+        if connection.connected:
+            if not connection.commands:
+                commands, _ = self._host.take_commands()
+                connection.commands.extend(commands)
+                if connection.replay_pid is not None:
+                    connection.commands.append(connection.replay_pid)
+                    connection.replay_pid = None
+            if connection.commands:
+                command = connection.commands.popleft()
+                if isinstance(command, protocol.Stop):
+                    data = rosarduino.encode_motor_speeds(0, 0)
+                elif isinstance(command, protocol.ResetCounters):
+                    data = rosarduino.encode_reset_encoders()
+                else:
+                    data = command[1]
+                    if command[0] == 'pid':
+                        self._host.pid_result('sent')
+                self._send(now, 'command', data, command=command)
+                return
+            target = self._host.current_target(now)
+            pid_rate = self.settings.pid_rate
+            frame_target = (rosarduino.counts_per_frame(target[0], pid_rate),
+                            rosarduino.counts_per_frame(target[1], pid_rate))
+            if frame_target != connection.sent_target or \
+                    now - connection.target_sent >= self.settings.tx_period:
+                connection.target_sent = now
+                self._send(now, 'target', rosarduino.encode_motor_speeds(*frame_target),
+                           frame_target=frame_target)
+                return
+        if now >= connection.next_poll:
+            # Never two polls back to back (after a timeout): a tiny interval would turn
+            # one count of quantisation into a velocity spike.
+            period = 1.0 / self.settings.sample_rate
+            connection.next_poll = max(connection.next_poll + period, now + 0.5 * period)
+            self._send(now, 'poll', rosarduino.encode_read_encoders())
+
+    def _ok(self, exchange: _Exchange, reply: Optional[str]) -> bool:
         if reply is None:
             return False
         if reply != rosarduino.OK_REPLY:
-            link._count('_frames_bad')
-            link._error(f'unexpected reply {reply!r} to {command!r}')
+            with self._host.counters() as counts:
+                counts.frames_bad += 1
+            self._host.report_error(f'unexpected reply {reply!r} to {exchange.data!r}')
             return False
-        link._count('_frames_ok')
+        with self._host.counters() as counts:
+            counts.frames_ok += 1
         return True
 
-    def serve(self, port: serial.SerialBase) -> None:
-        """
-        Send queued commands and targets, and poll the encoders, until closed.
+    def _complete(self, now: float, reply: Optional[str]) -> None:
+        connection = self._connection
+        exchange, connection.pending = connection.pending, None
+        if exchange.kind == 'poll':
+            self._on_reading(exchange, now, reply)
+            return
+        ok = self._ok(exchange, reply)
+        if exchange.kind == 'stop':
+            connection.closed = True
+        elif exchange.kind == 'target':
+            if ok:
+                connection.last_valid = now
+                connection.sent_target = exchange.frame_target
+        else:
+            command = exchange.command
+            is_pid = isinstance(command, tuple) and command[0] == 'pid'
+            if ok:
+                connection.last_valid = now
+                if is_pid:
+                    self._host.pid_result('acknowledged')
+                if isinstance(command, protocol.ResetCounters):
+                    # Counted from zero again: keep the samples continuous.
+                    self._compat_left.rebase(0)
+                    self._compat_right.rebase(0)
+                    self._last_counts = (0, 0)
+            elif is_pid:
+                self._host.pid_result('refused: no OK')
 
-        :param port: the port the link opened
-        :raises LinkLost: no valid reply for ``reconnect_timeout``
-        """
-        link = self._link
-        reader = rosarduino.LineReader()
-        start = time.monotonic()
-        last_valid = start
-        last_sample: Optional[float] = None
-        sent_target: Optional[Tuple[int, int]] = None
-        target_sent = -math.inf
-        poll_period = 1.0 / link.sample_rate
-        next_poll = start
-        connected = False
-        pid = link._begin_session()
-        if pid is not None:
-            with link._lock:
-                link._commands.append(self.pid_message(pid))
-        while True:
-            now = time.monotonic()
-            if link._closing.is_set():
-                if connected:
-                    self._expect_ok(port, reader, rosarduino.encode_motor_speeds(0, 0))
-                return
-            if connected:
-                commands, _ = link._take_commands()
-                for command in commands:
-                    if isinstance(command, protocol.Stop):
-                        data = rosarduino.encode_motor_speeds(0, 0)
-                    elif isinstance(command, protocol.ResetCounters):
-                        data = rosarduino.encode_reset_encoders()
-                    else:
-                        data = command[1]
-                    is_pid = isinstance(command, tuple) and command[0] == 'pid'
-                    if is_pid:
-                        link._pid_result('sent')
-                    if self._expect_ok(port, reader, data):
-                        last_valid = time.monotonic()
-                        if is_pid:
-                            link._pid_result('acknowledged')
-                        if isinstance(command, protocol.ResetCounters):
-                            # Counted from zero again: keep the samples continuous.
-                            self._compat_left.rebase(0)
-                            self._compat_right.rebase(0)
-                            self._last_counts = (0, 0)
-                    elif is_pid:
-                        link._pid_result('refused: no OK')
-                target = link._current_target(now)
-                frame_target = (rosarduino.counts_per_frame(target[0], link.pid_rate),
-                                rosarduino.counts_per_frame(target[1], link.pid_rate))
-                if frame_target != sent_target or now - target_sent >= link.tx_period:
-                    if self._expect_ok(port, reader, rosarduino.encode_motor_speeds(
-                            *frame_target)):
-                        last_valid = time.monotonic()
-                        sent_target = frame_target
-                    target_sent = now
-            # The exchanges above may have blocked for a reply timeout: read the
-            # clock again rather than reuse ``now``.
-            if time.monotonic() >= next_poll:
-                sent_at = time.monotonic()
-                # Never two polls back to back (after a timeout): a tiny interval
-                # would turn one count of quantisation into a velocity spike.
-                next_poll = max(next_poll + poll_period, sent_at + 0.5 * poll_period)
-                reply = self._transact(port, reader, rosarduino.encode_read_encoders())
-                received_at = time.monotonic()
-                counts = None if reply is None else rosarduino.parse_encoder_reply(reply)
-                if reply is not None and counts is None:
-                    link._count('_frames_bad')
-                    link._error(f'malformed encoder reply {reply!r}')
-                if counts is not None:
-                    link._count('_frames_ok')
-                    last_valid = received_at
-                    last_sample = received_at
-                    left, right = self._continue(counts, not connected, received_at)
-                    if not connected:
-                        connected = True
-                        link._reached_ok = True
-                        with link._lock:
-                            link._firmware = 'ROSArduinoBridge'
-                    link._set_state(LinkState.OK)
-                    link._deliver(EncoderSample(
-                        host_time=received_at, time=0.5 * (sent_at + received_at),
-                        left=left, right=right,
-                        raw_time_us=0, raw_left=counts[0], raw_right=counts[1], seq=-1,
-                        status=0, epoch=0, gap=0))
-            now = time.monotonic()
-            if now - last_valid > link.reconnect_timeout:
-                raise LinkLost(f'no valid reply for {now - last_valid:.2f} s')
-            if connected and now - (last_sample or start) > link.stale_timeout:
-                link._set_state(LinkState.STALE)
-            link._closing.wait(max(0.0, min(next_poll - time.monotonic(), READ_TIMEOUT)))
+    def _on_reading(self, exchange: _Exchange, now: float, reply: Optional[str]) -> None:
+        connection = self._connection
+        counts = None if reply is None else rosarduino.parse_encoder_reply(reply)
+        if reply is not None and counts is None:
+            with self._host.counters() as counters:
+                counters.frames_bad += 1
+            self._host.report_error(f'malformed encoder reply {reply!r}')
+        if counts is None:
+            return
+        with self._host.counters() as counters:
+            counters.frames_ok += 1
+        connection.last_valid = now
+        connection.last_sample = now
+        left, right = self._continue(counts, not connection.connected, now)
+        if not connection.connected:
+            connection.connected = True
+            self._host.reached_ok()
+            self._host.identify('ROSArduinoBridge', None)
+        self._host.set_state(LinkState.OK)
+        self._host.deliver(EncoderSample(
+            host_time=now, time=0.5 * (exchange.sent_at + now), left=left, right=right,
+            raw_time_us=0, raw_left=counts[0], raw_right=counts[1], seq=-1, status=0,
+            epoch=0, gap=0))

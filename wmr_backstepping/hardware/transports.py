@@ -1,17 +1,42 @@
 """
-Byte transports of the emulated Arduino: a pty (the serial device) or a TCP listener.
+Byte transports of the emulated Arduino: a pty (the serial device), a TCP listener, or memory.
 
-Both offer the same non-blocking interface to ``emulator``'s select() loop:
-``listen``, ``close``, ``url``, ``fds``, ``on_readable`` and ``write``; a
-write nobody reads is dropped, as a UART would drop it.
+All offer the same non-blocking interface to ``emulator``: ``listen``, ``close``, ``url``,
+``fds`` (what a waiting thread selects on) and ``receive`` (what the host wrote, without
+waiting), and ``write``; a write nobody reads is dropped, as a UART would drop it. The
+memory transport has no descriptor: its host side is a pyserial-like port
+(:meth:`MemoryTransport.open_port`) for a link stepped on the same clock, so that a test
+runs the link and the emulator turn by turn, with no thread and no wait.
 """
 
 import errno
 import os
 import pty
+import select
 import socket
 import tty
 from typing import List, Optional
+
+import serial
+
+
+def _receive(transport) -> bytes:
+    # What select() finds readable now, without waiting (pty and TCP).
+    fds = transport.fds()
+    if not fds:
+        return b''
+    try:
+        readable, _, _ = select.select(fds, [], [], 0.0)
+    except (OSError, ValueError):
+        return b''
+    data = b''
+    for fd in readable:
+        if fd in transport.fds():  # an accept may have replaced the client
+            try:
+                data += transport.on_readable(fd)
+            except OSError:
+                pass
+    return data
 
 
 class PtyTransport:
@@ -77,6 +102,10 @@ class PtyTransport:
             if error.errno == errno.EIO:  # no slave open: nothing to read
                 return b''
             raise
+
+    def receive(self) -> bytes:
+        """Return what the host wrote, without waiting (b'' when nothing)."""
+        return _receive(self)
 
     def write(self, data: bytes) -> bool:
         """
@@ -175,6 +204,10 @@ class TcpTransport:
             self._drop_client()
         return data
 
+    def receive(self) -> bytes:
+        """Return what the client sent, accepting a new one, without waiting."""
+        return _receive(self)
+
     def write(self, data: bytes) -> bool:
         """
         Send to the client without blocking.
@@ -188,3 +221,120 @@ class TcpTransport:
             return self.client.send(data) == len(data)
         except (BlockingIOError, OSError):
             return False
+
+
+class _Wire:
+    """One connection of the memory transport: the bytes in flight each way."""
+
+    def __init__(self) -> None:
+        self.to_device = bytearray()
+        self.to_host = bytearray()
+        self.device_open = True
+        self.host: Optional['MemoryPort'] = None
+
+
+class MemoryPort:
+    """
+    The host's end of a :class:`MemoryTransport`, as a pyserial port that never blocks.
+
+    Reads return what is there; when the device side closes, reads and writes raise
+    ``serial.SerialException``, as pyserial does when a device goes away.
+    """
+
+    def __init__(self, wire: _Wire) -> None:
+        self._wire = wire
+        self.is_open = True
+
+    def _check(self) -> None:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        if not self._wire.device_open or self._wire.host is not self:
+            raise serial.SerialException('device disconnected')
+
+    def read(self, size: int = 1) -> bytes:
+        """Return up to ``size`` bytes the device sent, without waiting."""
+        self._check()
+        data = bytes(self._wire.to_host[:size])
+        del self._wire.to_host[:size]
+        return data
+
+    def write(self, data: bytes) -> int:
+        """Send bytes to the device."""
+        self._check()
+        self._wire.to_device += data
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        """Drop what the device sent and nobody read."""
+        self._wire.to_host.clear()
+
+    def close(self) -> None:
+        """Close this end."""
+        self.is_open = False
+        if self._wire.host is self:
+            self._wire.host = None
+
+
+class MemoryTransport:
+    """
+    Bytes between the emulator and a link in the same thread, on the same clock.
+
+    :param name: what the url says (``memory://<name>``)
+    """
+
+    def __init__(self, name: str = 'emulated') -> None:
+        self.name = name
+        self._wire: Optional[_Wire] = None
+
+    @property
+    def url(self) -> str:
+        """Return the ``memory://`` name (the host opens it with :meth:`open_port`)."""
+        return f'memory://{self.name}'
+
+    def listen(self) -> None:
+        """Accept a host from now on (a fresh connection)."""
+        self._wire = _Wire()
+
+    def close(self) -> None:
+        """Drop the connection: the host's port fails from its next read or write."""
+        if self._wire is not None:
+            self._wire.device_open = False
+        self._wire = None
+
+    def open_port(self) -> MemoryPort:
+        """
+        Open the host's end (a newer one replaces an older one, as a TCP client does).
+
+        :returns: the port
+        :raises serial.SerialException: while the transport is closed, as for a device
+            that is not plugged in
+        """
+        if self._wire is None:
+            raise serial.SerialException(f'could not open port {self.url}: not listening')
+        port = MemoryPort(self._wire)
+        self._wire.host = port
+        return port
+
+    def fds(self) -> List[int]:
+        """Return no descriptor: a memory transport is stepped, never waited on."""
+        return []
+
+    def receive(self) -> bytes:
+        """Return what the host wrote (b'' when nothing or not connected)."""
+        if self._wire is None:
+            return b''
+        data = bytes(self._wire.to_device)
+        self._wire.to_device.clear()
+        return data
+
+    def write(self, data: bytes) -> bool:
+        """
+        Send to the host.
+
+        :param data: the bytes
+        :returns: whether a host got them (False: none connected, dropped as by a UART)
+        """
+        if self._wire is None or self._wire.host is None:
+            return False
+        self._wire.to_host += data
+        return True
