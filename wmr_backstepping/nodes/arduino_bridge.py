@@ -25,13 +25,11 @@ import collections
 import math
 import sys
 import threading
-import time
 from typing import Any, Deque, Dict, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -45,7 +43,8 @@ from wmr_backstepping.hardware.link import (
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_twist_stamped, from_seconds, joint_state, odometry_message,
     to_seconds)
-from wmr_backstepping.nodes.common import builds, declare_parameters, link_qos, run_node
+from wmr_backstepping.nodes.common import (
+    builds, declare_parameters, link_qos, run_node, SteadyClock)
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
@@ -75,13 +74,15 @@ def kinematics(values: Dict[str, Any]) -> DiffDriveKinematics:
                                values['ticks_per_turn'], values['quadrature_factor'])
 
 
-def make_link(values: Dict[str, Any], on_sample=None, on_state=None) -> SerialLink:
+def make_link(values: Dict[str, Any], on_sample=None, on_state=None,
+              clock=None) -> SerialLink:
     """
     Build (not start) the serial link from parameters.
 
     :param values: parameter values
     :param on_sample: sample callback (I/O thread)
     :param on_state: state callback (I/O thread)
+    :param clock: the link's clock (default: the host's steady clock)
     :returns: the link
     :raises ValueError: on a bad port, protocol, baud or rate
     """
@@ -89,7 +90,7 @@ def make_link(values: Dict[str, Any], on_sample=None, on_state=None) -> SerialLi
                       on_sample=on_sample, on_state=on_state,
                       sample_rate=values['sample_rate'],
                       command_timeout=values['cmd_vel_timeout'],
-                      reply_timeout=values['reply_timeout'])
+                      reply_timeout=values['reply_timeout'], clock=clock)
 
 
 def pid_gains(values: Dict[str, Any]) -> Optional[PidGains]:
@@ -158,10 +159,12 @@ class ArduinoBridge(Node):
         self._samples: Deque[EncoderSample] = collections.deque()
         self._backlog_dropped = 0
         self._closed = False
-        self._last_cmd: Optional[float] = None  # monotonic time of the last cmd_vel
+        # The link's clock and this node's for everything timed on the host (the link's
+        # timeouts, sample arrivals, the loop latency, cmd_vel_timeout, duration).
+        self.steady = SteadyClock()
+        self._last_cmd: Optional[float] = None  # steady time of the last cmd_vel
         self._commanding = False
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._started = time.monotonic()
+        self._started = self.steady.now()
         self.finished = False
         self.exit_status = 0
         self._connected = False  # the link reached OK at least once
@@ -184,9 +187,9 @@ class ArduinoBridge(Node):
         # The I/O thread only appends and triggers; the executor does the rest.
         self._wake = self.create_guard_condition(self._drain)
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
-                          clock=self._steady)
-        self.create_timer(0.05, self._watch, clock=self._steady)
-        self.link = make_link(values, self._on_sample, self._on_state)
+                          clock=self.steady.ros_clock)
+        self.create_timer(0.05, self._watch, clock=self.steady.ros_clock)
+        self.link = make_link(values, self._on_sample, self._on_state, self.steady)
         gains = pid_gains(values)
         self._pid_status = ''
         if gains is not None:
@@ -215,7 +218,7 @@ class ArduinoBridge(Node):
         with self._lock:
             if self._closed:
                 return
-            now = time.monotonic()
+            now = self.steady.now()
             retrying = state in (LinkState.CONNECTING, LinkState.DISCONNECTED) \
                 and self._down_reason != ''
             if not retrying or now - self._down_warned >= WARN_PERIOD:
@@ -237,7 +240,7 @@ class ArduinoBridge(Node):
     def _on_cmd(self, msg) -> None:
         stamp = to_seconds(msg.header.stamp) if hasattr(msg, 'header') else None
         if stamp is not None:
-            self.latency.answered_at(stamp, time.monotonic())
+            self.latency.answered_at(stamp, self.steady.now())
         linear, angular = command_velocities(msg)
         if not (math.isfinite(linear) and math.isfinite(angular)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
@@ -262,7 +265,7 @@ class ArduinoBridge(Node):
             self.get_logger().warning('ignoring a cmd_vel: {}'.format(error),
                                       throttle_duration_sec=WARN_PERIOD)
             return
-        self._last_cmd = time.monotonic()
+        self._last_cmd = self.steady.now()
         if self.link.state == LinkState.OK:  # on its way to the wheels, not queued
             if stamp is None:  # a plain Twist: stamped on arrival
                 stamp = self.get_clock().now().nanoseconds * 1e-9
@@ -281,10 +284,10 @@ class ArduinoBridge(Node):
         if not samples:
             return
         now = self.get_clock().now().nanoseconds * 1e-9
-        mono = time.monotonic()
+        steady = self.steady.now()
         for sample in samples:
             # Arrival on the node clock: now, less the time the sample waited here.
-            stamp = self.stamps.stamp(sample.time, now - (mono - sample.host_time))
+            stamp = self.stamps.stamp(sample.time, now - (steady - sample.host_time))
             if self.odometry.update_ticks(sample.time, sample.left, sample.right):
                 self._publish(from_seconds(stamp))
 
@@ -295,14 +298,14 @@ class ArduinoBridge(Node):
             stamp, state, self.params['odom_frame_id'], self.params['base_frame_id'],
             self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal'])
         self.odom_pub.publish(odom)
-        self.latency.published(to_seconds(stamp), time.monotonic())
+        self.latency.published(to_seconds(stamp), self.steady.now())
         self.odom_tf.send(odom)
         self.joint_pub.publish(joint_state(
             stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
             [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
 
     def _watch(self) -> None:
-        now = time.monotonic()
+        now = self.steady.now()
         pid_status = self.link.stats().pid_status
         if pid_status != self._pid_status:
             self._pid_status = pid_status

@@ -19,6 +19,7 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -532,6 +533,22 @@ def link_qos(values: Dict[str, Any], topic: str) -> QoSProfile:
         else ReliabilityPolicy.BEST_EFFORT
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=values[topic + '_depth'],
                       reliability=reliability)
+
+
+class SteadyClock:
+    """
+    rclpy's steady clock read as the core's :class:`~wmr_backstepping.core.clock.Clock`.
+
+    What a node hands the ROS-free pieces that time out or measure a rate on the host's
+    clock (the serial link): the node's own clock would follow ``/clock`` under sim time.
+    """
+
+    def __init__(self) -> None:
+        self.ros_clock = Clock(clock_type=ClockType.STEADY_TIME)
+
+    def now(self) -> float:
+        """Return the steady time [s]."""
+        return nanoseconds_to_seconds(self.ros_clock.now().nanoseconds)
 
 
 def node_seconds(node: Node) -> float:

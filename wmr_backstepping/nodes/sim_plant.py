@@ -19,12 +19,10 @@ import json
 import math
 import re
 import sys
-import time
 from typing import Any, Dict, List, Optional
 
 from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -38,7 +36,7 @@ from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
     wrench_stamped)
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.nodes.common import builds, declare_parameters, run_node, SteadyClock
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
 from wmr_backstepping.runtime.plant import Measurement, Plant, PlantConfig, PlantDiverged
@@ -253,16 +251,17 @@ class SimPlant(Node):
             self.clock_pub = self.create_publisher(
                 ClockMsg, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # The host's time of the lock-step expiry, the real-time loop and the run statistics.
+        self.steady = SteadyClock()
         self.started_wall: Optional[float] = None
         self._first_answer_wall: Optional[float] = None  # the loop runs from here on
         self.finished = False
         #: Exit status of the process: 1 once the run was stopped by a diverged model.
         self.exit_status = 0
         if values['lock_step']:
-            self.create_timer(0.01, self._lock_step_watch, clock=self._steady)
+            self.create_timer(0.01, self._lock_step_watch, clock=self.steady.ros_clock)
         else:
-            self.create_timer(self.period, self._real_time_tick, clock=self._steady)
+            self.create_timer(self.period, self._real_time_tick, clock=self.steady.ros_clock)
         mode = 'lock-step' if values['lock_step'] else 'real-time'
         for channel in self.channels:
             state = channel.plant.state
@@ -308,9 +307,8 @@ class SimPlant(Node):
             return from_seconds(self.sim_time)
         return self.get_clock().now().to_msg()
 
-    @staticmethod
-    def _wall() -> float:
-        return time.monotonic()  # the steady clock, without an rclpy call per message
+    def _wall(self) -> float:
+        return self.steady.now()
 
     def _crossed(self, every: float, step: Optional[int] = None) -> bool:
         return crossed(self.step_index if step is None else step, self.period, every)

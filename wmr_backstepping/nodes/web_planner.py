@@ -37,7 +37,6 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
-from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -46,8 +45,10 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.specs import WEB_PLANNER
+from wmr_backstepping.core.clock import Clock, TokenBucket
 from wmr_backstepping.messages.conversions import from_seconds, to_seconds
-from wmr_backstepping.nodes.common import declare_parameters, link_qos, node_seconds, run_node
+from wmr_backstepping.nodes.common import (
+    declare_parameters, link_qos, node_seconds, run_node, SteadyClock)
 from yarl import URL
 
 #: Largest message a page may send [bytes]; a larger one is answered with an error.
@@ -268,22 +269,11 @@ class LiveState:
 class _Client:
     """One connected page: its socket, its send lock and its message budget."""
 
-    def __init__(self, ws: web.WebSocketResponse) -> None:
+    def __init__(self, ws: web.WebSocketResponse, clock: Clock) -> None:
         self.ws = ws
         self.lock = asyncio.Lock()
-        self.tokens = MAX_MESSAGES_PER_S
-        self.refilled = time.monotonic()
+        self.budget = TokenBucket(MAX_MESSAGES_PER_S, MAX_MESSAGES_PER_S, clock)
         self.path_version = -1
-
-    def take_token(self) -> bool:
-        now = time.monotonic()
-        self.tokens = min(MAX_MESSAGES_PER_S,
-                          self.tokens + (now - self.refilled) * MAX_MESSAGES_PER_S)
-        self.refilled = now
-        if self.tokens < 1.0:
-            return False
-        self.tokens -= 1.0
-        return True
 
     async def send(self, text: str) -> None:
         if self.ws.closed:
@@ -348,11 +338,13 @@ class WebServer:
     :param host: address to serve on
     :param port: TCP port
     :param files: URL path -> (content, content type)
+    :param clock: the time of each page's message budget
     """
 
     def __init__(self, node: 'WebPlanner', host: str, port: int,
-                 files: Dict[str, Tuple[bytes, str]]) -> None:
+                 files: Dict[str, Tuple[bytes, str]], clock: Clock) -> None:
         self.node = node
+        self._clock = clock
         self.host = host
         self.port = port
         self.files = files
@@ -449,7 +441,7 @@ class WebServer:
             return web.Response(status=403, text='origin refused')
         ws = web.WebSocketResponse(max_msg_size=MAX_FRAME_BYTES)
         await ws.prepare(request)
-        client = _Client(ws)
+        client = _Client(ws, self._clock)
         self.clients.add(client)
         try:
             await client.send(json.dumps(self.node.hello()))
@@ -470,7 +462,7 @@ class WebServer:
         await client.send(json.dumps({'type': 'error', 'id': ident, 'message': reason}))
 
     async def _receive(self, client: _Client, text: str) -> None:
-        if not client.take_token():
+        if not client.budget.take():
             await self._refuse(client, None, 'too many messages: at most {:g} per second'.format(
                 MAX_MESSAGES_PER_S))
             return
@@ -603,13 +595,14 @@ class WebPlanner(Node):
         self.mode_client = self.create_client(
             GetParameters, values['controller_node'] + '/get_parameters')
         self._mode_future = None
+        self.steady = SteadyClock()
         self.create_timer(values['mode_poll_period'], self._poll_mode,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+                          clock=self.steady.ros_clock)
         try:
             files = _read_files()
         except OSError as exc:
             raise ConfigError('the page files are missing from the package: {}'.format(exc))
-        self.server = WebServer(self, values['host'], values['port'], files)
+        self.server = WebServer(self, values['host'], values['port'], files, self.steady)
         self.server.start()
         self.get_logger().info('serving the planner on http://{}:{}/'.format(
             values['host'] if ':' not in values['host'] else '[{}]'.format(values['host']),
