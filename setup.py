@@ -7,24 +7,25 @@ from setuptools import find_packages, setup
 
 PACKAGE_NAME = 'wmr_backstepping'
 
-# (console script name, module:function); each lands in lib/<package>/ for `ros2 run`.
+# (console script name, module:function); each lands in lib/<package>/ for `ros2 run`. The
+# nodes start in nodes/entry.py, which stops them quietly while they still import.
 EXECUTABLES = [
     ('simulate', 'wmr_backstepping.tools.simulate:main'),
     ('wmr_launch', 'wmr_backstepping.tools.launcher:main'),
-    ('trajectory_generator', 'wmr_backstepping.nodes.trajectory_generator:main'),
-    ('kinematic_controller', 'wmr_backstepping.nodes.kinematic_controller:main'),
-    ('dynamic_controller', 'wmr_backstepping.nodes.dynamic_controller:main'),
-    ('sim_plant', 'wmr_backstepping.nodes.sim_plant:main'),
-    ('recorder', 'wmr_backstepping.nodes.recorder:main'),
+    ('trajectory_generator', 'wmr_backstepping.nodes.entry:trajectory_generator'),
+    ('kinematic_controller', 'wmr_backstepping.nodes.entry:kinematic_controller'),
+    ('dynamic_controller', 'wmr_backstepping.nodes.entry:dynamic_controller'),
+    ('sim_plant', 'wmr_backstepping.nodes.entry:sim_plant'),
+    ('recorder', 'wmr_backstepping.nodes.entry:recorder'),
     ('emulated_arduino', 'wmr_backstepping.tools.emulated_arduino:main'),
     ('analyze', 'wmr_backstepping.tools.analyze:main'),
     ('compare', 'wmr_backstepping.tools.compare:main'),
     ('demo', 'wmr_backstepping.tools.demo:main'),
-    ('arduino_bridge', 'wmr_backstepping.nodes.arduino_bridge:main'),
+    ('arduino_bridge', 'wmr_backstepping.nodes.entry:arduino_bridge'),
     ('bag_reindex', 'wmr_backstepping.tools.reindex:main'),
-    ('excitation', 'wmr_backstepping.nodes.excitation:main'),
+    ('excitation', 'wmr_backstepping.nodes.entry:excitation'),
     ('identify', 'wmr_backstepping.tools.identify:main'),
-    ('web_planner', 'wmr_backstepping.nodes.web_planner:main'),
+    ('web_planner', 'wmr_backstepping.nodes.entry:web_planner'),
 ]
 
 setup(

@@ -15,6 +15,7 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from graph_helpers import (
@@ -184,6 +185,35 @@ def test_every_node_stops_cleanly(tmp_path, executor, stop):
         assert not [word for word in FORBIDDEN if word in output], report
     assert 'closed {}'.format(bag) in outputs['recorder'], report
     _assert_finished_bag(bag)
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_a_node_stopped_while_it_still_imports_ends_quietly(tmp_path, signum):
+    # As ros2 run and ros2 launch start it: its console script. -X importtime reports each
+    # import as it completes; the signal goes once numpy, which only the node module needs,
+    # is in: a stop in the middle of the node's imports, before run_node handles signals.
+    script = Path(sys.executable).with_name('dynamic_controller')
+    process = subprocess.Popen([sys.executable, '-X', 'importtime', str(script)],
+                               env=environment(domain_id(94)), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, cwd=str(tmp_path),
+                               start_new_session=True)
+    guard = threading.Timer(UP_TIMEOUT, process.kill)  # in case numpy is never reported
+    guard.start()
+    try:
+        for line in process.stderr:
+            if line.split('|')[-1].strip() == 'numpy':
+                process.send_signal(signum)
+                break
+        else:
+            pytest.fail('the node never imported numpy: {}'.format(process.wait()))
+        output, errors = process.communicate(timeout=30)
+    finally:
+        guard.cancel()
+        kill_tree(process)
+    errors = '\n'.join(line for line in errors.splitlines() if 'import time:' not in line)
+    assert process.returncode == 0, errors
+    assert not [word for word in FORBIDDEN if word in output + errors], errors
+    assert output == '', output  # it ended before it logged anything
 
 
 #: A node whose shutdown hangs for a while: its destroy_node sleeps 6 s.

@@ -91,9 +91,10 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
     :param namespace: the node's namespace (``/robot1``); '' = the root
     :returns: the argv; ``-P``: the current folder is not put on ``sys.path``, so a
         ``wmr_backstepping/`` folder there is never imported instead of the package
-        (``PYTHONPATH`` still applies)
+        (``PYTHONPATH`` still applies); the node starts in ``nodes/entry.py``, as its
+        console script does, so a stop while it still imports ends it quietly
     """
-    argv = [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.' + name, '--ros-args',
+    argv = [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.entry', name, '--ros-args',
             '-r', '__node:=' + name]
     if namespace:
         argv += ['-r', '__ns:=' + namespace]
