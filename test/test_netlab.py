@@ -257,7 +257,11 @@ def test_sweep_removes_the_namespaces_of_dead_owners_only():
         try:
             for name in stale + [other]:
                 subprocess.run(['ip', 'netns', 'add', name], check=True, timeout=10)
-            sleeper = subprocess.Popen(['ip', 'netns', 'exec', stale[0], 'sleep', '60'])
+            # It says when it is inside (sweeping before would find nobody to kill there).
+            sleeper = subprocess.Popen(['ip', 'netns', 'exec', stale[0], 'sh', '-c',
+                                        'echo inside; exec sleep 60'],
+                                       stdout=subprocess.PIPE, text=True)
+            assert sleeper.stdout.readline() == 'inside\n'
             removed = netlab.sweep()
             assert set(stale) <= set(removed)
             assert not set(removed) & {other, *lab.names.values()}
@@ -267,8 +271,11 @@ def test_sweep_removes_the_namespaces_of_dead_owners_only():
             assert sleeper.wait(timeout=5.0) == -signal.SIGKILL  # killed inside
             assert one_way(lab, PC, ROBOT, count=1)[1]['count'] == 1  # still works
         finally:
-            if sleeper is not None and sleeper.poll() is None:
-                sleeper.kill()
+            if sleeper is not None:
+                if sleeper.poll() is None:
+                    sleeper.kill()
+                sleeper.wait()
+                sleeper.stdout.close()
             for name in stale + [other]:
                 subprocess.run(['ip', 'netns', 'del', name], capture_output=True, timeout=10)
 
