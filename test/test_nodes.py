@@ -3,6 +3,7 @@
 import subprocess
 import threading
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
@@ -10,14 +11,16 @@ from graph_helpers import (
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
-    from_seconds, odometry_message, odometry_state, reference_sample, to_seconds, twist_stamped)
+    from_seconds, odometry_message, odometry_state, reference_samples, to_seconds, twist_stamped)
 from wmr_backstepping.nodes.common import InputWatchdog
 from wmr_backstepping.runtime.simulator import simulate
 
@@ -25,46 +28,97 @@ A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
 #: odom from t = 0 even when this reader matches the plant's writer late (ODOM_QOS).
 LATCHED = QoSProfile(depth=10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Longest wait for one event (a process's start and match, an answer, the last message of
+#: a run) [s]: a guard against a hang only; what the tests bound is in sim time.
+LIVENESS = 30.0
 
 
 class Recording:
-    """What an observer received during a lock-step run."""
+    """
+    What an observer received during a run of the paper circle.
 
-    def __init__(self, observer: Observer, odom_qos: QoSProfile = DEEP) -> None:
-        self.lock = threading.Lock()
+    In a lock-step run of paper_circle.yaml (``scenario``) the reference it is compared with
+    is the scenario's trajectory evaluated at each stamp: the observer's reference reader
+    matches the generator's writer on its own time (the plant waits only for its odom
+    reader), so the reference messages it receives may begin at any instant of the run. In
+    real time (``scenario`` None: the trajectory starts when the generator does) each odom
+    is compared with the received reference of its stamp.
+
+    :param observer: the test's node
+    :param odom_qos: the QoS of its odom reader
+    :param scenario: the lock-step run's scenario file, or None
+    """
+
+    def __init__(self, observer: Observer, odom_qos: QoSProfile = DEEP,
+                 scenario: str = 'paper_circle.yaml') -> None:
+        self.lock = threading.Condition()
         self.odom, self.reference, self.force = [], [], []
+        self._newest_odom = -1.0  # [s]
+        self.scenario = None if scenario is None else load_scenario(scenario)
         node = observer.node
         node.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
         node.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_ref, DEEP)
         node.create_subscription(WrenchStamped, 'force_estimate', self._on_force, DEEP)
 
     def _on_odom(self, msg) -> None:
+        stamp = to_seconds(msg.header.stamp)
         with self.lock:
-            self.odom.append((to_seconds(msg.header.stamp), odometry_state(msg)))
+            self.odom.append((stamp, odometry_state(msg)))
+            self._newest_odom = max(self._newest_odom, stamp)
+            self.lock.notify_all()
 
     def _on_ref(self, msg) -> None:
         with self.lock:
-            self.reference.append(reference_sample(msg))
+            self.reference.extend(reference_samples(msg))  # the preview points too
 
     def _on_force(self, msg) -> None:
         with self.lock:
             self.force.append((to_seconds(msg.header.stamp), msg.wrench.force.x,
                                msg.wrench.torque.z))
 
+    def received(self, stamp: float) -> bool:
+        """Wait until the odom of ``stamp`` (or a later one) is in the recording."""
+        with self.lock:
+            return self.lock.wait_for(lambda: self._newest_odom >= stamp - 1e-6, LIVENESS)
+
+    def desired(self, time: float):
+        """Return the scenario's reference h_d at a clock time [s]."""
+        return self.scenario.trajectory.sample(time - self.scenario.trajectory_start)
+
+    def reference_deviation(self) -> float:
+        """
+        Return the largest difference between a received reference point and h_d of its stamp.
+
+        :returns: the largest difference of position, velocity or acceleration
+        """
+        assert self.reference, 'no reference received'
+        return max(abs(got - want)
+                   for instant, sample in self.reference
+                   for field in ('position', 'velocity', 'acceleration')
+                   for got, want in zip(getattr(sample, field),
+                                        getattr(self.desired(instant), field)))
+
     def distance_error(self):
-        """Return (t, |h_d - h|) at each odom, with the reference carried to its stamp."""
-        refs = sorted(self.reference, key=lambda item: item[0])
-        reference = {'t': np.array([stamp for stamp, _ in refs])}
+        """Return (t, |h_d - h|) at each odom stamp, h_d of that stamp (see the class)."""
+        states = once_per_stamp(self.odom)
+        times = np.array([stamp for stamp, _ in states])
+        if self.scenario is not None:
+            pairs = [(stamp, self.desired(stamp)) for stamp in times]
+        else:
+            with self.lock:
+                pairs = sorted(self.reference, key=lambda item: item[0])
+        reference = {'t': np.array([stamp for stamp, _ in pairs])}
         for key, field, axis in (('x', 'position', 0), ('y', 'position', 1),
                                  ('vx', 'velocity', 0), ('vy', 'velocity', 1),
                                  ('ax', 'acceleration', 0), ('ay', 'acceleration', 1)):
-            reference[key] = np.array([getattr(sample, field)[axis] for _, sample in refs])
-        states = once_per_stamp(self.odom)
-        odom = {'t': np.array([stamp for stamp, _ in states]),
+            reference[key] = np.array([getattr(sample, field)[axis] for _, sample in pairs])
+        odom = {'t': times,
                 'x': np.array([state.x for _, state in states]),
                 'y': np.array([state.y for _, state in states]),
                 'yaw': np.array([state.yaw for _, state in states])}
-        times, errors, _ = distance_error(odom, reference, A)
+        times, errors, used = distance_error(odom, reference, A)
+        if self.scenario is not None:
+            assert used.all()  # every odom stamp has the reference of its own instant
         return times, errors
 
 
@@ -77,10 +131,14 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
                          '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
     try:
         process, output = run_to_end(argv, domain, tmp_path, duration * 3 + 60)
+        assert process.returncode == 0, output[-3000:]
+        assert 'scenario complete' in output, output[-3000:]
+        # The launcher ends with the plant, while this process may still be taking what the
+        # plant sent: the recording is whole once the odom of the last instant is in.
+        last = duration - recording.scenario.control_period
+        assert recording.received(last), 'no odom of the last instant ({:g} s)'.format(last)
     finally:
         observer.close()
-    assert process.returncode == 0, output[-3000:]
-    assert 'scenario complete' in output, output[-3000:]
     pids = started_pids(output)
     assert len(pids) == 4
     assert_gone(pids)
@@ -103,11 +161,14 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
     assert '\x1b[' not in output  # a redirected log carries no colour codes
     assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), warnings
     assert np.all(np.abs(force[late, 2] - 0.02) <= 0.05 * 0.02), warnings
+    # The reference the graph sends is the scenario's, stamp for stamp, however late this
+    # process began to receive it.
+    assert recording.reference_deviation() < 1e-9
     times, errors = recording.distance_error()
-    # The plant waits for the observer's odom subscription: odom from t = 0. The first
-    # reference this process gets may be a clock tick later (its reader matches the
-    # generator's writer on its own time), still far from the circle.
+    # The plant waits for the observer's odom subscription: odom from t = 0, each compared
+    # with h_d of its own stamp.
     assert min(t for t, _ in recording.odom) == 0.0
+    assert times[0] == 0.0
     assert errors[0] > 0.1  # converging from (2, 3)
     assert times.max() >= 69.0
     assert errors[times >= 60.0].max() < 0.005
@@ -134,16 +195,17 @@ def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
 
 def test_kinematic_baseline_keeps_an_error(tmp_path):
     recording, _ = run_scenario(tmp_path, 58.0, 'kinematic', 2)
+    assert recording.reference_deviation() < 1e-9
     times, errors = recording.distance_error()
     assert times.max() >= 57.0
     assert errors[(times >= 54.0)].min() > 0.05
 
 
 def test_a_late_message_of_one_input_does_not_revive_another():
-    # Under load a velocity_reference stamped before odom went stale arrived after the
-    # watchdog said so: it was taken as the time to judge odom at, cleared the stop, and the
-    # held references paired with the old odom until the next check (a nonzero command
-    # among the zeros of test_stale_odom_stops_the_robot_and_resumes, in a CI run).
+    # Under load a velocity_reference stamped before odom went stale can arrive after the
+    # watchdog said so: taken as the time to judge odom at, it would clear the stop, and the
+    # held references would pair with the old odom until the next check (a nonzero command
+    # among the zeros of a stale input).
     watchdog = InputWatchdog(None, ['velocity_reference', 'odom'], 'sending zero', 'resumed',
                              stopped=False, timeout=0.2)
     watchdog.seen('odom', 10.0)
@@ -159,107 +221,242 @@ def test_a_late_message_of_one_input_does_not_revive_another():
     assert watchdog.check(10.46) is None
 
 
-def _feed_dynamic_controller(observer: Observer, domain: int, state: dict, *parameters: str):
+#: Sim time of the watchdog tests: instant n is T0 + n STEP [ns].
+T0 = 1_000_000_000
+STEP = 10_000_000
+#: The controller's input_timeout in these tests [ns] (a multiple of STEP: a stamp exactly
+#: TIMEOUT old may count as stale or not, so the bounds allow one STEP more).
+TIMEOUT = 200_000_000
+INPUT_TIMEOUT = 'input_timeout:={:g}'.format(TIMEOUT * 1e-9)
+
+
+def _time(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+class SimTimeController:
     """
-    Start dynamic_controller and feed it odom and a velocity reference at 100 Hz.
+    dynamic_controller on simulated time that the test owns.
+
+    At each instant the test publishes ``/clock``, then ``odom`` (unless withheld) and
+    ``velocity_reference`` stamped with it, and waits for the controller's ``cmd_vel``
+    stamped with it before the next: the answer to the reference, or, while an input is
+    stale, the zero its watchdog sends at the node clock (the watchdog runs on the steady
+    clock but judges and stamps by the node clock, which stands at the instant until the
+    test moves it on). Commands are kept with their stamps, in arrival order.
 
     :param observer: the test's node
     :param domain: its ROS_DOMAIN_ID
-    :param state: odom is sent while ``state['odom']`` is true
-    :param parameters: ``name:=value`` for the node
-    :returns: (the node's process, the feeding timer)
+    :param parameters: ``name:=value`` for the node (``use_sim_time`` is set here)
+    :param feedback: also echo commands on ``cmd_vel_applied`` while :attr:`echo` is set
     """
-    node = observer.node
-    odom_pub = node.create_publisher(Odometry, 'odom', 10)
-    ref_pub = node.create_publisher(TwistStamped, 'velocity_reference', 10)
-    argv = ['--ros-args']
-    for parameter in parameters:
-        argv += ['-p', parameter]
-    process = subprocess.Popen(
-        python_module('wmr_backstepping.nodes.dynamic_controller', *argv),
-        env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, start_new_session=True)
 
-    def tick() -> None:
-        stamp = node.get_clock().now().to_msg()
-        if state['odom']:
-            odom_pub.publish(odometry_message(stamp, RobotState(0.0, 0.0, 0.0, 0.1, 0.0),
-                                              'odom', 'base_link'))
-        ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
+    def __init__(self, observer: Observer, domain: int, *parameters: str,
+                 feedback: bool = False) -> None:
+        node = observer.node
+        self.condition = threading.Condition()
+        self.commands = []  # (stamp [ns], u, w) in arrival order
+        self.echoed = []  # stamps [ns] of the commands sent back on cmd_vel_applied
+        self.echo = False
+        self.instant = T0 - STEP
+        self.last_odom = None  # stamp of the last odom sent [ns]
+        self._newest = -1  # the newest command stamp [ns]
+        matched = PublisherEventCallbacks(matched=self._notify)
+        reliable = QoSProfile(depth=1000)
+        self._publishers = [node.create_publisher(msg_type, topic, reliable,
+                                                  event_callbacks=matched)
+                            for msg_type, topic in ((Clock, '/clock'), (Odometry, 'odom'),
+                                                    (TwistStamped, 'velocity_reference'))]
+        self._clock_pub, self._odom_pub, self._ref_pub = self._publishers
+        self._applied_pub = None
+        if feedback:
+            self._applied_pub = node.create_publisher(TwistStamped, 'cmd_vel_applied', reliable,
+                                                      event_callbacks=matched)
+            self._publishers.append(self._applied_pub)
+        self._cmd_sub = node.create_subscription(
+            TwistStamped, 'cmd_vel', self._on_cmd, DEEP,
+            event_callbacks=SubscriptionEventCallbacks(matched=self._notify))
+        argv = ['--ros-args', '-p', 'use_sim_time:=true']
+        for parameter in parameters:
+            argv += ['-p', parameter]
+        self.process = subprocess.Popen(
+            python_module('wmr_backstepping.nodes.dynamic_controller', *argv),
+            env=environment(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, start_new_session=True)
 
-    return process, node.create_timer(0.01, tick)
+    def _notify(self, _info) -> None:
+        with self.condition:
+            self.condition.notify_all()
+
+    def _on_cmd(self, msg: TwistStamped) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self.condition:
+            if self.echo:  # as the bridge does: the command, with its stamp
+                self._applied_pub.publish(msg)
+                self.echoed.append(stamp)
+            self.commands.append((stamp, msg.twist.linear.x, msg.twist.angular.z))
+            self._newest = max(self._newest, stamp)
+            self.condition.notify_all()
+
+    def matched(self) -> bool:
+        """Wait until the controller reads every topic of the test and it reads cmd_vel."""
+        with self.condition:
+            return self.condition.wait_for(
+                lambda: all(pub.get_subscription_count() > 0 for pub in self._publishers) and
+                self._cmd_sub.get_publisher_count() > 0, LIVENESS)
+
+    def set_echo(self, echo: bool) -> None:
+        """Start or stop applying the commands (between two instants)."""
+        with self.condition:
+            self.echo = echo
+
+    def step(self, odom: bool = True) -> int:
+        """
+        Move time on by STEP and send the inputs of the new instant.
+
+        :param odom: send odom (else it is withheld)
+        :returns: the instant [ns]
+        """
+        self.instant += STEP
+        stamp = _time(self.instant)
+        self._clock_pub.publish(Clock(clock=stamp))
+        if odom:
+            self._odom_pub.publish(odometry_message(stamp, RobotState(0.0, 0.0, 0.0, 0.1, 0.0),
+                                                    'odom', 'base_link'))
+            self.last_odom = self.instant
+        self._ref_pub.publish(twist_stamped(stamp, 'base_link', 0.3, 0.1))
+        return self.instant
+
+    def answered(self, instant: int) -> bool:
+        """Wait until a command stamped at ``instant`` (or later) has arrived."""
+        with self.condition:
+            return self.condition.wait_for(lambda: self._newest >= instant, LIVENESS)
+
+    def run(self, count: int) -> list:
+        """
+        Run ``count`` instants with both inputs, each until it is answered.
+
+        :returns: the instants [ns]
+        """
+        instants = []
+        for _ in range(count):
+            instants.append(self.step())
+            assert self.answered(instants[-1]), 'no cmd_vel for {} ns'.format(instants[-1])
+        return instants
+
+    def stamped(self, instants) -> list:
+        """Return the commands stamped at these instants, in arrival order."""
+        wanted = set(instants)
+        with self.condition:
+            return [command for command in self.commands if command[0] in wanted]
+
+    def stop(self) -> str:
+        """Stop the node and return its output."""
+        kill_tree(self.process)
+        return self.process.stdout.read()
 
 
-def test_stale_odom_stops_the_robot_and_resumes(tmp_path):
+def _zero(command) -> bool:
+    return command[1:] == (0.0, 0.0)
+
+
+def test_stale_odom_stops_the_robot_and_resumes():
     domain = domain_id(3)
     observer = Observer(domain)
-    node = observer.node
-    commands = []
-    node.create_subscription(TwistStamped, 'cmd_vel', lambda m: commands.append(
-        (node.get_clock().now().nanoseconds * 1e-9, m.twist.linear.x, m.twist.angular.z)), DEEP)
-    state = {'odom': True}
-    process, timer = _feed_dynamic_controller(observer, domain, state, 'input_timeout:=0.2',
-                                              'mode:=inverse_dynamics')
+    controller = SimTimeController(observer, domain, INPUT_TIMEOUT, 'mode:=inverse_dynamics')
     try:
-        assert observer.wait_for(lambda: len(commands) > 50, 20.0)
-        assert abs(commands[-1][1]) > 0.05  # driving
-        stopped_at = node.get_clock().now().nanoseconds * 1e-9
-        state['odom'] = False
-        assert observer.wait_for(
-            lambda: commands[-1][0] > stopped_at and commands[-1][1:] == (0.0, 0.0), 2.0)
-        zero_since = next(t for t, u, w in commands if t > stopped_at and (u, w) == (0.0, 0.0))
-        assert zero_since - stopped_at <= 0.2 + 0.1  # the timeout, plus delivery
-        count = len(commands)
-        assert observer.wait_for(lambda: len(commands) > count + 20, 2.0)
-        assert all((u, w) == (0.0, 0.0) for _, u, w in commands[count:])
-        state['odom'] = True
-        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)  # resumed
+        assert controller.matched()
+        driving = controller.run(60)
+        last_odom = controller.last_odom
+        absent = []
+        for _ in range(50):  # odom withheld, velocity_reference still sent
+            absent.append(controller.step(odom=False))
+            # Until odom is TIMEOUT old nothing is due (each reference waits for its odom);
+            # from then on each instant holds until the watchdog's zero of it.
+            if absent[-1] - last_odom > TIMEOUT:
+                assert controller.answered(absent[-1]), 'no zero for {} ns'.format(absent[-1])
+        resumed = controller.run(40)  # odom is back
     finally:
-        timer.cancel()
-        kill_tree(process)
+        output = controller.stop()
         observer.close()
-    output = process.stdout.read()
+    commands = list(controller.commands)
+    assert [stamp for stamp, _, _ in commands[:len(driving)]] == driving  # one answer each
+    assert abs(commands[len(driving) - 1][1]) > 0.05  # driving
+    later = commands[len(driving):]
+    zeros = [index for index, command in enumerate(later) if _zero(command)]
+    assert zeros
+    first = zeros[0]
+    # The first zero is the watchdog's, stamped with the node clock when it saw odom stale;
+    # control before it can only answer an instant whose odom was fresh enough.
+    assert TIMEOUT <= later[first][0] - last_odom <= TIMEOUT + STEP
+    assert all(stamp - last_odom <= TIMEOUT for stamp, _, _ in later[:first])
+    # From then on, whatever answers an instant before odom returned is zero...
+    stale = [command for command in later[first:] if command[0] < resumed[0]]
+    assert all(_zero(command) for command in stale)
+    # ... and every instant judged stale got one.
+    assert {stamp for stamp in absent if stamp - last_odom > TIMEOUT} <= \
+        {stamp for stamp, _, _ in stale}
+    # Odom is back: each instant is answered with control again. Its answer is the last
+    # command of its stamp: the watchdog may send a zero of an instant whose odom it has not
+    # read yet, never after.
+    back = controller.stamped(resumed)
+    answers = {stamp: (u, w) for stamp, u, w in back}
+    assert sorted(answers) == resumed
+    assert all(answer != (0.0, 0.0) for answer in answers.values())
+    assert abs(answers[resumed[-1]][0]) > 0.05  # resumed
+    # A clean restart: the same inputs give the commands of the start (to the rounding of dt,
+    # a difference of stamps further from zero).
+    control = [command[1:] for command in back if not _zero(command)]
+    np.testing.assert_allclose(control, [command[1:] for command in commands[:len(control)]],
+                               rtol=0, atol=1e-9)
     assert 'sending zero' in output and 'inputs present' in output
 
 
 def test_with_command_feedback_the_controller_steps_only_while_its_commands_are_applied():
     domain = domain_id(6)
     observer = Observer(domain)
-    node = observer.node
-    commands = []
-    state = {'echo': False, 'odom': True}
-    applied_pub = node.create_publisher(TwistStamped, 'cmd_vel_applied', 10)
-
-    def on_cmd(msg) -> None:
-        commands.append((node.get_clock().now().nanoseconds * 1e-9, msg.twist.linear.x,
-                         msg.twist.angular.z))
-        if state['echo']:  # as the bridge does: the command, with its stamp
-            applied_pub.publish(msg)
-
-    node.create_subscription(TwistStamped, 'cmd_vel', on_cmd, DEEP)
-    process, timer = _feed_dynamic_controller(observer, domain, state, 'input_timeout:=0.2',
-                                              'command_feedback:=true')
+    controller = SimTimeController(observer, domain, INPUT_TIMEOUT, 'command_feedback:=true',
+                                   feedback=True)
     try:
-        # Nobody applies the commands: zero, and nothing winds up.
-        assert observer.wait_for(lambda: len(commands) > 50, 20.0)
-        assert all((u, w) == (0.0, 0.0) for _, u, w in commands)
-        state['echo'] = True
-        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)  # controlling
-        silent_at = node.get_clock().now().nanoseconds * 1e-9
-        state['echo'] = False
-        assert observer.wait_for(
-            lambda: commands[-1][0] > silent_at + 0.3 and commands[-1][1:] == (0.0, 0.0), 3.0)
-        state['echo'] = True  # the robot answers again: a clean restart
-        assert observer.wait_for(lambda: abs(commands[-1][1]) > 0.05, 3.0)
+        assert controller.matched()
+        unapplied = controller.run(30)  # nobody applies the commands
+        controller.set_echo(True)
+        applied = controller.run(40)
+        controller.set_echo(False)
+        silent = controller.run(40)
+        controller.set_echo(True)  # the robot answers again: a clean restart
+        restarted = controller.run(40)
     finally:
-        timer.cancel()
-        kill_tree(process)
+        output = controller.stop()
         observer.close()
-    output = process.stdout.read()
+    instants = unapplied + applied + silent + restarted
+    # The inputs are never stale: exactly one answer per instant, each in turn.
+    assert [stamp for stamp, _, _ in controller.commands] == instants
+    assert controller.echoed == applied + restarted
+    # Zero, and nothing winds up, until the robot says it applied a command.
+    assert all(_zero(command) for command in controller.stamped(unapplied))
+    for phase in (applied, restarted):
+        # Zero until then (the first echoed command is a zero), control from the first
+        # instant after the robot's first word reaches the controller, within the timeout.
+        commands = controller.stamped(phase)
+        assert _zero(commands[0])
+        control = [index for index, command in enumerate(commands) if not _zero(command)]
+        assert control
+        first = control[0]
+        assert 0 < commands[first][0] - phase[0] <= TIMEOUT
+        assert not any(_zero(command) for command in commands[first:])  # controlling
+        assert abs(commands[-1][1]) > 0.05
+    # No word from the robot for longer than input_timeout: zero again.
+    commands = controller.stamped(silent)
+    zeros = [index for index, command in enumerate(commands) if _zero(command)]
+    assert zeros
+    first = zeros[0]
+    assert TIMEOUT <= commands[first][0] - applied[-1] <= TIMEOUT + STEP
+    assert all(_zero(command) for command in commands[first:])
     assert output.count('waiting for the robot to apply cmd_vel') == 1, output  # INFO, once
     assert 'sending zero: the robot applies no cmd_vel' in output, output  # WARN: it stopped
     assert 'inputs present: controlling' in output, output
-    assert_gone([process.pid])
+    assert_gone([controller.process.pid])
 
 
 @pytest.mark.parametrize('content,expected', [
