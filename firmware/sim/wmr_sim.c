@@ -94,6 +94,7 @@ static FILE *ctl;               /* the control channel: the original stdout */
 static double wall0, sim0;      /* pacing anchors: wall and sim time that correspond */
 static double lag_max;          /* largest lag behind real time seen [s] */
 static double lag_lost;         /* lag given up (over CATCH_UP_LIMIT) [s] */
+static double rx_at = -1.0;     /* MCU time at which the host's last bytes came in [s] */
 
 static double sim_time(void) { return (double)avr->cycle / FREQUENCY; }
 
@@ -245,13 +246,14 @@ static void command(char *line)
   if (!strcmp(word, "truth")) {
     fprintf(ctl, "TRUTH t=%.6f left=%.6f right=%.6f left_speed=%.5f right_speed=%.5f "
             "left_duty=%.4f right_duty=%.4f x=%.5f y=%.5f theta=%.5f left_counts=%ld "
-            "right_counts=%ld resets=%lu lag=%.4f lag_max=%.4f lag_lost=%.4f\n", sim_time(),
+            "right_counts=%ld resets=%lu lag=%.4f lag_max=%.4f lag_lost=%.4f rx_at=%.6f\n",
+            sim_time(),
             wheels[0].sign * wheels[0].angle, wheels[1].sign * wheels[1].angle,
             wheels[0].sign * wheels[0].speed, wheels[1].sign * wheels[1].speed,
             wheels[0].sign * wheels[0].duty, wheels[1].sign * wheels[1].duty,
             pose_x, pose_y, pose_th, wheels[0].sign * wheels[0].counts,
             wheels[1].sign * wheels[1].counts, resets, free_running ? 0.0 : lag(), lag_max,
-            lag_lost);
+            lag_lost, rx_at);
   } else if (!strcmp(word, "load") && (n = sscanf(line, "%*s %lf %lf %lf", &l, &r, &at)) >= 2) {
     wheels[0].pending_load = l;
     wheels[1].pending_load = r;
@@ -283,7 +285,10 @@ static void poll_io(double wait)
   int ready = select(master_fd + 1, &readable, NULL, NULL, &tv);
   if (ready > 0 && FD_ISSET(master_fd, &readable) && rx_len < sizeof rx_buf) {
     ssize_t got = read(master_fd, rx_buf + rx_len, sizeof rx_buf - rx_len);
-    if (got > 0) rx_len += (size_t)got;
+    if (got > 0) {
+      rx_len += (size_t)got;
+      rx_at = sim_time();  /* they reach the UART now: the MCU's view of their arrival */
+    }
   }
   if (ready > 0 && FD_ISSET(0, &readable)) {
     char c;

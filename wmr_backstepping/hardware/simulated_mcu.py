@@ -144,7 +144,8 @@ class SimulatedMcu:
             ``resets`` (MCU resets so far), and when paced: ``lag`` (how far MCU time is
             behind its pace now [host s]; negative: ahead), ``lag_max`` (the largest
             lag it caught up from [host s]) and ``lag_lost`` (lag given up because it
-            exceeded 2 s: the harness was stopped [host s])
+            exceeded 2 s: the harness was stopped [host s]); ``rx_at``: the MCU time at
+            which the host's last bytes reached the UART [s] (-1 before any)
         """
         reply = self._ask('truth')
         if not reply.startswith('TRUTH '):
