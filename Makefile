@@ -3,10 +3,14 @@
 # and installs the package into it first. `make test` also needs the Debian packages the
 # tests build with (system-deps: run as root it apt-get installs the missing ones, otherwise
 # it stops naming the `sudo apt-get install` to run), then runs every test tier: core, node,
-# graph and firmware (pytest markers, assigned per test module in test/conftest.py).
-# `make test-core` runs only the core tier (plain pytest, no ROS process, no C toolchain).
+# graph, firmware and realtime (pytest markers, assigned per test module in
+# test/conftest.py), on TEST_JOBS pytest-xdist workers: a test that waits on the wall clock
+# leaves the cores to the others. `make test-core` runs only the core tier (plain pytest,
+# no ROS process, no C toolchain).
 
 PYTHON ?= python3
+# pytest-xdist workers of `make test` (two cores: the real-time tests mostly wait).
+TEST_JOBS ?= 3
 VENV ?= .venv
 BIN := $(abspath $(VENV))/bin
 DEPS_STAMP := $(VENV)/.deps-installed
@@ -105,10 +109,10 @@ simulate: venv
 	$(BIN)/simulate $(or $(SCENARIO),paper_circle.yaml)
 
 test: system-deps venv cli-kit tf2-msgs
-	$(BIN)/pytest -q -p no:cacheprovider
+	$(BIN)/pytest -q -p no:cacheprovider -n $(TEST_JOBS) --dist loadgroup --no-loadscope-reorder
 
 test-core: venv
-	$(BIN)/pytest -q -p no:cacheprovider -m core
+	$(BIN)/pytest -q -p no:cacheprovider -m core -n 2 --dist loadgroup --no-loadscope-reorder
 
 lint: venv
 	$(BIN)/pytest -q -p no:cacheprovider test/test_flake8.py test/test_pep257.py

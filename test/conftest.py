@@ -1,13 +1,25 @@
 """
 Test tiers: every test module belongs to exactly one, marked here rather than in the files.
 
-- core: plain pytest, no rclpy context and no ROS process (`make test-core`, fast);
+- core: plain pytest, no rclpy context and no ROS process, time only from clocks the tests
+  step (`make test-core`, under a minute);
 - node: rclpy in-process, one node at a time in a private context;
-- graph: several ROS processes talking over DDS (whole scenarios, the slowest);
-- firmware: the C and AVR toolchains (gcc, gcc-avr, arduino-mk).
+- graph: several ROS processes talking over DDS, on simulated time (lock-step or sim time):
+  whole scenarios, the same run under any load;
+- firmware: the C and AVR toolchains (the protocol vectors in C, the builds);
+- realtime: what needs the wall clock: the real transports, the bridge's real-time loop,
+  the recorder's flush, the stops, the firmware in simavr, the browser, the ros2 CLI and
+  launch, two hosts. Its bounds come from distributions measured beside two CPU hogs
+  (benchmarks/bench_realtime.py, docs/performance.md).
 
-`make test` runs them all; `pytest -m <tier>` runs one. A test module missing from TIERS
-fails collection, so that a new test file cannot escape the tiers.
+Besides its tier a module may carry what it needs: `cli` (the real ros2 CLI and launch),
+`network` (root, two network namespaces). `make test` runs every tier; `pytest -m <marker>`
+runs one. A test module missing from TIERS fails collection, so that a new test file cannot
+escape the tiers.
+
+Under pytest-xdist (`make test` runs `-n`), a module's tests stay on one worker (its module
+fixtures run once), but for the modules in SPLIT, whose tests share nothing and each take
+long; groups are sent out longest first (COST) so that the workers end together.
 """
 
 import signal
@@ -25,16 +37,36 @@ TIERS = {
         # the venv installs, no rclpy context, no DDS, about 10 s.
         'test_package'),
     'node': ('test_sim_plant', 'test_trajectory_generator', 'test_excitation'),
-    'graph': ('test_analysis', 'test_arduino_bridge', 'test_bridge_faults', 'test_lock_step',
-              'test_nodes', 'test_recorder', 'test_signals', 'test_multi_robot',
-              'test_identification_graph', 'test_web_planner'),
+    'graph': ('test_analysis', 'test_lock_step', 'test_nodes', 'test_multi_robot',
+              'test_identification_graph'),
+    'firmware': ('test_firmware',),
+    'realtime': ('test_arduino_bridge', 'test_bridge_faults', 'test_recorder', 'test_signals',
+                 'test_web_planner', 'test_cli', 'test_firmware_sim', 'test_netlab',
+                 'test_two_hosts', 'test_link_transports'),
+}
+
+#: What a module needs besides its tier.
+NEEDS = {
     # the real ros2 CLI and ros2 launch (a ROS install's or the ros2-cli-kit's).
     'cli': ('test_cli',),
-    'firmware': ('test_firmware', 'test_firmware_sim'),
     # two network namespaces (the robot and the PC) joined by a link: root, iproute2,
     # iptables.
     'network': ('test_netlab', 'test_two_hosts'),
-    'realtime': ('test_link_transports',),
+}
+
+#: Modules whose tests go to the xdist workers one by one, a class's together (they share
+#: no module fixture that is worth running once: test_two_hosts' firmware build serves one).
+SPLIT = ('test_two_hosts', 'test_cli', 'test_identification_graph', 'test_arduino_bridge',
+         'test_signals')
+
+#: Rough seconds of one test (SPLIT) or of the whole module, measured on two cores: the
+#: order in which groups are handed out. Modules not listed come after, in file order.
+COST = {
+    'test_two_hosts': 40, 'test_web_planner': 60, 'test_firmware_sim': 70,
+    'test_identification_graph': 12, 'test_cli': 8, 'test_multi_robot': 60,
+    'test_arduino_bridge': 15, 'test_signals': 5, 'test_lock_step': 23, 'test_nodes': 25,
+    'test_analysis': 16, 'test_netlab': 26, 'test_recorder': 13, 'test_bridge_faults': 12,
+    'test_sweep': 13, 'test_realistic': 13, 'test_identification': 9,
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}
@@ -46,8 +78,8 @@ def pytest_configure(config):
 
     A shell's ``&`` without job control starts the run with SIGINT ignored, and an ignored
     signal is passed on to every process the tests start: ``ros2 launch`` then never hears
-    the Ctrl-C the tests send it (seen: six test_cli stops timing out). A handler, unlike
-    an ignore, is reset to the default in each started program.
+    the Ctrl-C the tests send it. A handler, unlike an ignore, is reset to the default in
+    each started program.
 
     :param config: the pytest configuration (unused)
     """
@@ -55,13 +87,22 @@ def pytest_configure(config):
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def _group(item) -> str:
+    """Return a test's xdist group: its module, or in a SPLIT module itself or its class."""
+    if item.path.stem not in SPLIT:
+        return item.path.stem
+    return item.nodeid if item.cls is None else item.nodeid.rsplit('::', 1)[0]
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """
-    Mark every collected test with its module's tier, before `-m` deselects by marker.
+    Mark every collected test with its module's tier and needs, before `-m` deselects.
+
+    Also give each its xdist group and sort the groups longest first (stable otherwise).
 
     :param config: the pytest configuration (unused)
-    :param items: the collected tests, marked in place
+    :param items: the collected tests, marked and ordered in place
     :raises pytest.UsageError: when a test module has no tier in TIERS
     """
     unmapped = set()
@@ -70,12 +111,22 @@ def pytest_collection_modifyitems(config, items):
         tier = MODULE_TIER.get(module)
         if tier is None:
             unmapped.add(module)
-        else:
-            item.add_marker(getattr(pytest.mark, tier))
+            continue
+        item.add_marker(getattr(pytest.mark, tier))
+        for need, modules in NEEDS.items():
+            if module in modules:
+                item.add_marker(getattr(pytest.mark, need))
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
     if unmapped:
         raise pytest.UsageError(
             'test module(s) without a tier: {}; add each to TIERS in test/conftest.py'.format(
                 ', '.join(sorted(unmapped))))
+    cost, first = {}, {}
+    for index, item in enumerate(items):
+        group = _group(item)
+        cost[group] = COST.get(item.path.stem, 0)  # a test of a SPLIT module, or a module
+        first.setdefault(group, index)
+    items.sort(key=lambda item: (-cost[_group(item)], first[_group(item)]))
 
 
 def _node_builder(node_class, domain_offset: int):

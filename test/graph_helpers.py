@@ -16,9 +16,27 @@ from rclpy.node import Node
 from wmr_backstepping.tools.launcher import stop_all
 
 
+#: Domain ids the tests use: 1-201 (Fast DDS takes ids below 233; 202-232 are the
+#: benchmarks', which may run beside the tests).
+DOMAINS = 201
+
+
 def domain_id(offset: int = 0) -> int:
-    """Return a ROS_DOMAIN_ID private to this test run (and this offset)."""
-    return 1 + (os.getpid() * 7 + offset) % 100
+    """
+    Return a ROS_DOMAIN_ID private to this test run, this xdist worker and this offset.
+
+    Each worker has its own block of ids (no test sees another worker's nodes); within it
+    the offset picks the id, shifted by the process id so that two runs at the same time
+    seldom meet.
+
+    :param offset: the test's own number (a test with several graphs uses several)
+    :returns: the domain id
+    """
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    block = DOMAINS // max(1, workers)
+    index = int(worker[2:]) if worker[2:].isdigit() else 0
+    return 1 + index * block + (os.getpid() * 7 + offset) % block
 
 
 def environment(domain: int) -> dict:

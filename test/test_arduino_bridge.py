@@ -5,6 +5,7 @@ import subprocess
 import threading
 import time
 
+from bounds import within
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from graph_helpers import (
@@ -14,6 +15,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile
+from test_identification_graph import identified_model, launch_excitation
 from test_nodes import Recording
 from tf2_msgs.msg import TFMessage
 
@@ -38,7 +40,8 @@ class BridgeWatch:
 
     def _on_odom(self, msg) -> None:
         with self.lock:
-            self.odom.append((time.monotonic(), odometry_state(msg)))
+            self.odom.append((time.monotonic(), odometry_state(msg),
+                              to_seconds(msg.header.stamp)))
 
     def _on_applied(self, msg) -> None:
         with self.lock:
@@ -74,6 +77,7 @@ class BridgeWatch:
 def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
     domain = domain_id(20)
     emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=1).start()
+    truth = _TruthLog(emulator)
     observer = Observer(domain)
     watch = BridgeWatch(observer)
     # TwistStamped: the bridge's default cmd_vel type, as Jazzy's diff_drive_controller.
@@ -105,9 +109,10 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         command['on'] = False
         stopped_at = time.monotonic()
         with watch.lock:
-            state = watch.odom[-1][1]
-        x, y, yaw = emulator.pose()
-        # One report period (20 ms) of motion plus quantization apart at most.
+            _, state, stamp = watch.odom[-1]
+        x, y, yaw = truth.pose_at(stamp)
+        # At the odometry's stamp: one report period (20 ms) of motion plus quantization
+        # apart at most.
         assert state.x - 2.0 == pytest.approx(x, abs=0.01)
         assert state.y - 3.0 == pytest.approx(y, abs=0.01)
         assert state.yaw == pytest.approx(math.atan2(math.sin(yaw), math.cos(yaw)), abs=0.03)
@@ -119,7 +124,7 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         assert len(transforms) > 10
         last = transforms[-1]
         assert (last.header.frame_id, last.child_frame_id) == ('odom', 'base_link')
-        assert 2.0 < last.transform.translation.x < 2.0 + x + 0.05
+        assert 2.0 < last.transform.translation.x < 2.0 + emulator.pose()[0] + 0.05
         # Each command sent to the wheels is echoed with its stamp on cmd_vel_applied.
         with watch.lock:
             applied = list(watch.applied)
@@ -131,7 +136,8 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
 
         # cmd_vel stops -> wheel targets zero within cmd_vel_timeout (plus one resend).
         assert observer.wait_for(lambda: emulator.targets() == (0, 0), 2.0)
-        assert time.monotonic() - stopped_at <= 0.5 + 0.2
+        assert within('bridge.targets_zero_after_cmd_vel_timeout_s',
+                      time.monotonic() - stopped_at - 0.5, 0.2)
         assert not emulator.watchdog_tripped()  # the bridge stopped it, not the firmware
 
         # Link loss: ERROR, no odom; the link comes back by itself: OK, odom again.
@@ -150,6 +156,7 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         timer.cancel()
         kill_tree(process)
         observer.close()
+        truth.close()
         emulator.stop()
     output = process.stdout.read()
     assert 'Traceback' not in output, output
@@ -184,7 +191,7 @@ def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
     :returns: (the process, its output, the observer's Recording)
     """
     observer = Observer(domain)
-    recording = Recording(observer)
+    recording = Recording(observer, scenario=None)  # real time: the received reference
     argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
                          '--set', 'arduino_bridge:port:=' + port)
     try:
@@ -205,8 +212,8 @@ class _TruthLog:
 
     def _run(self, emulator: EmulatedArduino, period: float) -> None:
         while not self._stop.wait(period):
-            x, y, _ = emulator.pose()
-            self.rows.append((time.time(), x, y))
+            x, y, yaw = emulator.pose()
+            self.rows.append((time.time(), x, y, yaw))
 
     def close(self) -> None:
         self._stop.set()
@@ -214,9 +221,13 @@ class _TruthLog:
 
     def at(self, stamp: float):
         """Return the true (x, y) [m] at a wall-clock ``stamp`` [s] (interpolated)."""
-        times, xs, ys = np.array(self.rows).T
+        return self.pose_at(stamp)[:2]
+
+    def pose_at(self, stamp: float):
+        """Return the true (x [m], y [m], yaw [rad]) at a wall-clock ``stamp`` [s]."""
+        times, xs, ys, yaws = np.array(list(self.rows)).T
         assert times[0] <= stamp <= times[-1], (stamp, times[0], times[-1])
-        return float(np.interp(stamp, times, xs)), float(np.interp(stamp, times, ys))
+        return tuple(float(np.interp(stamp, times, values)) for values in (xs, ys, yaws))
 
 
 def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
@@ -237,7 +248,7 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     assert times.max() - times.min() >= 35.0, output[-3000:]
     late = times >= times.max() - 15.0
     rms = float(np.sqrt(np.mean(errors[late] ** 2)))
-    assert rms < 0.02, (rms, output[-3000:])
+    assert within('bridge.swap_late_rms_m', rms, 0.02), (rms, output[-3000:])
     x, y, _ = emulator.pose()
     with recording.lock:
         stamp, last = sorted(recording.odom, key=lambda item: item[0])[-1]
@@ -245,7 +256,35 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     # run compared with the pose after the stop and found the 6 cm of the deceleration).
     # Measured 1.4 mm; 2 cm is 60 ms of stamp error at the circle's speed.
     true_x, true_y = truth.at(stamp)
-    assert math.hypot(last.x - 2.0 - true_x, last.y - 3.0 - true_y) < 0.02, (stamp, last)
+    assert within('bridge.swap_odometry_vs_truth_m',
+                  math.hypot(last.x - 2.0 - true_x, last.y - 3.0 - true_y), 0.02), (stamp, last)
     # It started at (2, 3), 3 m from the circle's start (2, 0): whatever the observer saw
     # of a real-time start (its discovery takes seconds), the robot came a long way.
     assert math.hypot(x, y) > 1.0  # any point of the circle is >= 1.6 m from (2, 3)
+
+
+def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
+    bag = tmp_path / 'excite' / 'bag'  # --record makes the folders the bag goes in
+    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=4).start()
+    try:
+        launch_excitation(
+            python_module('wmr_backstepping.tools.launcher', 'excite-hardware', '--record',
+                          str(bag), '--duration', '40',
+                          '--set', 'arduino_bridge:port:=' + emulator.url),
+            domain_id(75), tmp_path, 180.0)
+    finally:
+        emulator.stop()
+    result = identified_model(bag)
+    assert within('bridge.identified_fit_shortfall_percent', 100.0 - min(result.fit), 20.0), \
+        result
+    # Wheel speed loops under a unicycle: both channels of about unit gain (th4, th6 ~ 1),
+    # and a delay from cmd_vel to odom (serial, the PID, the 50 Hz encoder mean) of
+    # 30-120 ms: the lag and the dead time together (the wheel loops are faster than the
+    # reports resolve, so the lags sit at their floor of half a period and the dead time
+    # carries the rest).
+    theta = result.theta
+    assert 0.8 < theta[3] < 1.25 and 0.8 < theta[5] < 1.25, theta
+    for inertia, damping in ((theta[0], theta[3]), (theta[1], theta[5])):
+        delay = result.dead_time + inertia / damping
+        assert delay > 0.03, (result.dead_time, theta)
+        assert within('bridge.identified_delay_s', delay, 0.12), (result.dead_time, theta)

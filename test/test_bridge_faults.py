@@ -6,6 +6,7 @@ import sys
 import threading
 import time
 
+from bounds import within
 from geometry_msgs.msg import TwistStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start)
@@ -136,7 +137,8 @@ def test_short_reply_timeout_leaves_no_odom_gap_above_the_input_timeout(tmp_path
     assert corrupted >= 5
     assert len(stamps) > 150
     gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-    assert max(gaps) < INPUT_TIMEOUT, sorted(gaps)[-5:]
+    assert within('bridge_faults.rosarduino_odom_gap_s', max(gaps), INPUT_TIMEOUT), \
+        sorted(gaps)[-5:]
     assert_gone([process.pid])
 
 
@@ -149,8 +151,8 @@ def test_launched_nodes_ignore_a_wmr_backstepping_folder_in_the_cwd(tmp_path, is
     argv = node_command('arduino_bridge', [])
     if not isolated:
         argv = [arg for arg in argv if arg != '-P']  # python -m: the cwd comes first
-    module = argv.index('-m') + 1
-    argv = argv[:module + 1] + ['--help'] + argv[module + 1:]
+    ros_args = argv.index('--ros-args')
+    argv = argv[:ros_args] + ['--help'] + argv[ros_args:]
     # The package is found through PYTHONPATH (a source run) or the venv, never the cwd.
     env = environment(domain_id(46))
     env['PYTHONPATH'] = os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import time
 
+from bounds import within
 from graph_helpers import assert_gone, domain_id, started_pids
 import numpy as np
 import pytest
@@ -94,14 +95,15 @@ def test_handshake_version_and_report_rate_in_real_time(build_dir):
         try:
             started = time.monotonic()
             assert link.wait_for_state(LinkState.OK, 2.0), link.stats()
-            assert time.monotonic() - started < 0.5
+            assert within('firmware.link_up_s', time.monotonic() - started, 0.5)
             stats = link.stats()
             assert stats.firmware == '1.0 (UNO)'
             assert stats.boot_id == 1
             time.sleep(2.5)
             samples = _drain(link)
             stats = link.stats()
-            assert 47.0 < stats.frame_rate < 53.0, stats
+            assert within('firmware.frame_rate_error_hz', abs(stats.frame_rate - 50.0), 3.0), \
+                stats
             assert stats.frames_bad == 0 and stats.frames_dropped == 0, stats
             # MCU stamps: one report every 20 ms of the MCU's clock.
             steps = sorted(b.time - a.time for a, b in zip(samples[5:], samples[6:]))
@@ -124,9 +126,10 @@ def test_the_mcu_clock_catches_up_with_real_time_after_the_harness_is_held_up(bu
         time.sleep(1.0)
         after, wall_after = mcu.truth(), time.monotonic()
     elapsed = after['t'] - before['t']
-    assert elapsed == pytest.approx(wall_after - wall_before, abs=0.05), (elapsed, after)
+    assert within('firmware.catch_up_error_s', abs(elapsed - (wall_after - wall_before)), 0.05), \
+        (elapsed, after)
     assert after['lag_max'] >= 0.5 and after['lag_lost'] == 0.0, after
-    assert abs(after['lag']) < 0.05, after
+    assert within('firmware.lag_after_catch_up_s', abs(after['lag']), 0.05), after
 
 
 @pytest.mark.parametrize('left, right', [(1500, -1500), (4000, 2500), (-6000, 7000)])
@@ -209,17 +212,21 @@ def test_host_silence_stops_the_motors_after_the_watchdog_period(build_dir):
             time.sleep(0.1)
             port.write(protocol.encode(protocol.SetSpeed(left=3000, right=3000), seq))
         port.flush()
-        last_sent = mcu.truth()  # within ~1 ms of the frame's arrival
-        # lag_max says whether the harness fell behind (then the MCU may have seen a gap).
+        last_sent = mcu.truth()
         assert last_sent['left_duty'] > 0.1, last_sent
+        # Measured on the MCU's clock from the last frame's arrival (rx_at), whatever the
+        # host's timing: the harness hands bytes to the UART when it reads them.
         stopped = None
         while stopped is None and mcu.truth()['t'] < last_sent['t'] + 1.5:
             truth = mcu.truth()
             if truth['left_duty'] == 0.0 and truth['right_duty'] == 0.0:
                 stopped = truth['t']
+                arrived = truth['rx_at']
             time.sleep(0.005)
         assert stopped is not None
-        assert 0.45 < stopped - last_sent['t'] < 0.6, stopped - last_sent['t']
+        # Not before the watchdog period; after it, within the reading's own lateness.
+        assert stopped - arrived > 0.45, (stopped, truth)
+        assert within('firmware.watchdog_stop_s', stopped - arrived, 0.6), (stopped, truth)
         reports = [p.message for p in _frames(port, 0.2)
                    if isinstance(p.message, protocol.EncoderReport)]
         assert reports and reports[-1].status & StatusFlag.WATCHDOG
@@ -356,8 +363,10 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     times, errors = recording.distance_error()
     assert times.max() - times.min() >= 35.0, (truth, output[-3000:])
     late = times >= times.max() - 15.0
-    assert float(np.sqrt(np.mean(errors[late] ** 2))) < 0.02, output[-3000:]
-    assert errors[times >= times.max() - 5.0].max() < 0.02
+    assert within('firmware.swap_late_rms_m', float(np.sqrt(np.mean(errors[late] ** 2))),
+                  0.02), output[-3000:]
+    assert within('firmware.swap_last_5_s_max_m', errors[times >= times.max() - 5.0].max(),
+                  0.02)
     # The robot went round the circle (the firmware drove the wheel model, not a stub):
     # any point of the circle is >= 1.6 m from the start (2, 3) (odometry's frame).
     assert math.hypot(truth['x'], truth['y']) > 1.0
@@ -371,5 +380,5 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     force = np.array(sorted(recording.force))
     settled = force[force[:, 0] > force[-1, 0] - 5.0, 1]
     assert len(settled) > 100 and np.all(np.isfinite(settled))
-    assert np.std(settled) < 0.15, np.std(settled)
-    assert abs(np.mean(settled)) < 0.05, np.mean(settled)  # no drift
+    assert within('firmware.settled_force_spread_n', float(np.std(settled)), 0.15)
+    assert within('firmware.settled_force_mean_n', abs(float(np.mean(settled))), 0.05)  # drift

@@ -2,10 +2,10 @@
 Identification through the ROS graph, as a user brings up a robot.
 
 ``wmr_launch excite --record BAG`` (the excitation node driving ``sim_plant`` in lock-step,
-600-pulse encoders, velocity noise and a two-period command latency; the recorder) and
-``wmr_launch excite-hardware`` (the bridge and the emulated Arduino in real time), then
+600-pulse encoders, velocity noise and a two-period command latency; the recorder), then
 ``identify BAG``: the identified theta, the validation fit, the parameter file the dynamic
 controller loads, and the paper circle tracked with it as well as with the true theta.
+Through the bridge and the emulated Arduino in real time: test_arduino_bridge.
 """
 
 from dataclasses import replace
@@ -19,7 +19,6 @@ from wmr_backstepping.config.scenario import load_scenario, node_values, read_pa
 from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
 from wmr_backstepping.core.identification import identify
 from wmr_backstepping.core.model import DynamicParameters, PRESETS
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools import identify as identify_tool
 
@@ -29,7 +28,7 @@ DURATION = 60.0
 DOMINANT = (0, 1, 3, 5)
 
 
-def _launch(argv, domain: int, folder, timeout: float) -> str:
+def launch_excitation(argv, domain: int, folder, timeout: float) -> str:
     """Run the launcher to its end; return its output after checking it ended cleanly."""
     process, output = run_to_end(argv, domain, folder, timeout)
     assert process.returncode == 0, output[-4000:]
@@ -38,7 +37,8 @@ def _launch(argv, domain: int, folder, timeout: float) -> str:
     return output
 
 
-def _identified(bag):
+def identified_model(bag):
+    """Identify theta from a bag's cmd_vel and odom."""
     data = read_run(bag)
     commands, odom = data.series['cmd_vel'], data.series['odom']
     return identify(commands['t'], commands['u_ref'], commands['w_ref'], odom['t'], odom['u'],
@@ -60,10 +60,11 @@ def _error_after_step(preset: str, theta) -> float:
 @pytest.mark.parametrize('preset', sorted(PRESETS))
 def test_each_preset_is_identified_through_the_lock_step_graph(tmp_path, preset):
     bag = tmp_path / 'bag'
-    _launch(python_module('wmr_backstepping.tools.launcher', 'excite', '--record', str(bag),
-                          '--duration', str(DURATION), '--set', 'sim_plant:robot:=' + preset),
-            domain_id(72 + sorted(PRESETS).index(preset)), tmp_path, 240.0)
-    result = _identified(bag)
+    launch_excitation(
+        python_module('wmr_backstepping.tools.launcher', 'excite', '--record', str(bag),
+                      '--duration', str(DURATION), '--set', 'sim_plant:robot:=' + preset),
+        domain_id(72 + sorted(PRESETS).index(preset)), tmp_path, 240.0)
+    result = identified_model(bag)
     true = PRESETS[preset].as_tuple()
     errors = [abs(result.theta[i] - true[i]) / abs(true[i]) for i in DOMINANT]
     assert max(errors) <= 0.10, (preset, result.theta, true, errors)
@@ -82,26 +83,3 @@ def test_each_preset_is_identified_through_the_lock_step_graph(tmp_path, preset)
     exact = _error_after_step(preset, true)
     identified = _error_after_step(preset, result.theta)
     assert identified <= 1.2 * exact, (identified, exact)
-
-
-def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
-    bag = tmp_path / 'excite' / 'bag'  # --record makes the folders the bag goes in
-    emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=4).start()
-    try:
-        _launch(python_module('wmr_backstepping.tools.launcher', 'excite-hardware',
-                              '--record', str(bag), '--duration', '40',
-                              '--set', 'arduino_bridge:port:=' + emulator.url),
-                domain_id(75), tmp_path, 180.0)
-    finally:
-        emulator.stop()
-    result = _identified(bag)
-    assert min(result.fit) >= 80.0, result
-    # Wheel speed loops under a unicycle: both channels of about unit gain (th4, th6 ~ 1),
-    # and a delay from cmd_vel to odom (serial, the PID, the 50 Hz encoder mean) of
-    # 30-120 ms: the lag and the dead time together (the wheel loops are faster than the
-    # reports resolve, so the lags sit at their floor of half a period and the dead time
-    # carries the rest).
-    theta = result.theta
-    assert 0.8 < theta[3] < 1.25 and 0.8 < theta[5] < 1.25, theta
-    for inertia, damping in ((theta[0], theta[3]), (theta[1], theta[5])):
-        assert 0.03 < result.dead_time + inertia / damping < 0.12, (result.dead_time, theta)

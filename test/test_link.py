@@ -238,17 +238,28 @@ def test_reconnect_after_disconnect():
     assert max(abs(v) for v in speeds) < 1.3 * _max_true_speed(rig.emulator, SPEED)
 
 
-def test_mcu_reset_keeps_odometry_continuous():
-    with Rig() as rig:
+def _through_a_reset(rig, before: float, after: float, rest: float):
+    """
+    Drive on a curve, reset the MCU while driving, drive on, stop; then close the rig.
+
+    :returns: (the link's stats, its samples, the odometry of them, their speeds, the true
+        pose)
+    """
+    with rig:
         assert rig.up()
-        rig.drive(SPEED, 0.7 * SPEED, 0.5)
+        rig.drive(SPEED, 0.7 * SPEED, before)
         rig.emulator.reset_mcu()
-        rig.drive(SPEED, 0.7 * SPEED, 0.6)
-        rig.drive(0, 0, 0.5)
+        rig.drive(SPEED, 0.7 * SPEED, after)
+        rig.drive(0, 0, rest)
         stats = rig.link.stats()
         samples = list(rig.samples)
         odometry, speeds = _odometry(rig.emulator, samples)
-        x, y, yaw = rig.emulator.pose()
+        return stats, samples, odometry, speeds, rig.emulator.pose()
+
+
+def test_mcu_reset_keeps_odometry_continuous():
+    rig = Rig()
+    stats, samples, odometry, speeds, (x, y, yaw) = _through_a_reset(rig, 0.5, 0.6, 0.5)
     assert rig.emulator.resets == 1
     assert stats.mcu_resets == 1
     assert samples[-1].epoch == 1
@@ -260,18 +271,30 @@ def test_mcu_reset_keeps_odometry_continuous():
     assert all(b.time > a.time for a, b in zip(samples, samples[1:]))
 
 
-def test_unplugged_board_reboots_and_reconnects():
-    with Rig() as rig:
+def _through_a_replug(rig, before: float, noticed: float, back: float, after: float,
+                      rest: float):
+    """
+    Drive, unplug the board for 0.3 s (it reboots), drive on when it is back, stop.
+
+    :param noticed: the longest the link may take to notice [s]
+    :param back: the longest it may take to be OK again [s]
+    :returns: (the link's stats, its samples, their odometry, their speeds, the true pose)
+    """
+    with rig:
         assert rig.up()
-        rig.drive(SPEED, SPEED, 0.4)
+        rig.drive(SPEED, SPEED, before)
         rig.emulator.disconnect(downtime=0.3, reset=True)
-        assert rig.run_until(lambda: rig.link.state == LinkState.DISCONNECTED, 0.01)
-        assert rig.up(1.0)
-        rig.drive(SPEED, SPEED, 0.4)
-        rig.drive(0, 0, 0.5)
-        stats = rig.link.stats()
-        odometry, _ = _odometry(rig.emulator, rig.samples)
-        x, _, _ = rig.emulator.pose()
+        assert rig.run_until(lambda: rig.link.state == LinkState.DISCONNECTED, noticed)
+        assert rig.up(back)
+        rig.drive(SPEED, SPEED, after)
+        rig.drive(0, 0, rest)
+        samples = list(rig.samples)
+        odometry, speeds = _odometry(rig.emulator, samples)
+        return rig.link.stats(), samples, odometry, speeds, rig.emulator.pose()
+
+
+def test_unplugged_board_reboots_and_reconnects():
+    stats, _, odometry, _, (x, _, _) = _through_a_replug(Rig(), 0.4, 0.01, 1.0, 0.4, 0.5)
     assert stats.mcu_resets == 1 and stats.reconnects >= 1
     # The wheels coast down while the link is away; that motion is lost, the rest kept.
     assert odometry.x == pytest.approx(x, abs=0.05)
@@ -395,17 +418,8 @@ def test_unreachable_device_backs_off_and_recovers():
 @pytest.mark.parametrize('protocol_name', ['wmr', 'rosarduino'])
 def test_board_restart_on_reconnect_keeps_odometry_continuous(protocol_name):
     # ROSArduinoBridge boards reset on port open and on USB re-plug: counters from zero.
-    with Rig(protocol_name, sample_rate=30.0) as rig:
-        assert rig.up()
-        rig.drive(SPEED, SPEED, 0.6)
-        rig.emulator.disconnect(downtime=0.3, reset=True)
-        assert rig.run_until(lambda: rig.link.state == LinkState.DISCONNECTED, 0.1)
-        assert rig.up(1.5)
-        rig.drive(SPEED, SPEED, 0.5)
-        rig.drive(0, 0, 0.4)
-        samples = list(rig.samples)
-        odometry, speeds = _odometry(rig.emulator, samples)
-        x, _, _ = rig.emulator.pose()
+    rig = Rig(protocol_name, sample_rate=30.0)
+    _, samples, odometry, speeds, (x, _, _) = _through_a_replug(rig, 0.6, 0.1, 1.5, 0.5, 0.4)
     assert rig.emulator.resets == 1
     lefts = [s.left for s in samples]
     assert all(b >= a - 5 for a, b in zip(lefts, lefts[1:])), 'the counts jumped back'
@@ -523,16 +537,8 @@ def test_a_fault_injected_before_a_command_is_written_applies_to_that_command():
 
 def test_rosarduino_reset_while_connected_keeps_odometry_continuous():
     # That firmware cannot say it restarted: a bootloader's silence, then counts near zero.
-    with Rig('rosarduino', sample_rate=30.0, reconnect_timeout=3.0) as rig:
-        assert rig.up()
-        rig.drive(SPEED, 0.7 * SPEED, 0.6)
-        rig.emulator.reset_mcu()
-        rig.drive(SPEED, 0.7 * SPEED, 1.0)
-        rig.drive(0, 0, 0.4)
-        stats = rig.link.stats()
-        samples = list(rig.samples)
-        odometry, speeds = _odometry(rig.emulator, samples)
-        x, y, _ = rig.emulator.pose()
+    rig = Rig('rosarduino', sample_rate=30.0, reconnect_timeout=3.0)
+    stats, samples, odometry, speeds, (x, y, _) = _through_a_reset(rig, 0.6, 1.0, 0.4)
     assert rig.emulator.resets == 1 and stats.mcu_resets == 1 and stats.reconnects == 0
     lefts = [s.left for s in samples]
     assert all(b >= a - 5 for a, b in zip(lefts, lefts[1:])), 'the counts jumped back'

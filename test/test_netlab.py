@@ -13,6 +13,7 @@ import statistics
 import subprocess
 import sys
 
+from bounds import within
 import pytest
 
 from wmr_backstepping.tools import netlab
@@ -326,12 +327,13 @@ def test_the_relay_delays_each_way_and_the_veth_does_not():
         echo = round_trip(lab, count=40, interval=0.02)
     assert len(echo['replies']) == 40
     relayed = statistics.median(rtt for _, rtt in echo['replies'])
-    assert 0.040 <= relayed <= 0.060, relayed
+    assert relayed >= 0.040, relayed
+    assert within('netlab.relay_rtt_excess_s', relayed - 0.040, 0.020), relayed
     with two_hosts(link='veth') as lab:
         echo = round_trip(lab, count=40, interval=0.005)
     assert len(echo['replies']) == 40
     direct = statistics.median(rtt for _, rtt in echo['replies'])
-    assert direct < 0.005, direct
+    assert within('netlab.veth_rtt_s', direct, 0.005), direct
     print('median round trip: relay (20 ms each way) {:.1f} ms, veth {:.2f} ms'.format(
         relayed * 1e3, direct * 1e3))
 
@@ -346,7 +348,7 @@ def test_the_relay_jitter_stays_in_its_band_and_keeps_the_order():
     delays = [received - sent for _, sent, received in got['records']]
     # The relay holds a packet at least `delay` after it read it, which is after the send.
     assert min(delays) >= delay, min(delays)
-    assert max(delays) <= delay + jitter + 0.015, max(delays)  # scheduling margin
+    assert within('netlab.relay_late_s', max(delays) - delay - jitter, 0.015), max(delays)
     assert max(delays) - min(delays) >= 0.3 * jitter  # the jitter is there
     print('one-way delay {:.1f} to {:.1f} ms, median {:.1f} ms'.format(
         min(delays) * 1e3, max(delays) * 1e3, statistics.median(delays) * 1e3))
@@ -367,7 +369,8 @@ def test_a_rate_limit_caps_the_throughput():
     unlimited, capped = throughput(free), throughput(limited)
     assert unlimited > 50e6, unlimited
     # tbf counts the headers too: 1042 bytes on the wire per 1000 of payload.
-    assert 0.5e6 <= capped <= 1.2e6, capped
+    assert capped <= 1.2e6, capped
+    assert within('netlab.rate_shortfall', 1.0 - capped / 1e6, 0.5), capped
     assert sent['sent'] * 1000 > 2e6  # the sender offered far more than went through
     print('throughput: unlimited {:.0f} Mbit/s, limited {:.3f} Mbit/s ({} of {} datagrams)'
           .format(unlimited / 1e6, capped / 1e6, limited['count'], sent['sent']))

@@ -1,8 +1,9 @@
 """
 Recorder node tests over real DDS: the recorder runs as its own process.
 
-Every test uses its own ROS_DOMAIN_ID (derived from the pid), set for the processes it
-starts and for the rclpy context of the test process, which plays the publishers.
+Every test uses its own ROS_DOMAIN_ID (graph_helpers.domain_id, offsets 101-107), set for
+the processes it starts and for the rclpy context of the test process, which plays the
+publishers.
 """
 
 import contextlib
@@ -13,7 +14,9 @@ import subprocess
 import sys
 import time
 
+from bounds import within
 from geometry_msgs.msg import PoseStamped, Twist, WrenchStamped
+from graph_helpers import domain_id
 from mcap.reader import make_reader
 from nav_msgs.msg import Odometry, Path as PathMsg
 import pytest
@@ -34,11 +37,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Graph discovery of a new process takes about a second here; leave room on a busy CI.
 DISCOVERY_TIMEOUT = 20.0
-
-
-def _domain(offset):
-    """Return a domain id of this test run, different per test (0 < id < 233 for Fast DDS)."""
-    return 1 + (os.getpid() + 41 * offset) % 200
 
 
 @pytest.fixture
@@ -133,7 +131,7 @@ def _clock(i):
 
 @pytest.mark.parametrize('executor', ['single_threaded', 'events'])
 def test_round_trip_of_published_topics(tmp_path, processes, executor):
-    domain = _domain(1 if executor == 'events' else 6)
+    domain = domain_id(101 if executor == 'events' else 106)
     log_path = tmp_path / 'recorder.log'
     bag_path = tmp_path / 'bag'
     recorder = _start_recorder(processes, domain, log_path, '-r', '__ns:=/rt',
@@ -229,7 +227,7 @@ def test_round_trip_of_published_topics(tmp_path, processes, executor):
 def test_sim_time_log_times_are_the_clock_in_effect(tmp_path, processes):
     # With use_sim_time a message is logged at the simulated time of the last /clock
     # received before it, as ros2 bag record --use-sim-time does.
-    domain = _domain(7)
+    domain = domain_id(107)
     log_path = tmp_path / 'recorder.log'
     bag_path = tmp_path / 'sim'
     recorder = _start_recorder(processes, domain, log_path, '-p', 'topics:=[odom, /clock]',
@@ -270,7 +268,7 @@ def test_sim_timeline_gives_the_last_clock_received():
 
 
 def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):
-    domain = _domain(2)
+    domain = domain_id(102)
     log_path = tmp_path / 'recorder.log'
     bag_path = tmp_path / 'killed'
     recorder = _start_recorder(processes, domain, log_path, '-p', 'topics:=[odom]',
@@ -298,7 +296,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):
     xs = [round(m.message.pose.pose.position.x, 6) for m in messages]
     assert xs == [round(0.01 * k, 6) for k in range(len(xs))]
     # Everything published more than about a second before the kill is on disk.
-    assert messages[-1].publish_time_ns >= kill_ns - 1_000_000_000
+    assert within('recorder.kill_loss_s', (kill_ns - messages[-1].publish_time_ns) * 1e-9, 1.0)
     assert len(messages) >= sum(1 for t in sent if t < kill_ns - 1_000_000_000)
     # bag_reindex repairs it in place: rosbags reads it, with every message kept.
     kept = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
@@ -318,7 +316,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):
 
 
 def test_sigterm_closes_bag_with_late_topic_and_one_never_seen(tmp_path, processes):
-    domain = _domain(3)
+    domain = domain_id(103)
     log_path = tmp_path / 'recorder.log'
     bag_path = tmp_path / 'late'
     recorder = _start_recorder(processes, domain, log_path, '-p', 'topics:=[odom, cmd_vel]',
@@ -359,7 +357,7 @@ def test_bad_output_folder_is_one_error_line(tmp_path, processes, case):
         expected = 'read-only'
     log_path = tmp_path / 'recorder.log'
     try:
-        recorder = _start_recorder(processes, _domain(4), log_path,
+        recorder = _start_recorder(processes, domain_id(104), log_path,
                                    '-p', 'output:={}'.format(output))
         status = recorder.wait(timeout=30)
         created = output.exists()

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 
+from bounds import within
 from graph_helpers import domain_id, environment
 import numpy as np
 import pytest
@@ -100,7 +101,8 @@ def test_the_graph_runs_on_static_peers_where_the_link_has_no_multicast(
                     pc_env=_peers(PC), robot_env=_peers(ROBOT), during=truth_at(15.0))
     _check_run(run)
     loop = run.loop()
-    assert loop['answered'] / loop['sent'] > 0.98, loop
+    assert within('two_hosts.static_peers.unanswered', 1.0 - loop['answered'] / loop['sent'],
+                  0.02), loop
 
 
 # -- the paper's circle across two hosts -------------------------------------------------
@@ -117,7 +119,8 @@ def _check_run(run) -> None:
     # last odometry in flight may be lost, and the robot rolls on after its stop).
     wall, x, y = run.events['truth']
     odom_x, odom_y = run.odometry_at(wall)
-    assert math.hypot(odom_x - x, odom_y - y) < 0.05, ((odom_x, odom_y), (x, y))
+    assert within('two_hosts.odometry_vs_truth_m', math.hypot(odom_x - x, odom_y - y), 0.05), \
+        ((odom_x, odom_y), (x, y))
 
 
 def sample_truth(control, at: float, read=None) -> None:
@@ -150,8 +153,9 @@ LINKS = [
 
 
 @pytest.mark.parametrize('options,loss', LINKS)
-def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss):
+def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, options, loss):
     """config/hardware.yaml's circle, 40 s real time: RMS of the last 15 s below 2 cm."""
+    case = 'two_hosts.' + request.node.callspec.id
     lab = lab_factory(**options)
     lab.set_loss(loss)
     run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0,
@@ -160,19 +164,19 @@ def test_the_circle_tracks_across_two_hosts(tmp_path, lab_factory, options, loss
     _, t, _ = run.errors()
     assert t.max() - t.min() >= 30.0
     rms = run.late_rms()
-    assert rms < 0.02, rms
+    assert within(case + '.late_rms_m', rms, 0.02), rms
     loop = run.loop()
     if loss:
         assert lab.dropped() > 50  # the loss happened: packets dropped on both sides
-        assert loop['answered'] / loop['sent'] > 0.8, loop
-        # No command waits behind a lost sample for its repair (at depth 10 the p99 was
+        assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.2), loop
+        # No command waits behind a lost sample for its repair (at depth 10 the p99 is
         # ~200-240 ms: a tenth of the circle late, and an RMS near the bound).
-        assert loop['p99'] < 60.0, loop
+        assert within(case + '.loop_p99_ms', loop['p99'], 60.0), loop
     elif options:
         assert loop['p50'] >= 40.0, loop  # the relay's 20 ms, both ways
     else:
-        assert loop['p50'] < 20.0, loop
-        assert loop['answered'] / loop['sent'] > 0.98, loop
+        assert within(case + '.loop_p50_ms', loop['p50'], 20.0), loop
+        assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.02), loop
 
 
 @pytest.fixture(scope='module')
@@ -207,9 +211,10 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
     # The MCU's clock kept real time (it catches up when the host holds it up briefly).
     assert kept['lag_lost'] == 0.0, kept
     _check_run(run)
-    assert run.late_rms() < 0.02
+    assert within('two_hosts.firmware.late_rms_m', run.late_rms(), 0.02)
     assert lab.dropped() > 50
-    assert run.loop()['p99'] < 60.0, run.loop()  # nothing waited for a repair
+    # Nothing waited for a repair.
+    assert within('two_hosts.firmware.loop_p99_ms', run.loop()['p99'], 60.0), run.loop()
 
 
 def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
@@ -220,12 +225,13 @@ def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
     run = split_run(lab, tmp_path, environment(domain_id(79)), duration=40.0,
                     extra_params=[profile], during=truth_at(30.0))
     _check_run(run)
-    assert run.late_rms() < 0.02
+    assert within('two_hosts.wifi.late_rms_m', run.late_rms(), 0.02)
     loop = run.loop()
     # Depth 1: nothing waits behind a lost sample for its repair; a lost odometry (best
     # effort) is never answered, a lost command is sent again only while it is the newest.
-    assert loop['p99'] < 60.0, loop
-    assert 0.75 < loop['answered'] / loop['sent'] < 0.97, loop
+    assert within('two_hosts.wifi.loop_p99_ms', loop['p99'], 60.0), loop
+    assert within('two_hosts.wifi.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.25)
+    assert loop['answered'] / loop['sent'] < 0.97, loop  # the loss shows
 
 
 def _targets(control) -> tuple:
@@ -258,8 +264,9 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
     robot, pc = run.robot_log, run.pc_log
     # The bridge zeroed the wheels on its own, within its cmd_vel_timeout of the cut.
     zeroed = robot.first('wheel targets zero', after=events['cut'])
-    assert zeroed is not None and zeroed - events['cut'] < CMD_VEL_TIMEOUT + 0.2, \
-        robot.text()[-3000:]
+    assert zeroed is not None, robot.text()[-3000:]
+    assert within('two_hosts.cut.zeroed_after_timeout_s',
+                  zeroed - events['cut'] - CMD_VEL_TIMEOUT, 0.2), robot.text()[-3000:]
     assert checks['targets_in_cut'] == (0, 0)
     # The controllers said their inputs went stale and that they send zero.
     for needle in ('kinematic_controller]: stopping: odom stale',
@@ -267,21 +274,30 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
         assert pc.first(needle, after=events['cut']) is not None, pc.text()[-3000:]
     # Tracking resumes within 1 s of the link's return: commands reach the wheels again.
     resumed = robot.first('cmd_vel received: driving', after=events['restore'])
-    assert resumed is not None and resumed - events['restore'] < 1.0, robot.text()[-3000:]
+    assert resumed is not None, robot.text()[-3000:]
+    assert within('two_hosts.cut.resumed_s', resumed - events['restore'], 1.0), \
+        robot.text()[-3000:]
     assert checks['targets_after'] != (0, 0)
     data, t, _ = run.errors()
     odom = data.series['odom']
     back = events['restore_wall'] - data.origin  # the bag's time of the return
+    back_again = odom['t'][odom['t'] > back]
+    # Odometry flows again within the second: its 21st is there before it ends.
+    assert len(back_again) > 20
+    assert within('two_hosts.cut.odom_21st_after_return_s', back_again[20] - back, 1.0)
     after = (odom['t'] > back) & (odom['t'] < back + 1.0)
-    assert np.count_nonzero(after) > 20  # odometry flows again within the second
     assert np.max(np.abs(odom['u'][after])) > 0.1  # and the robot moves
-    assert run.late_rms(window=5.0) < 0.02  # it caught the reference up again
+    # It caught the reference up again.
+    assert within('two_hosts.cut.late_rms_m', run.late_rms(window=5.0), 0.02)
     # The PC's recorder kept recording; its bag shows one gap, where the link was cut.
     holes = gaps(odom['t'])
     assert len(holes) == 1, holes
     start, end = holes[0]
-    assert abs(start - (events['cut_wall'] - data.origin)) < 0.3
-    assert abs(end - back) < 0.5
-    assert 2.6 < end - start < 3.6
+    assert within('two_hosts.cut.gap_start_s', abs(start - (events['cut_wall'] - data.origin)),
+                  0.3)
+    assert within('two_hosts.cut.gap_end_s', abs(end - back), 0.5)
+    # The cut's 3 s, give or take the odometry period and the stamps' delivery.
+    assert within('two_hosts.cut.gap_shorter_s', 3.0 - (end - start), 0.4)
+    assert within('two_hosts.cut.gap_longer_s', (end - start) - 3.0, 0.6)
     metrics, _ = compute_metrics(data, Settings(a=0.2, onset=float('inf')))
     assert metrics['odom_gaps'] == [[start, end]]

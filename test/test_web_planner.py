@@ -19,6 +19,7 @@ import threading
 import time
 
 import aiohttp
+from bounds import within
 from geometry_msgs.msg import WrenchStamped
 from graph_helpers import domain_id, environment, kill_tree, Observer, python_module
 from nav_msgs.msg import Odometry
@@ -185,7 +186,8 @@ def test_the_page_shows_the_robot_and_plans_stops_and_pushes_it(tmp_path):
         assert math.hypot(second['x'] - first['x'], second['y'] - first['y']) > 0.1
         assert _text(driver, 'robot-pose') != first_text
         assert _text(driver, 'robot-pose').startswith('robot: x ')
-        assert float(_text(driver, 'update-rate')) >= 10.0
+        assert within('web.update_rate_shortfall_hz', 20.0 - float(_text(driver, 'update-rate')),
+                      10.0)
         _wait_until(lambda: _text(driver, 'mode') == 'backstepping', 10.0, 'the mode')
         assert driver.execute_script('return planner.path.length') > 100  # the circle
 
@@ -231,7 +233,7 @@ def test_the_page_shows_the_robot_and_plans_stops_and_pushes_it(tmp_path):
         passed = topics.points_h(seen)
         for waypoint in waypoints:
             closest = min(math.dist(waypoint, h) for h in passed)
-            assert closest < 0.05, (waypoint, closest)
+            assert within('web.waypoint_miss_m', closest, 0.05), (waypoint, closest)
 
         # Stop while it runs the plan again: the generator's service, its answer on the
         # page, its state, and the robot at rest.
