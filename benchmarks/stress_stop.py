@@ -13,11 +13,17 @@ SIGTERM to the group). The cases take turns. A run is
 
 - *hung* when the launcher has not exited within :data:`STOP_LIMIT` of the signal, or a
   node printed the stack dump it prints when still stopping 4 s after its signal (then
-  ``gdb`` is attached to every process still alive and their native stacks are kept);
+  every node still alive :data:`NATIVE_STACKS_AFTER` after the signal has its Python and
+  native stacks read (``py-spy dump --native`` and ``gdb``, the launcher held with SIGSTOP
+  meanwhile) into the run's output);
 - *left a process* when a node it started is still alive :data:`STOP_LIMIT` after the
   signal, the launcher gone (``ros2 launch`` exits at SIGTERM without waiting for its
   nodes, ros2/launch#666: each node has the signal too and must end by itself);
-- *a traceback* when its output holds one.
+- *a traceback* when its output holds one;
+
+and, counted apart, *cut short* when a node's DDS participant deletion deadlocked in Fast DDS
+and its deadline ended the process (status 0, its stacks printed: ``DestructionDeadline`` in
+``nodes/common.py``).
 
 It prints each bad run with the file that holds its output, a table per case, the stop
 time (the signal to the end of the launcher and of every node) p50/p99/max, and the three
@@ -63,8 +69,14 @@ STOPS = {
 #: From the signal, the launcher must have exited within this [s] (its own escalation to
 #: SIGTERM and SIGKILL starts 5 s after the signal: a node that needs it hangs).
 STOP_LIMIT = 12.0
+#: A node still alive this long after the signal has its stacks read, before the launchers
+#: escalate to SIGTERM at 5 s [s].
+NATIVE_STACKS_AFTER = 4.2
 #: What a node prints when it is still stopping STOP_STACK_DUMP (4 s) after its signal.
 STACK_DUMP = 'Timeout (0:00:04)!'
+#: What a node prints when its destruction has not returned DESTROY_STACK_DUMP (3 s) after
+#: it began; its DestructionDeadline ends it 0.5 s later (nodes/common.py).
+DESTRUCTION_DUMP = 'Timeout (0:00:03)!'
 #: The pids the launchers report.
 STARTED = (re.compile(r'started \S+ \(pid (\d+)\)'),            # wmr_launch
            re.compile(r'process started with pid \[(\d+)\]'))  # ros2 launch
@@ -97,12 +109,25 @@ def alive(pid: int) -> bool:
 
 
 def native_stacks(pid: int) -> str:
-    """Return every thread's native stack of a process (gdb), or why not."""
-    if shutil.which('gdb') is None:
-        return 'gdb not installed'
-    result = subprocess.run(['gdb', '-p', str(pid), '-batch', '-ex', 'thread apply all bt'],
-                            capture_output=True, text=True, timeout=60)
-    return result.stdout[-20000:] + result.stderr[-2000:]
+    """
+    Return every thread's stack of a process, Python and native frames together, or why not.
+
+    py-spy (``pip install py-spy``) reads them in a fraction of a second; gdb then adds the
+    native frames py-spy cannot unwind (it may take seconds).
+    """
+    spy = shutil.which('py-spy') or str(BIN / 'py-spy')
+    commands = []
+    if os.path.exists(spy):
+        commands.append([spy, 'dump', '--native', '--pid', str(pid)])
+    if shutil.which('gdb') is not None:  # the native frames py-spy cannot unwind
+        commands.append(['gdb', '-p', str(pid), '-batch', '-ex', 'thread apply all bt'])
+    if not commands:
+        return 'neither py-spy nor gdb installed'
+    text = ''
+    for command in commands:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        text += result.stdout + result.stderr[-2000:]
+    return text
 
 
 class Run:
@@ -115,6 +140,7 @@ class Run:
         self.folder = folder
         self.log = folder / 'run{:04d}_{}_{}_{}.log'.format(index, launcher, executor, stop)
         self.hung = False
+        self.cut_short = False
         self.left: List[int] = []
         self.traceback = False
         self.stop_time: Optional[float] = None
@@ -145,27 +171,34 @@ class Run:
                     except ProcessLookupError:
                         pass
                 deadline = signalled + STOP_LIMIT
-                try:
-                    self.status = process.wait(timeout=STOP_LIMIT)
-                except subprocess.TimeoutExpired:
-                    self.hung = True
                 text = self.log.read_text(errors='replace')
                 pids = [int(pid) for pattern in STARTED for pid in pattern.findall(text)]
+                stacks = {}
                 # ros2 launch exits at SIGTERM without waiting for its nodes (ros2/launch#666):
                 # each has the signal too, and is given the same time to end by itself.
-                while not self.hung and any(alive(pid) for pid in pids) and \
+                while (process.poll() is None or any(alive(pid) for pid in pids)) and \
                         time.monotonic() < deadline:
+                    if not stacks and time.monotonic() - signalled > NATIVE_STACKS_AFTER:
+                        # Still stopping: where? The launcher is held (SIGSTOP) meanwhile, so
+                        # that its escalation does not end the node while it is read.
+                        os.kill(process.pid, signal.SIGSTOP)
+                        try:
+                            stacks = {pid: native_stacks(pid) for pid in pids if alive(pid)}
+                        finally:
+                            os.kill(process.pid, signal.SIGCONT)
+                        deadline += STOP_LIMIT  # the time the launcher was held
                     time.sleep(0.01)
+                self.status = process.poll()
+                self.hung = self.status is None
                 if not self.hung and not any(alive(pid) for pid in pids):
                     self.stop_time = time.monotonic() - signalled
                 text = self.log.read_text(errors='replace')
-                if self.hung or STACK_DUMP in text:
+                if self.hung or STACK_DUMP in text or stacks:
                     self.hung = True
-                    with open(self.log, 'a') as stacks:
-                        for pid in [process.pid] + pids:
-                            if alive(pid):
-                                stacks.write('\n=== native stacks of pid {}\n{}\n'.format(
-                                    pid, native_stacks(pid)))
+                    with open(self.log, 'a') as log_end:
+                        for pid, stack in stacks.items():
+                            log_end.write('\n=== native stacks of pid {}, {:.1f} s after the '
+                                          'signal\n{}\n'.format(pid, NATIVE_STACKS_AFTER, stack))
                 self.left = [pid for pid in pids if alive(pid)] if not self.hung else []
             finally:
                 for pid in [process.pid] + pids:
@@ -174,7 +207,9 @@ class Run:
                     except (ProcessLookupError, PermissionError):
                         pass
                 process.wait()
-        self.traceback = 'Traceback' in self.log.read_text(errors='replace')
+        text = self.log.read_text(errors='replace')
+        self.traceback = 'Traceback' in text
+        self.cut_short = DESTRUCTION_DUMP in text and not self.hung
         shutil.rmtree(bag, ignore_errors=True)
 
     @property
@@ -228,13 +263,14 @@ def main(argv: Optional[List[str]] = None) -> int:
             with lock:
                 done.append(run)
                 mark = 'BAD ' if run.bad else ''
-                print('{}run {:4d}/{} {:<38} stop {:>6} s  status {}{}{}{}'.format(
+                print('{}run {:4d}/{} {:<38} stop {:>6} s  status {}{}{}{}{}'.format(
                     mark, len(done), len(runs), run.case,
                     '-' if run.stop_time is None else '{:.2f}'.format(run.stop_time),
                     run.status, '  HUNG' if run.hung else '',
                     '  LEFT {}'.format(run.left) if run.left else '',
-                    '  TRACEBACK' if run.traceback else '') +
-                    ('  -> {}'.format(run.log) if run.bad else ''), flush=True)
+                    '  TRACEBACK' if run.traceback else '',
+                    '  CUT SHORT' if run.cut_short else '') +
+                    ('  -> {}'.format(run.log) if run.bad or run.cut_short else ''), flush=True)
 
     threads = [threading.Thread(target=worker, args=(job,)) for job in range(options.jobs)]
     for thread in threads:
@@ -243,14 +279,15 @@ def main(argv: Optional[List[str]] = None) -> int:
         thread.join()
 
     print()
-    print('| case | runs | hung | left a process | traceback | stop p50 [s] | stop max [s] |')
-    print('|---|---|---|---|---|---|---|')
+    print('| case | runs | hung | left a process | traceback | deletion cut short | '
+          'stop p50 [s] | stop max [s] |')
+    print('|---|---|---|---|---|---|---|---|')
     for case in sorted({run.case for run in done}):
         group = [run for run in done if run.case == case]
         times = [run.stop_time for run in group if run.stop_time is not None]
-        print('| {} | {} | {} | {} | {} | {} | {} |'.format(
+        print('| {} | {} | {} | {} | {} | {} | {} | {} |'.format(
             case, len(group), sum(r.hung for r in group), sum(bool(r.left) for r in group),
-            sum(r.traceback for r in group),
+            sum(r.traceback for r in group), sum(r.cut_short for r in group),
             '{:.2f}'.format(statistics.median(times)) if times else '-',
             '{:.2f}'.format(max(times)) if times else '-'))
     times = sorted(run.stop_time for run in done if run.stop_time is not None)
@@ -263,6 +300,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     tracebacks = sum(run.traceback for run in done)
     print('runs {}: hung {}, left a process {}, printed a traceback {}'.format(
         len(done), hung, left, tracebacks))
+    print('DDS participant deletions that deadlocked in Fast DDS and were ended by their '
+          'deadline (status 0, stacks printed): {}'.format(sum(run.cut_short for run in done)))
     bad = hung or left or tracebacks
     if options.keep is None and not bad:
         shutil.rmtree(folder, ignore_errors=True)

@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 
+from bounds import within
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, started_pids)
 from mcap.reader import make_reader
@@ -25,6 +26,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.nodes.common import DESTROY_LIMIT
 from wmr_backstepping.tools.launcher import GRAPHS, node_command, recorder_command
 
 #: Every executable that runs a node, each with the arguments it needs to start here. The
@@ -216,44 +218,51 @@ def test_a_node_stopped_while_it_still_imports_ends_quietly(tmp_path, signum):
     assert output == '', output  # it ended before it logged anything
 
 
-#: A node whose shutdown hangs for a while: its destroy_node sleeps 6 s.
-SLOW_STOP = """
-import time
+#: A node whose destruction hangs in C with the GIL held, as the deletion of a DDS participant
+#: does when Fast DDS deadlocks (nodes/common.py, DestructionDeadline): no Python thread
+#: runs meanwhile.
+STUCK_STOP = """
+import ctypes
 from rclpy.node import Node
 from wmr_backstepping.nodes.common import run_node
 
 
-class SlowStop(Node):
+class StuckStop(Node):
     def __init__(self):
-        super().__init__('slow_stop')
+        super().__init__('stuck_stop')
+        self.get_logger().info('up')
 
     def destroy_node(self):
-        time.sleep(6.0)
+        ctypes.PyDLL(None).sleep(60)
         super().destroy_node()
 
 
-raise SystemExit(run_node(SlowStop, name='slow_stop'))
+raise SystemExit(run_node(StuckStop, name='stuck_stop'))
 """
 
 
-def test_a_node_that_hangs_while_stopping_prints_where(tmp_path):
-    # A shutdown that hangs (seen once in a CI run: sim_plant under ros2 launch, which then
-    # escalated to SIGTERM and SIGKILL, and nothing said where it was) prints every
-    # thread's stack STOP_STACK_DUMP s after the signal, and ends normally when it can.
-    process = subprocess.Popen([sys.executable, '-c', SLOW_STOP],
+def test_a_node_whose_destruction_hangs_says_where_and_ends(tmp_path):
+    process = subprocess.Popen([sys.executable, '-c', STUCK_STOP],
                                env=environment(domain_id(93)), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, cwd=str(tmp_path),
                                start_new_session=True)
     try:
-        time.sleep(3.0)  # up and spinning
+        for line in process.stdout:  # up and spinning
+            if 'up' in line:
+                break
+        signalled = time.monotonic()
         process.send_signal(signal.SIGINT)
         output, _ = process.communicate(timeout=30)
+        ended = time.monotonic() - signalled
     finally:
         kill_tree(process)
     assert process.returncode == 0, output
     assert 'most recent call first' in output, output
     assert 'in destroy_node' in output, output  # where it hung
     assert 'Traceback' not in output, output
+    # Ended by its deadline, long before the 60 s hang and the launchers' escalation at 5 s.
+    assert ended >= DESTROY_LIMIT, ended
+    assert within('signals.stuck_destruction_ended_after_limit_s', ended - DESTROY_LIMIT, 1.0)
 
 
 def test_events_executor_refuses_a_node_with_guard_conditions(tmp_path):

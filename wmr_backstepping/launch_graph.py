@@ -8,8 +8,10 @@ before any node starts.
 """
 
 import os
+import signal
 import sys
 import tempfile
+import threading
 from typing import Dict, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
@@ -137,6 +139,26 @@ def _robot_layout(params_file: str, nodes: Sequence[str], plant: str, namespace:
     return layout
 
 
+def _launch_has_the_signal(signum: int, frame) -> None:
+    """Stand in for KeyboardInterrupt: launch hears of SIGINT through its wakeup fd."""
+
+
+def quiet_sigint() -> None:
+    """
+    Leave a Ctrl-C in the launch process to launch's own handling.
+
+    ``ros2 launch`` learns of SIGINT through ``signal.set_wakeup_fd`` and stops every node,
+    but keeps Python's own handler, which raises KeyboardInterrupt in whatever task is
+    running: a second Ctrl-C (a terminal's, after launch forwarded the first) can end the
+    task that escalates a node's stop, and launch then waits for ever once every node has
+    ended. A handler that does nothing keeps the wakeup and ends nothing. Main thread only
+    (where launch evaluates this file); a handler someone else set is kept.
+    """
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _launch_has_the_signal)
+
+
 def graph_actions(context, nodes: Sequence[str], ends_run: str,
                   overrides: Dict[str, Tuple[str, str]], robot_description: bool = False,
                   robots: bool = False) -> list:
@@ -155,6 +177,7 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
         other nodes in the namespace ``robotK``
     :returns: the actions
     """
+    quiet_sigint()
     params_file = _params_file(context)
     extra = _extra_params(context)
     namespace = LaunchConfiguration('namespace').perform(context).strip('/')

@@ -8,6 +8,7 @@ reason. :func:`run_node` is the one ``main()`` of every executable: it turns a b
 or a bad parameter file into one clear error line and a non-zero exit, never a traceback.
 """
 
+import ctypes
 import faulthandler
 import math
 import signal
@@ -461,6 +462,79 @@ def _spin(node: Node, stop: Optional[StopRequest]) -> None:
         executor.shutdown()
 
 
+#: A node whose destruction has not returned this long after it began prints every thread's
+#: stack on stderr (faulthandler) [s].
+DESTROY_STACK_DUMP = 3.0
+#: ... and this long after it began, the process ends at once with status 0 [s]: below the
+#: 5 s after which ``ros2 launch`` and ``wmr_launch`` escalate to SIGTERM and SIGKILL.
+DESTROY_LIMIT = 3.5
+
+
+class _SigEvent(ctypes.Structure):
+    """glibc's ``struct sigevent``, for a SIGEV_THREAD timer."""
+
+    _fields_ = [('value', ctypes.c_void_p), ('signo', ctypes.c_int), ('notify', ctypes.c_int),
+                ('function', ctypes.c_void_p), ('attribute', ctypes.c_void_p),
+                ('pad', ctypes.c_int * 8)]
+
+
+class _TimeSpec(ctypes.Structure):
+    _fields_ = [('sec', ctypes.c_long), ('nsec', ctypes.c_long)]
+
+
+class _ITimerSpec(ctypes.Structure):
+    _fields_ = [('interval', _TimeSpec), ('value', _TimeSpec)]
+
+
+#: SIGEV_THREAD and CLOCK_MONOTONIC (Linux).
+_SIGEV_THREAD = 2
+_CLOCK_MONOTONIC = 1
+
+
+class DestructionDeadline:
+    """
+    End the process if a node's destruction does not return in time.
+
+    Destroying a process's last node deletes its DDS participant. Fast DDS 2.14 (the wheels')
+    first waits for the participant's discovery callbacks in progress, on a deadline that
+    overflows the clock it is converted to (eProsima/Fast-DDS#6513): its condition wait then
+    returns at once with an invalid time, without releasing the mutex it holds, in a loop, so
+    a discovery callback that was running (the other nodes of a graph announce their own
+    end just then) can never take that mutex to finish, and the deletion never returns.
+    Nothing in this process can end that wait: it holds the GIL, so no Python thread runs.
+    A timer of the C library (a thread of its own, no GIL) calls ``_exit(0)`` after
+    :data:`DESTROY_LIMIT`, faulthandler printing the stacks just before: the node's own work
+    (a bag closed, the motors stopped) is done by then, only the participant's deletion is
+    abandoned, and the other participants drop it at its lease's end as after a crash.
+    Where the C library has no such timer the destruction runs without a deadline.
+    """
+
+    def __init__(self) -> None:
+        self._timer: Optional[ctypes.c_void_p] = None
+        faulthandler.dump_traceback_later(DESTROY_STACK_DUMP, exit=False)
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            event = _SigEvent(value=None, signo=0, notify=_SIGEV_THREAD,
+                              function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
+            timer = ctypes.c_void_p()
+            if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)):
+                return
+            whole = int(DESTROY_LIMIT)
+            spec = _ITimerSpec(value=_TimeSpec(whole, int((DESTROY_LIMIT - whole) * 1e9)))
+            if libc.timer_settime(timer, 0, ctypes.byref(spec), None):
+                libc.timer_delete(timer)
+                return
+            self._libc, self._timer = libc, timer
+        except (AttributeError, OSError, ValueError):
+            pass  # no C library timer here
+
+    def cancel(self) -> None:
+        """Disarm the deadline: the destruction returned."""
+        if self._timer is not None:
+            self._libc.timer_delete(self._timer)
+            self._timer = None
+
+
 def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
              name: str = 'node', summary: str = '',
              specs: Sequence[ParamSpec] = ()) -> int:
@@ -513,7 +587,9 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
         if node is not None:
             # A node that ended its own run in failure (sim_plant's diverged model) says so.
             status = status or getattr(node, 'exit_status', 0)
+            deadline = DestructionDeadline()
             node.destroy_node()
+            deadline.cancel()
         rclpy.try_shutdown()
         if watch is not None:
             watch.close()
