@@ -110,6 +110,8 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         stopped_at = time.monotonic()
         with watch.lock:
             _, state, stamp = watch.odom[-1]
+        # The truth is sampled every 5 ms: the odometry's stamp can be newer than its last row.
+        assert observer.wait_for(lambda: truth.covers(stamp), 1.0)
         x, y, yaw = truth.pose_at(stamp)
         # At the odometry's stamp: one report period (20 ms) of motion plus quantization
         # apart at most.
@@ -219,6 +221,10 @@ class _TruthLog:
         self._stop.set()
         self._thread.join()
 
+    def covers(self, stamp: float) -> bool:
+        """Return whether a row at or after the wall-clock ``stamp`` [s] has been taken."""
+        return bool(self.rows) and self.rows[-1][0] >= stamp
+
     def at(self, stamp: float):
         """Return the true (x, y) [m] at a wall-clock ``stamp`` [s] (interpolated)."""
         return self.pose_at(stamp)[:2]
@@ -252,9 +258,8 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     x, y, _ = emulator.pose()
     with recording.lock:
         stamp, last = sorted(recording.odom, key=lambda item: item[0])[-1]
-    # Odometry = ground truth, at the last odom's stamp: the robot moves on after it (a CI
-    # run compared with the pose after the stop and found the 6 cm of the deceleration).
-    # Measured 1.4 mm; 2 cm is 60 ms of stamp error at the circle's speed.
+    # Odometry = ground truth, compared at the last odom's stamp because the robot decelerates
+    # after it; 2 cm is 60 ms of stamp error at the circle's speed (docs/performance.md).
     true_x, true_y = truth.at(stamp)
     assert within('bridge.swap_odometry_vs_truth_m',
                   math.hypot(last.x - 2.0 - true_x, last.y - 3.0 - true_y), 0.02), (stamp, last)
