@@ -1,10 +1,12 @@
 """
 Benchmark: the real-time tier's bounds against the distributions of what they bound.
 
-``python benchmarks/bench_realtime.py [--runs N] [--hogs 0 2] [--jobs J] [-k EXPR]`` runs
-the real-time tier (``pytest -m realtime``, on J pytest-xdist workers as ``make test`` does)
-N times with no busy process beside it and N times beside two CPU hogs (``python3 -c 'while
-True: pass'``, each in a session of its own, as a user's busy program would be), with
+``python benchmarks/bench_realtime.py [--runs N] [--hogs 0 2] [--jobs J] [--tier T] [-k EXPR]``
+runs the suite as ``make test`` does (every tier on J pytest-xdist workers, the real-time
+tests beside the others, which is the load their bounds must hold under; ``--tier realtime``
+runs that tier alone, its heaviest tests side by side) N times with no busy process beside
+it and N times beside two CPU hogs (``python3 -c 'while True: pass'``, each in a session of
+its own, as a user's busy program would be), with
 ``WMR_BOUNDS_RECORD`` set, so that every ``within(name, value, bound)`` of the tests
 (test/bounds.py) records its value. It prints, per bound: its value's p50, p99 and max in
 each condition, three times the p99 beside the hogs, and whether the bound leaves that
@@ -33,17 +35,20 @@ BIN = Path(sys.executable).parent
 MARGIN = 3.0
 
 
-def run_tier(record: Path, jobs: int, select: str, log: Path) -> List[str]:
+def run_tier(record: Path, jobs: int, tier: str, select: str, log: Path) -> List[str]:
     """
-    Run the real-time tier once.
+    Run the suite, or one tier of it, once.
 
     :param record: the file the bounds are recorded in
     :param jobs: xdist workers
+    :param tier: a tier's marker, or 'all'
     :param select: a pytest ``-k`` expression, or ''
     :param log: where pytest's output goes
     :returns: the node ids of the tests that failed
     """
-    argv = [str(BIN / 'pytest'), '-q', '-p', 'no:cacheprovider', '-m', 'realtime', '-rf']
+    argv = [str(BIN / 'pytest'), '-q', '-p', 'no:cacheprovider', '-rf']
+    if tier != 'all':
+        argv += ['-m', tier]
     if jobs > 1:
         argv += ['-n', str(jobs), '--dist', 'loadgroup', '--no-loadscope-reorder']
     if select:
@@ -90,6 +95,8 @@ def main(argv=None) -> int:
     parser.add_argument('--hogs', type=int, nargs='+', default=[0, 2],
                         help='CPU hogs beside the tier, one condition each')
     parser.add_argument('--jobs', type=int, default=3, help='pytest-xdist workers')
+    parser.add_argument('--tier', default='all',
+                        help="the tier to run ('all': every tier, as make test)")
     parser.add_argument('-k', dest='select', default='', help='pytest -k expression')
     parser.add_argument('--out', type=Path, default=None,
                         help='folder for the records and logs (default: a temporary one)')
@@ -105,7 +112,7 @@ def main(argv=None) -> int:
             started = time.monotonic()
             busy = start_hogs(hogs)
             try:
-                failed = run_tier(record, options.jobs, options.select, log)
+                failed = run_tier(record, options.jobs, options.tier, options.select, log)
             finally:
                 for hog in busy:
                     hog.kill()

@@ -19,9 +19,16 @@ escape the tiers.
 
 Under pytest-xdist (`make test` runs `-n`), a module's tests stay on one worker (its module
 fixtures run once), but for the modules in SPLIT, whose tests share nothing and each take
-long; groups are sent out longest first (COST) so that the workers end together.
+long; groups are sent out longest first (COST) so that the workers end together. The
+closed loops that run in real time share a lane (LANES): its tests run one after the other
+on one worker, so that no two of them compete for the two cores. The real-time tier runs
+at the default priority and every other tier at nice NICE_SIM_TIME (the worker and what it
+starts): a lock-step or sim-time test is slowed by a busy machine, not changed, while a
+real-time loop is changed, as a robot's loop is given the CPU before the rest.
 """
 
+import collections
+import os
 import signal
 
 import pytest
@@ -55,16 +62,25 @@ NEEDS = {
 }
 
 #: Modules whose tests go to the xdist workers one by one, a class's together (they share
-#: no module fixture that is worth running once: test_two_hosts' firmware build serves one).
-SPLIT = ('test_two_hosts', 'test_cli', 'test_identification_graph', 'test_arduino_bridge',
-         'test_signals')
+#: no module fixture that is worth running once).
+SPLIT = ('test_cli', 'test_identification_graph', 'test_signals')
+
+#: The real-time closed loops (several processes at 50 Hz each) by lane: module -> lane.
+LANES = {
+    'test_two_hosts': 'lane_loops', 'test_firmware_sim': 'lane_loops',
+    'test_arduino_bridge': 'lane_loops', 'test_web_planner': 'lane_loops',
+    'test_bridge_faults': 'lane_loops',
+}
+
+#: The nice value of the tiers on simulated time (and of the processes they start).
+NICE_SIM_TIME = 5
 
 #: Rough seconds of one test (SPLIT) or of the whole module, measured on two cores: the
 #: order in which groups are handed out. Modules not listed come after, in file order.
 COST = {
-    'test_two_hosts': 40, 'test_web_planner': 60, 'test_firmware_sim': 70,
+    'test_two_hosts': 270, 'test_web_planner': 60, 'test_firmware_sim': 70,
     'test_identification_graph': 12, 'test_cli': 8, 'test_multi_robot': 60,
-    'test_arduino_bridge': 15, 'test_signals': 5, 'test_lock_step': 23, 'test_nodes': 25,
+    'test_arduino_bridge': 150, 'test_signals': 5, 'test_lock_step': 23, 'test_nodes': 25,
     'test_analysis': 16, 'test_netlab': 26, 'test_recorder': 13, 'test_bridge_faults': 12,
     'test_sweep': 13, 'test_realistic': 13, 'test_identification': 9,
 }
@@ -87,8 +103,35 @@ def pytest_configure(config):
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def _set_nice(value: int) -> None:
+    """
+    Set this thread's nice value, where permitted (lowering it again needs root).
+
+    :param value: the nice value wanted
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    except OSError:
+        pass
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """
+    Run a real-time test at the default priority and any other at NICE_SIM_TIME.
+
+    Set before the test's fixtures start their processes and threads, which inherit it.
+
+    :param item: the test about to run
+    """
+    realtime = MODULE_TIER.get(item.path.stem) == 'realtime'
+    _set_nice(0 if realtime else NICE_SIM_TIME)
+
+
 def _group(item) -> str:
-    """Return a test's xdist group: its module, or in a SPLIT module itself or its class."""
+    """Return a test's xdist group: its lane, its module, or in a SPLIT module its class."""
+    if item.path.stem in LANES:
+        return LANES[item.path.stem]
     if item.path.stem not in SPLIT:
         return item.path.stem
     return item.nodeid if item.cls is None else item.nodeid.rsplit('::', 1)[0]
@@ -106,6 +149,7 @@ def pytest_collection_modifyitems(config, items):
     :raises pytest.UsageError: when a test module has no tier in TIERS
     """
     unmapped = set()
+    modules = {item.path.stem for item in items}
     for item in items:
         module = item.path.stem
         tier = MODULE_TIER.get(module)
@@ -121,10 +165,15 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError(
             'test module(s) without a tier: {}; add each to TIERS in test/conftest.py'.format(
                 ', '.join(sorted(unmapped))))
-    cost, first = {}, {}
+    cost, first = collections.Counter(), {}
     for index, item in enumerate(items):
         group = _group(item)
-        cost[group] = COST.get(item.path.stem, 0)  # a test of a SPLIT module, or a module
+        if group in LANES.values():  # a lane: the sum of its modules
+            if group not in first:
+                cost[group] = sum(COST.get(module, 0) for module, lane in LANES.items()
+                                  if lane == group and module in modules)
+        else:  # a test of a SPLIT module, or a module
+            cost[group] = COST.get(item.path.stem, 0)
         first.setdefault(group, index)
     items.sort(key=lambda item: (-cost[_group(item)], first[_group(item)]))
 

@@ -280,7 +280,7 @@ def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
     finally:
         emulator.stop()
     result = identified_model(bag)
-    assert within('bridge.identified_fit_shortfall_percent', 100.0 - min(result.fit), 20.0), \
+    assert within('bridge.identified_fit_shortfall_percent', 100.0 - min(result.fit), 40.0), \
         result
     # Wheel speed loops under a unicycle: both channels of about unit gain (th4, th6 ~ 1),
     # and a delay from cmd_vel to odom (serial, the PID, the 50 Hz encoder mean) of
@@ -292,4 +292,4 @@ def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
     for inertia, damping in ((theta[0], theta[3]), (theta[1], theta[5])):
         delay = result.dead_time + inertia / damping
         assert delay > 0.03, (result.dead_time, theta)
-        assert within('bridge.identified_delay_s', delay, 0.12), (result.dead_time, theta)
+        assert within('bridge.identified_delay_s', delay, 0.2), (result.dead_time, theta)

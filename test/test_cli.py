@@ -465,7 +465,8 @@ def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_pat
     from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as reader:  # metadata.yaml and the MCAP summary are there
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts.get('/odom', 0) > 100 and counts.get('/cmd_vel', 0) > 100, counts
+    assert counts.get('/odom', 0) > 100 and counts.get('/cmd_vel', 0) > 100, \
+        (counts, [line for line in output.splitlines() if 'recorder' in line])
 
 
 def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp_path):

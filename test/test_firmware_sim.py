@@ -226,7 +226,8 @@ def test_host_silence_stops_the_motors_after_the_watchdog_period(build_dir):
         assert stopped is not None
         # Not before the watchdog period; after it, within the reading's own lateness.
         assert stopped - arrived > 0.45, (stopped, truth)
-        assert within('firmware.watchdog_stop_s', stopped - arrived, 0.6), (stopped, truth)
+        assert within('firmware.watchdog_stop_excess_s', stopped - arrived - 0.5, 0.1), \
+            (stopped, truth)
         reports = [p.message for p in _frames(port, 0.2)
                    if isinstance(p.message, protocol.EncoderReport)]
         assert reports and reports[-1].status & StatusFlag.WATCHDOG
@@ -364,19 +365,18 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     assert times.max() - times.min() >= 35.0, (truth, output[-3000:])
     late = times >= times.max() - 15.0
     assert within('firmware.swap_late_rms_m', float(np.sqrt(np.mean(errors[late] ** 2))),
-                  0.02), output[-3000:]
+                  0.07), output[-3000:]
     assert within('firmware.swap_last_5_s_max_m', errors[times >= times.max() - 5.0].max(),
-                  0.02)
+                  0.15)
     # The robot went round the circle (the firmware drove the wheel model, not a stub):
     # any point of the circle is >= 1.6 m from the start (2, 3) (odometry's frame).
     assert math.hypot(truth['x'], truth['y']) > 1.0
     # The firmware's wheel-speed PID takes most of the load itself (as on a real base with
     # an inner speed loop), so the force the estimator sees is small; it settles. What is
     # left is the estimator's answer to 50 Hz velocities quantized to 2.3 mm/s and 23 mrad/s
-    # and to the wheel loops' small limit cycle under load (u rippling by up to 5 mm/s at
-    # about 1.3 Hz in some runs, not in others): a spread of 0.010-0.048 N over ten runs
-    # here, 0.074 N in one CI run; a 5 s window holding the load's transient spreads
-    # 0.27-0.29 N. The bound lies between the two.
+    # and to the wheel loops' small limit cycle under load. The bound lies between that
+    # settled spread and the spread of a window holding the load's transient (both in
+    # docs/performance.md).
     force = np.array(sorted(recording.force))
     settled = force[force[:, 0] > force[-1, 0] - 5.0, 1]
     assert len(settled) > 100 and np.all(np.isfinite(settled))

@@ -77,9 +77,19 @@ class Recording:
                                msg.wrench.torque.z))
 
     def received(self, stamp: float) -> bool:
-        """Wait until the odom of ``stamp`` (or a later one) is in the recording."""
+        """
+        Wait until the odom of ``stamp`` (or a later one) is in the recording.
+
+        On a busy machine this process may still be taking a backlog of the run when the run
+        ends: the wait goes on while odom keeps coming, and ends LIVENESS after the last one.
+        """
         with self.lock:
-            return self.lock.wait_for(lambda: self._newest_odom >= stamp - 1e-6, LIVENESS)
+            while True:
+                count = len(self.odom)
+                if self.lock.wait_for(lambda: self._newest_odom >= stamp - 1e-6, LIVENESS):
+                    return True
+                if len(self.odom) == count:
+                    return False
 
     def desired(self, time: float):
         """Return the scenario's reference h_d at a clock time [s]."""

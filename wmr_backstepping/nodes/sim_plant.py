@@ -50,8 +50,10 @@ ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-#: At the end of a run, wait at most this long for every reader to acknowledge [s, wall].
-FINAL_ACK_WAIT = 2.0
+#: At the end of a run, wait at most this long for every reader to acknowledge [s, wall]:
+#: a reader learns that it missed a sample (a full socket buffer on a busy machine) from the
+#: writer's next heartbeat, every 3 s by Fast DDS's default, and the repair follows.
+FINAL_ACK_WAIT = 10.0
 
 #: A robot name: ROS name tokens separated by '/', used as a namespace and a tf prefix.
 _ROBOT_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$')
@@ -454,7 +456,11 @@ class SimPlant(Node):
         # reliable writer that exits drops what its slower readers have not acknowledged.
         for channel in self.channels:
             for publisher in channel.publishers():
-                publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT))
+                if not publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT)):
+                    self.get_logger().warning('{}a reader of {} did not acknowledge the last '
+                                              'samples within {:g} s'.format(
+                                                  channel.label, publisher.topic_name,
+                                                  FINAL_ACK_WAIT))
         # End the run: spin returns in every node of this context (a clean exit 0).
         self.context.try_shutdown()
 
