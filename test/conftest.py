@@ -20,8 +20,9 @@ escape the tiers.
 Under pytest-xdist (`make test` runs `-n`), a module's tests stay on one worker (its module
 fixtures run once), but for the modules in SPLIT, whose tests share nothing and each take
 long; groups are sent out longest first (COST) so that the workers end together. The
-closed loops that run in real time share a lane (LANES): its tests run one after the other
-on one worker, so that no two of them compete for the two cores. The real-time tier runs
+closed loops that run in real time go to two lanes (LANES): a lane's tests run one after the
+other on one worker, so that at most two loops compete for the two cores (one lane would
+take about 12 minutes of wall time, the runs being real time). The real-time tier runs
 at the default priority and every other tier at nice NICE_SIM_TIME (the worker and what it
 starts): a lock-step or sim-time test is slowed by a busy machine, not changed, while a
 real-time loop is changed, as a robot's loop is given the CPU before the rest.
@@ -67,9 +68,9 @@ SPLIT = ('test_cli', 'test_identification_graph', 'test_signals')
 
 #: The real-time closed loops (several processes at 50 Hz each) by lane: module -> lane.
 LANES = {
-    'test_two_hosts': 'lane_loops', 'test_firmware_sim': 'lane_loops',
-    'test_arduino_bridge': 'lane_loops', 'test_web_planner': 'lane_loops',
-    'test_bridge_faults': 'lane_loops',
+    'test_two_hosts': 'lane_two_hosts',
+    'test_firmware_sim': 'lane_loops', 'test_arduino_bridge': 'lane_loops',
+    'test_web_planner': 'lane_loops', 'test_bridge_faults': 'lane_loops',
 }
 
 #: The nice value of the tiers on simulated time (and of the processes they start).

@@ -31,6 +31,7 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_backstepping.bag import BagError, BagReader, SchemaSource
+from wmr_backstepping.bag.writer import DEFAULT_FLUSH_PERIOD
 from wmr_backstepping.nodes.recorder import SimTimeline
 
 REPO = Path(__file__).resolve().parents[1]
@@ -295,8 +296,10 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, processes):
     assert reader.damage
     xs = [round(m.message.pose.pose.position.x, 6) for m in messages]
     assert xs == [round(0.01 * k, 6) for k in range(len(xs))]
-    # Everything published more than about a second before the kill is on disk.
-    assert within('recorder.kill_loss_s', (kill_ns - messages[-1].publish_time_ns) * 1e-9, 1.0)
+    # Everything published more than about a second before the kill is on disk: the loss is
+    # at most a flush period and the time to take and write what came in.
+    loss = (kill_ns - messages[-1].publish_time_ns) * 1e-9
+    assert within('recorder.kill_loss_beyond_flush_s', loss - DEFAULT_FLUSH_PERIOD, 0.5)
     assert len(messages) >= sum(1 for t in sent if t < kill_ns - 1_000_000_000)
     # bag_reindex repairs it in place: rosbags reads it, with every message kept.
     kept = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
