@@ -28,7 +28,6 @@ starts): a lock-step or sim-time test is slowed by a busy machine, not changed, 
 real-time loop is changed, as a robot's loop is given the CPU before the rest.
 """
 
-import collections
 import os
 import signal
 
@@ -76,8 +75,9 @@ LANES = {
 #: The nice value of the tiers on simulated time (and of the processes they start).
 NICE_SIM_TIME = 5
 
-#: Rough seconds of one test (SPLIT) or of the whole module, measured on two cores: the
-#: order in which groups are handed out. Modules not listed come after, in file order.
+#: Rough seconds of one test (SPLIT) or of the whole module (a lane: the sum of its
+#: modules), measured on two cores: the order in which groups are handed out. Modules not
+#: listed come after, in file order.
 COST = {
     'test_two_hosts': 270, 'test_web_planner': 60, 'test_firmware_sim': 70,
     'test_identification_graph': 12, 'test_cli': 8, 'test_multi_robot': 60,
@@ -150,7 +150,7 @@ def pytest_collection_modifyitems(config, items):
     :raises pytest.UsageError: when a test module has no tier in TIERS
     """
     unmapped = set()
-    modules = {item.path.stem for item in items}
+    present = {item.path.stem for item in items}
     for item in items:
         module = item.path.stem
         tier = MODULE_TIER.get(module)
@@ -166,16 +166,14 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError(
             'test module(s) without a tier: {}; add each to TIERS in test/conftest.py'.format(
                 ', '.join(sorted(unmapped))))
-    cost, first = collections.Counter(), {}
+    cost, first = {}, {}
     for index, item in enumerate(items):
         group = _group(item)
-        if group in LANES.values():  # a lane: the sum of its modules
-            if group not in first:
-                cost[group] = sum(COST.get(module, 0) for module, lane in LANES.items()
-                                  if lane == group and module in modules)
-        else:  # a test of a SPLIT module, or a module
-            cost[group] = COST.get(item.path.stem, 0)
-        first.setdefault(group, index)
+        if group not in first:  # a lane costs the sum of its modules
+            first[group] = index
+            members = [module for module, lane in LANES.items()
+                       if lane == group and module in present] or [item.path.stem]
+            cost[group] = sum(COST.get(module, 0) for module in members)
     items.sort(key=lambda item: (-cost[_group(item)], first[_group(item)]))
 
 
