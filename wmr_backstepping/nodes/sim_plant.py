@@ -50,9 +50,10 @@ ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-#: At the end of a run, wait at most this long for every reader to acknowledge [s, wall]:
-#: a reader learns that it missed a sample (a full socket buffer on a busy machine) from the
-#: writer's next heartbeat, every 3 s by Fast DDS's default, and the repair follows.
+#: At the end of a run, wait at most this long, in all, for every reader to acknowledge
+#: [s, wall]: a reader learns that it missed a sample (a full socket buffer on a busy
+#: machine) from the writer's next heartbeat, every 3 s by Fast DDS's default, and the
+#: repair follows.
 FINAL_ACK_WAIT = 10.0
 
 #: A robot name: ROS name tokens separated by '/', used as a namespace and a tf prefix.
@@ -454,11 +455,14 @@ class SimPlant(Node):
                 json.dump(stats, stream, indent=2)
         # Recorders and viewers get the last instants before the writers go away: a
         # reliable writer that exits drops what its slower readers have not acknowledged.
+        # One deadline for all of them: a reader that died is waited for once, not per topic.
+        deadline = self._wall() + FINAL_ACK_WAIT
         for channel in self.channels:
             for publisher in channel.publishers():
-                if not publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT)):
+                left = Duration(seconds=max(0.0, deadline - self._wall()))
+                if not publisher.wait_for_all_acked(left):
                     self.get_logger().warning('{}a reader of {} did not acknowledge the last '
-                                              'samples within {:g} s'.format(
+                                              'samples within {:g} s of the end'.format(
                                                   channel.label, publisher.topic_name,
                                                   FINAL_ACK_WAIT))
         # End the run: spin returns in every node of this context (a clean exit 0).
