@@ -109,7 +109,7 @@ simulate: venv
 	$(BIN)/simulate $(or $(SCENARIO),paper_circle.yaml)
 
 test: system-deps venv cli-kit tf2-msgs
-	$(BIN)/pytest -q -p no:cacheprovider -n $(TEST_JOBS) --dist loadgroup --no-loadscope-reorder
+	$(BIN)/pytest -q -p no:cacheprovider -n $(TEST_JOBS) --dist loadgroup --no-loadscope-reorder --durations=20
 
 test-core: venv
 	$(BIN)/pytest -q -p no:cacheprovider -m core -n 2 --dist loadgroup --no-loadscope-reorder

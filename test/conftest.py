@@ -20,12 +20,16 @@ escape the tiers.
 Under pytest-xdist (`make test` runs `-n`), a module's tests stay on one worker (its module
 fixtures run once), but for the modules in SPLIT, whose tests share nothing and each take
 long; groups are sent out longest first (COST) so that the workers end together. The
-closed loops that run in real time go to two lanes (LANES): a lane's tests run one after the
-other on one worker, so that at most two loops compete for the two cores (one lane would
-take about 12 minutes of wall time, the runs being real time). The real-time tier runs
-at the default priority and every other tier at nice NICE_SIM_TIME (the worker and what it
-starts): a lock-step or sim-time test is slowed by a busy machine, not changed, while a
-real-time loop is changed, as a robot's loop is given the CPU before the rest.
+closed loops that run in real time (several processes at 50 Hz each, the firmware in simavr
+alone about one core of this two-core machine) go to one lane (LANES): its tests run one
+after the other on one worker, so that one loop at a time runs, and they run under
+SCHED_RR at LOOP_PRIORITY (the worker thread and every process and thread it starts), as a
+robot's control processes run: a busy machine, the other tiers or a CPU hog in another
+session (whose share the kernel's autogroups would otherwise make equal to the whole
+suite's) delays a loop by less than a period. The rest of the real-time tier runs at the
+default priority and every other tier at nice NICE_SIM_TIME: a lock-step or sim-time test
+is slowed by a busy machine, not changed. Where real-time scheduling is not permitted (no
+root, no CAP_SYS_NICE) the lane runs at the default priority and its loops see the load.
 """
 
 import os
@@ -67,10 +71,14 @@ SPLIT = ('test_cli', 'test_identification_graph', 'test_signals')
 
 #: The real-time closed loops (several processes at 50 Hz each) by lane: module -> lane.
 LANES = {
-    'test_two_hosts': 'lane_two_hosts',
-    'test_firmware_sim': 'lane_loops', 'test_arduino_bridge': 'lane_loops',
-    'test_web_planner': 'lane_loops', 'test_bridge_faults': 'lane_loops',
+    'test_two_hosts': 'lane_loops', 'test_firmware_sim': 'lane_loops',
+    'test_arduino_bridge': 'lane_loops', 'test_web_planner': 'lane_loops',
+    'test_bridge_faults': 'lane_loops',
 }
+
+#: The SCHED_RR priority of the lane's tests and of what they start (1-99; low: above
+#: every normal process, below the kernel's own real-time threads).
+LOOP_PRIORITY = 10
 
 #: The nice value of the tiers on simulated time (and of the processes they start).
 NICE_SIM_TIME = 5
@@ -104,14 +112,22 @@ def pytest_configure(config):
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def _set_nice(value: int) -> None:
+def _set_priority(nice: int, loop: bool = False) -> None:
     """
-    Set this thread's nice value, where permitted (lowering it again needs root).
+    Set this thread's scheduling, where permitted (lowering a nice value needs root).
 
-    :param value: the nice value wanted
+    :param nice: the nice value wanted (under SCHED_OTHER)
+    :param loop: SCHED_RR at LOOP_PRIORITY instead
     """
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, value)
+        if loop:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(LOOP_PRIORITY))
+            return
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         pass
 
@@ -119,14 +135,15 @@ def _set_nice(value: int) -> None:
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     """
-    Run a real-time test at the default priority and any other at NICE_SIM_TIME.
+    Run a lane's test under SCHED_RR, the rest of the real-time tier at the default
+    priority and any other test at NICE_SIM_TIME.
 
     Set before the test's fixtures start their processes and threads, which inherit it.
 
     :param item: the test about to run
     """
     realtime = MODULE_TIER.get(item.path.stem) == 'realtime'
-    _set_nice(0 if realtime else NICE_SIM_TIME)
+    _set_priority(0 if realtime else NICE_SIM_TIME, loop=item.path.stem in LANES)
 
 
 def _group(item) -> str:
