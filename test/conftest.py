@@ -135,10 +135,11 @@ def _set_priority(nice: int, loop: bool = False) -> None:
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     """
-    Run a lane's test under SCHED_RR, the rest of the real-time tier at the default
-    priority and any other test at NICE_SIM_TIME.
+    Run a lane's test under SCHED_RR and any other at its tier's priority.
 
-    Set before the test's fixtures start their processes and threads, which inherit it.
+    The rest of the real-time tier runs at the default priority, the other tiers at
+    NICE_SIM_TIME. Set before the test's fixtures start their processes and threads,
+    which inherit it.
 
     :param item: the test about to run
     """
