@@ -134,14 +134,17 @@ class Observer:
         self.node = Node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        #: What ended the spin thread other than a shutdown (a callback's exception), or None.
+        self.failure = None
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # shutdown while spinning
-            pass
+        except Exception as exc:
+            if self.context.ok():  # not a shutdown while spinning: the test is told
+                self.failure = exc
 
     def wait_for(self, condition, timeout: float) -> bool:
         """Poll a condition until true or timeout [s]."""

@@ -201,9 +201,17 @@ def test_every_robot_tracks_its_own_trajectory_as_the_pure_simulator(robots_run)
         assert np.sqrt(np.mean(errors[window] ** 2)) < 0.005, 'robot{}'.format(k)
         last = t >= DURATION - 40.0  # the bar: the last 40 s, the step included
         assert np.sqrt(np.mean(errors[last] ** 2)) < 0.005, 'robot{}'.format(k)
+        # Every estimate received is the pure simulator's of its instant.
         force = recording.forces(k)
+        index = np.round(force[:, 0] / PERIOD).astype(int)
+        assert np.abs(force[:, 1] - expected['force_hat'][index]).max() < 1e-9, \
+            'robot{}'.format(k)
         late = force[:, 0] >= 55.0
-        assert late.sum() > 0.9 * 5.0 / PERIOD, 'robot{}: {} estimates'.format(k, late.sum())
+        # The plant waits for this observer to take its last instants, the controllers do
+        # not: stopped at the plant's end, a dynamic controller can go before a starved
+        # observer is repaired of its last estimates (docs/topics.md, section 3). Half of
+        # the last 5 s is evidence enough; what arrived is checked stamp by stamp above.
+        assert late.sum() >= 0.5 * 5.0 / PERIOD, 'robot{}: {} estimates'.format(k, late.sum())
         assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), 'robot{}'.format(k)
 
 

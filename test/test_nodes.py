@@ -76,6 +76,11 @@ class Recording:
             self.force.append((to_seconds(msg.header.stamp), msg.wrench.force.x,
                                msg.wrench.torque.z))
 
+    @property
+    def newest(self) -> float:
+        """Return the newest odom stamp received [s] (-1 before the first)."""
+        return self._newest_odom
+
     def received(self, stamp: float) -> bool:
         """
         Wait until the odom of ``stamp`` (or a later one) is in the recording.
@@ -146,7 +151,10 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int):
         # The launcher ends with the plant, while this process may still be taking what the
         # plant sent: the recording is whole once the odom of the last instant is in.
         last = duration - recording.scenario.control_period
-        assert recording.received(last), 'no odom of the last instant ({:g} s)'.format(last)
+        assert recording.received(last), \
+            'no odom of the last instant ({:g} s): {} odom, the newest {:g} s; observer: {!r}; ' \
+            '{}'.format(last, len(recording.odom), recording.newest, observer.failure,
+                        [line for line in output.splitlines() if 'WARN' in line][-5:])
     finally:
         observer.close()
     pids = started_pids(output)

@@ -263,7 +263,8 @@ SIM_PLANT: List[ParamSpec] = [
               read_only=True),
     ParamSpec('wait_for_nodes', [], 'lock-step starts once the controllers are connected '
               'and each node named here (e.g. _recorder_tap, the recorder node that subscribes) '
-              'subscribes to odom, so it sees the run from t = 0', kind='string_array',
+              'subscribes to odom, so it sees the run from t = 0; at the end the plant '
+              'waits for them to acknowledge its last instants', kind='string_array',
               read_only=True),
     ParamSpec('lock_step_timeout', 2.0, 'lock-step: advance anyway when the cmd_vel answering '
               'an odom has not come within this (each expiry is reported) [s, wall clock]',

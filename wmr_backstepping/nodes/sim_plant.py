@@ -55,6 +55,12 @@ ODOM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 #: machine) from the writer's next heartbeat, every 3 s by Fast DDS's default, and the
 #: repair follows.
 FINAL_ACK_WAIT = 10.0
+#: ... and a reader of a node named in ``wait_for_nodes`` (a recorder, a test's observer),
+#: which asked for the whole run, as long as this while that node is still in the graph
+#: [s, wall]: a starved process takes several heartbeats to be repaired of a backlog.
+NAMED_ACK_WAIT = 120.0
+#: The slice of one wait for acknowledgements between two looks at the graph [s, wall].
+ACK_POLL = 0.5
 
 #: A robot name: ROS name tokens separated by '/', used as a namespace and a tf prefix.
 _ROBOT_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$')
@@ -456,17 +462,36 @@ class SimPlant(Node):
         # Recorders and viewers get the last instants before the writers go away: a
         # reliable writer that exits drops what its slower readers have not acknowledged.
         # One deadline for all of them: a reader that died is waited for once, not per topic.
-        deadline = self._wall() + FINAL_ACK_WAIT
+        start = self._wall()
         for channel in self.channels:
             for publisher in channel.publishers():
-                left = Duration(seconds=max(0.0, deadline - self._wall()))
-                if not publisher.wait_for_all_acked(left):
+                if not self._wait_for_acks(publisher, start):
                     self.get_logger().warning('{}a reader of {} did not acknowledge the last '
                                               'samples within {:g} s of the end'.format(
                                                   channel.label, publisher.topic_name,
-                                                  FINAL_ACK_WAIT))
+                                                  self._wall() - start))
         # End the run: spin returns in every node of this context (a clean exit 0).
         self.context.try_shutdown()
+
+    def _wait_for_acks(self, publisher, start: float) -> bool:
+        """
+        Wait until the publisher's readers acknowledged all, within the end's deadlines.
+
+        :param publisher: one of a channel's publishers
+        :param start: when the end began [s, wall]
+        :returns: whether every reader acknowledged
+        """
+        named = set(self.params['wait_for_nodes'])
+        while True:
+            if publisher.wait_for_all_acked(Duration(seconds=ACK_POLL)):
+                return True
+            waited = self._wall() - start
+            if waited < FINAL_ACK_WAIT:
+                continue
+            readers = {info.node_name for info in
+                       self.get_subscriptions_info_by_topic(publisher.topic_name)}
+            if waited >= NAMED_ACK_WAIT or not readers & named:
+                return False
 
     def _connected(self, channel: RobotChannel) -> bool:
         """Whether a robot's controllers (and every node in ``wait_for_nodes``) are connected."""
