@@ -84,14 +84,15 @@ LOOP_PRIORITY = 10
 NICE_SIM_TIME = 5
 
 #: Rough seconds of one test (SPLIT) or of the whole module (a lane: the sum of its
-#: modules), measured on two cores: the order in which groups are handed out. Modules not
-#: listed come after, in file order.
+#: modules), measured on two cores (2026-12-24): the order in which groups are handed out.
+#: Modules not listed come after, in file order.
 COST = {
-    'test_two_hosts': 270, 'test_web_planner': 60, 'test_firmware_sim': 70,
-    'test_identification_graph': 12, 'test_cli': 8, 'test_multi_robot': 60,
-    'test_arduino_bridge': 150, 'test_signals': 5, 'test_lock_step': 23, 'test_nodes': 25,
-    'test_analysis': 16, 'test_netlab': 26, 'test_recorder': 13, 'test_bridge_faults': 12,
-    'test_sweep': 13, 'test_realistic': 13, 'test_identification': 9,
+    'test_two_hosts': 300, 'test_arduino_bridge': 110, 'test_firmware_sim': 80,
+    'test_web_planner': 65, 'test_bridge_faults': 15, 'test_multi_robot': 240,
+    'test_nodes': 200, 'test_lock_step': 180, 'test_sweep': 110, 'test_analysis': 80,
+    'test_identification_graph': 55, 'test_realistic': 75, 'test_paper_scenario': 50,
+    'test_cli': 10, 'test_netlab': 26, 'test_recorder': 13, 'test_identification': 9,
+    'test_signals': 5,
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}

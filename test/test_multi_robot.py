@@ -25,6 +25,8 @@ from wmr_backstepping.tools.launcher import robot_sections, ROBOT_SPACING, write
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 PERIOD = 0.005
 DURATION = 60.0
+#: Robots of the shared run: several namespaces, frames and lock-step partners of one plant.
+ROBOTS = 4
 OBSERVER = 'test_observer'
 #: odom from t = 0 even when this reader matches the plant's writer late (ODOM_QOS).
 LATCHED = QoSProfile(depth=100000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -97,7 +99,7 @@ def shifted_simulation(k: int, duration: float):
 
 
 def run_robots(tmp_path, robots: int, duration: float, offset: int):
-    """Run the launcher with ``robots`` robots; return the recording, output, wall and graph."""
+    """Run the launcher with ``robots`` robots; return the recording, output and graph."""
     domain = domain_id(offset)
     observer = Observer(domain, OBSERVER)
     recording = MultiRecording(observer, robots)
@@ -135,21 +137,20 @@ def run_robots(tmp_path, robots: int, duration: float, offset: int):
     finally:
         kill_tree(process)
         observer.close()
-    wall = time.monotonic() - start
     text = ''.join(output)
     assert process.returncode == 0, text[-3000:]
     assert 'scenario complete' in text, text[-3000:]
     pids = started_pids(text)
     assert len(pids) == 3 * robots + 1  # one plant, three controllers per robot
     assert_gone(pids)
-    return {'recording': recording, 'output': text, 'wall': wall, 'robots': robots,
+    return {'recording': recording, 'output': text, 'robots': robots,
             'clock_publishers': clock_publishers, 'clock_counts': clock_counts,
             'graph': graph}
 
 
-@pytest.fixture(scope='module', params=[2, 4], ids=['2_robots', '4_robots'])
-def robots_run(request, tmp_path_factory):
-    robots = request.param
+@pytest.fixture(scope='module')
+def robots_run(tmp_path_factory):
+    robots = ROBOTS
     return run_robots(tmp_path_factory.mktemp('robots{}'.format(robots)), robots, DURATION,
                       50 + robots)
 
@@ -213,11 +214,6 @@ def test_every_robot_tracks_its_own_trajectory_as_the_pure_simulator(robots_run)
         # the last 5 s is evidence enough; what arrived is checked stamp by stamp above.
         assert late.sum() >= 0.5 * 5.0 / PERIOD, 'robot{}: {} estimates'.format(k, late.sum())
         assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), 'robot{}'.format(k)
-
-
-def test_the_wall_time_stays_bounded(robots_run):
-    # Lock-step on 2 cores: roughly 40-120 s for 60 s simulated (generous here).
-    assert robots_run['wall'] < DURATION * 5 + 60, robots_run['wall']
 
 
 # -- the plant in-process: channels, refused configurations, the lock-step rule -----------

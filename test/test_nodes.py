@@ -137,13 +137,21 @@ class Recording:
         return times, errors
 
 
-def run_scenario(tmp_path, duration: float, mode: str, offset: int):
+def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=()):
+    """
+    Run paper_circle.yaml's graph in lock-step with this process observing from t = 0.
+
+    :param settings: further ``--set NODE:NAME:=VALUE`` of the launcher
+    :returns: (the Recording, the launcher's output)
+    """
     domain = domain_id(offset)
     observer = Observer(domain)
     recording = Recording(observer, LATCHED)  # sim_plant offers odom transient local
     # Time starts once the observer (this process) subscribes to odom: it sees t = 0.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
                          '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
+    for setting in settings:
+        argv += ['--set', setting]
     try:
         process, output = run_to_end(argv, domain, tmp_path, duration * 3 + 60)
         assert process.returncode == 0, output[-3000:]
@@ -212,11 +220,15 @@ def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
 
 
 def test_kinematic_baseline_keeps_an_error(tmp_path):
-    recording, _ = run_scenario(tmp_path, 58.0, 'kinematic', 2)
+    # The paper's push 30 s earlier (the robot has converged by then): the run is as long
+    # as the assertion needs.
+    recording, _ = run_scenario(tmp_path, 28.0, 'kinematic', 2,
+                                ['sim_plant:disturbance_start:=20.0'])
     assert recording.reference_deviation() < 1e-9
     times, errors = recording.distance_error()
-    assert times.max() >= 57.0
-    assert errors[(times >= 54.0)].min() > 0.05
+    assert times.max() >= 27.0
+    assert errors[(times >= 14.0) & (times < 20.0)].max() < 0.01  # tracking before the push
+    assert errors[(times >= 24.0)].min() > 0.05
 
 
 def test_a_late_message_of_one_input_does_not_revive_another():
