@@ -69,11 +69,14 @@ NEEDS = {
 #: no module fixture that is worth running once).
 SPLIT = ('test_cli', 'test_identification_graph', 'test_signals')
 
-#: The real-time closed loops (several processes at 50 Hz each) by lane: module -> lane.
+#: The real-time closed loops (several processes at 50 Hz each) and the link harness's
+#: timing, by lane: module -> lane.
 LANES = {
     'test_two_hosts': 'lane_loops', 'test_firmware_sim': 'lane_loops',
     'test_arduino_bridge': 'lane_loops', 'test_web_planner': 'lane_loops',
     'test_bridge_faults': 'lane_loops',
+    # the link harness's userspace relay, which the two-host runs' delay goes through
+    'test_netlab': 'lane_loops',
 }
 
 #: The SCHED_RR priority of the lane's tests and of what they start (1-99; low: above
