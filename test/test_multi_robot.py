@@ -25,6 +25,8 @@ from wmr_backstepping.tools.launcher import robot_sections, ROBOT_SPACING, write
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 PERIOD = 0.005
 DURATION = 60.0
+#: rmw's name of an endpoint whose node it does not know yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 #: Robots of the shared run: several namespaces, frames and lock-step partners of one plant.
 ROBOTS = 4
 OBSERVER = 'test_observer'
@@ -124,8 +126,10 @@ def run_robots(tmp_path, robots: int, duration: float, offset: int):
             if recording.clock and recording.last_clock() < duration - 1.0:
                 infos = observer.node.get_publishers_info_by_topic('/clock')
                 clock_counts.add(len(infos))
+                # An endpoint may be seen before its participant's node list: rmw then
+                # names it _NODE_NAME_UNKNOWN_ (counted above, named once known).
                 clock_publishers |= {info.node_namespace.rstrip('/') + '/' + info.node_name
-                                     for info in infos}
+                                     for info in infos if info.node_name != UNKNOWN_NODE}
                 if len(infos) != 1:  # say who is in the graph then
                     graph.append(sorted(observer.node.get_node_names_and_namespaces()))
             time.sleep(0.5)
