@@ -108,6 +108,12 @@ def alive(pid: int) -> bool:
         return False
 
 
+def started_pids(log: Path) -> List[int]:
+    """Return the pids of the nodes a launcher's log says it started."""
+    text = log.read_text(errors='replace')
+    return [int(pid) for pattern in STARTED for pid in pattern.findall(text)]
+
+
 def native_stacks(pid: int) -> str:
     """
     Return every thread's stack of a process, Python and native frames together, or why not.
@@ -171,16 +177,20 @@ class Run:
                     except ProcessLookupError:
                         pass
                 deadline = signalled + STOP_LIMIT
-                text = self.log.read_text(errors='replace')
-                pids = [int(pid) for pattern in STARTED for pid in pattern.findall(text)]
-                stacks = {}
+                stacks, dumped = {}, False
                 # ros2 launch exits at SIGTERM without waiting for its nodes (ros2/launch#666):
-                # each has the signal too, and is given the same time to end by itself.
-                while (process.poll() is None or any(alive(pid) for pid in pids)) and \
-                        time.monotonic() < deadline:
-                    if not stacks and time.monotonic() - signalled > NATIVE_STACKS_AFTER:
+                # each has the signal too, and is given the same time to end by itself. The
+                # nodes are read from the log on each look: a launcher still starting when the
+                # signal came may print a start after it.
+                while True:
+                    pids = started_pids(self.log)
+                    if not (process.poll() is None or any(alive(pid) for pid in pids)) or \
+                            time.monotonic() >= deadline:
+                        break
+                    if not dumped and time.monotonic() - signalled > NATIVE_STACKS_AFTER:
                         # Still stopping: where? The launcher is held (SIGSTOP) meanwhile, so
-                        # that its escalation does not end the node while it is read.
+                        # that its escalation does not end the node while it is read; once.
+                        dumped = True
                         os.kill(process.pid, signal.SIGSTOP)
                         try:
                             stacks = {pid: native_stacks(pid) for pid in pids if alive(pid)}
@@ -193,7 +203,7 @@ class Run:
                 if not self.hung and not any(alive(pid) for pid in pids):
                     self.stop_time = time.monotonic() - signalled
                 text = self.log.read_text(errors='replace')
-                if self.hung or STACK_DUMP in text or stacks:
+                if self.hung or STACK_DUMP in text or dumped:
                     self.hung = True
                     with open(self.log, 'a') as log_end:
                         for pid, stack in stacks.items():
@@ -229,6 +239,12 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='folder for the output of the runs (default: a temporary one, '
                         'kept when a run went wrong)')
     options = parser.parse_args(argv)
+    # A shell's & without job control starts this with SIGINT ignored, and the launchers
+    # would inherit that until they install their own handlers: a stop during a launcher's
+    # start-up would be lost, as a terminal's Ctrl-C never is. A handler is reset to the
+    # default in each program started.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     missing = [name for name in ('wmr_launch', 'ros2') if not (BIN / name).exists()]
     if missing:
         print('stress_stop: {} not in {}: run make venv cli-kit'.format(
