@@ -461,7 +461,8 @@ class SimPlant(Node):
                 json.dump(stats, stream, indent=2)
         # Recorders and viewers get the last instants before the writers go away: a
         # reliable writer that exits drops what its slower readers have not acknowledged.
-        # One deadline for all of them: a reader that died is waited for once, not per topic.
+        # The deadlines run from the end's start for all of them: a reader that died costs
+        # them once (and one ACK_POLL slice per further topic), not once per topic.
         start = self._wall()
         for channel in self.channels:
             for publisher in channel.publishers():
