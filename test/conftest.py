@@ -32,7 +32,9 @@ is slowed by a busy machine, not changed. Where real-time scheduling is not perm
 root, no CAP_SYS_NICE) the lane runs at the default priority and its loops see the load.
 """
 
+import json
 import os
+import resource
 import signal
 
 import pytest
@@ -291,3 +293,32 @@ def keep_figure(monkeypatch):
         return drawn
 
     return capture
+
+
+def _cpu_seconds() -> float:
+    """Return the CPU seconds of this process and of the processes it has waited for."""
+    used = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        usage = resource.getrusage(who)
+        used += usage.ru_utime + usage.ru_stime
+    return used
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """
+    Record each test's CPU seconds when WMR_CPU_RECORD names a file (the suite's costs).
+
+    A test's figure includes its fixtures' setup and teardown run with it and the processes
+    it started and waited for (their children too, when they waited for them).
+
+    :param item: the test run
+    :param nextitem: the test after it (unused)
+    """
+    record = os.environ.get('WMR_CPU_RECORD')
+    before = _cpu_seconds() if record else 0.0
+    yield
+    if record:
+        with open(record, 'a', encoding='utf-8') as out:
+            out.write(json.dumps({'test': item.nodeid,
+                                  'cpu_s': round(_cpu_seconds() - before, 2)}) + '\n')
