@@ -6,22 +6,17 @@ hands SIGINT and SIGTERM to :func:`~wmr_backstepping.nodes.common.run_node`; a C
 that time would end the process with a KeyboardInterrupt traceback. The console scripts
 (``ros2 run``, ``ros2 launch``) and ``wmr_launch`` start every node through this module,
 which imports nothing heavy: a stop before the node's own handling is in place ends the
-process at once with status 0 (nothing had started). As a module:
+process at once with status 0 (nothing had started). Importing this module installs that
+stop (it is an entry point only, imported by nothing else). As a module:
 ``python -m wmr_backstepping.nodes.entry NODE [--ros-args ...]``.
 """
 
-import importlib
+# The quiet stop is in place before anything else is imported: only the interpreter's own
+# start-up (its site module) and the console script's first line come before it. _signal is
+# built in and loads at once; the signal module (enum) and typing take milliseconds, a
+# window in which a Ctrl-C printed a KeyboardInterrupt traceback.
+import _signal
 import os
-import signal
-import sys
-from typing import Callable
-
-#: The node executables (modules of ``wmr_backstepping.nodes`` with a ``main()``).
-NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant',
-         'recorder', 'arduino_bridge', 'excitation', 'web_planner')
-
-#: The signals that stop a node (as run_node's).
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _stop_while_starting(signum: int, frame) -> None:
@@ -31,6 +26,21 @@ def _stop_while_starting(signum: int, frame) -> None:
     os._exit(0)
 
 
+#: The signals that stop a node (as run_node's).
+STOP_SIGNALS = (_signal.SIGINT, _signal.SIGTERM)
+
+for _signum in STOP_SIGNALS:
+    _signal.signal(_signum, _stop_while_starting)
+
+import importlib  # noqa: E402, I100 (after the handlers, above)
+import sys  # noqa: E402
+from typing import Callable  # noqa: E402
+
+#: The node executables (modules of ``wmr_backstepping.nodes`` with a ``main()``).
+NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant',
+         'recorder', 'arduino_bridge', 'excitation', 'web_planner')
+
+
 def run(name: str) -> None:
     """
     Run one node's ``main()``, stopping quietly on a signal until it handles them itself.
@@ -38,8 +48,8 @@ def run(name: str) -> None:
     :param name: the node (one of :data:`NODES`)
     :raises SystemExit: with the node's exit status
     """
-    for signum in STOP_SIGNALS:
-        signal.signal(signum, _stop_while_starting)
+    for signum in STOP_SIGNALS:  # in place since the import; again for a caller's changes
+        _signal.signal(signum, _stop_while_starting)
     importlib.import_module('wmr_backstepping.nodes.' + name).main()
 
 
