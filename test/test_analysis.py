@@ -7,7 +7,9 @@ import struct
 import subprocess
 
 from geometry_msgs.msg import Twist
-from graph_helpers import assert_gone, domain_id, environment, python_module, started_pids
+from graph_helpers import (
+    assert_gone, domain_id, environment, paper_document, PUSH_AT, python_module,
+    short_paper_simulation, SHORT_RUN, started_pids)
 from matplotlib import image
 import numpy as np
 import pytest
@@ -16,16 +18,15 @@ from rclpy.serialization import serialize_message
 from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.analysis.series import read_run
 from wmr_backstepping.bag import BagWriter
-from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.trajectory import make_trajectory
 from wmr_backstepping.messages.conversions import from_seconds, odometry_message, reference_message
-from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools import analyze, compare
+import yaml
 
 SAMPLES = Path(__file__).parent / 'data' / 'rosbag2_samples'
-DURATION = 60.0  # [s] of the lock-step run: 10 s past the disturbance at 50 s
+DURATION = 60.0  # [s] of the comparison: 10 s past the disturbance at 50 s
 ALL_FIGURES = ('trajectory.png', 'distance_error.png', 'velocities.png', 'commands.png',
                'force_estimate.png')
 
@@ -43,16 +44,18 @@ def assert_real_png(path: Path) -> None:
 
 @pytest.fixture(scope='module')
 def demo_run(tmp_path_factory):
-    """Run the demo (graph + recorder + analysis) once for the paper scenario, 60 s."""
+    """Run the demo (graph + recorder + analysis) once, the paper scenario's push earlier."""
     folder = tmp_path_factory.mktemp('demo')
     out = folder / 'results'
-    argv = python_module('wmr_backstepping.tools.demo', '--duration', str(DURATION),
-                         '--out', str(out))
+    params = folder / 'paper_circle_short.yaml'
+    params.write_text(yaml.safe_dump(paper_document()))
+    argv = python_module('wmr_backstepping.tools.demo', '--params', str(params),
+                         '--duration', str(SHORT_RUN), '--out', str(out))
     process = subprocess.Popen(argv, env=environment(domain_id(30)), cwd=str(folder),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                start_new_session=True)
     try:
-        output, _ = process.communicate(timeout=DURATION * 6 + 120)
+        output, _ = process.communicate(timeout=SHORT_RUN * 6 + 120)
     finally:
         if process.poll() is None:
             process.kill()
@@ -64,14 +67,12 @@ def demo_run(tmp_path_factory):
 
 def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
     out, output = demo_run
-    assert 'progress:  10.0 / 60 s simulated' in output
+    assert 'progress:  10.0 / 32 s simulated' in output
     assert 'results in {}'.format(out.resolve()) in output
     assert (out / 'bag' / 'metadata.yaml').is_file()
     metrics = json.loads((out / 'metrics.json').read_text())
-    scenario = load_scenario('paper_circle.yaml')
-    scenario.duration = DURATION
-    result = simulate(scenario)
-    sent = result['t'] < DURATION - 1e-9  # the plant publishes no odom at the end instant
+    result = short_paper_simulation()
+    sent = result['t'] < SHORT_RUN - 1e-9  # the plant publishes no odom at the end instant
     expected = run_summary(result['t'][sent], result.distance_error[sent],
                            result.disturbance_onset,
                            *(result[name][sent] for name in (
@@ -79,9 +80,9 @@ def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
                                'w_ref')))
     # Lock-step makes the graph the pure simulator from t = 0 (the plant starts once the
     # recorder takes odom), so the metrics of the bag are the simulator's.
-    assert metrics['disturbance_onset'] == pytest.approx(50.0, abs=1e-6)
+    assert metrics['disturbance_onset'] == pytest.approx(PUSH_AT, abs=1e-6)
     assert metrics['onset_source'] == 'first nonzero disturbance message'
-    assert metrics['duration'] == pytest.approx(DURATION, abs=0.05)
+    assert metrics['duration'] == pytest.approx(SHORT_RUN, abs=0.05)
     for key in ('rms_before', 'max_before', 'rms_after', 'max_after'):
         assert metrics[key] == pytest.approx(expected[key], rel=1e-6, abs=1e-9), key
     assert metrics['final_error'] == pytest.approx(expected['final_error'], abs=1e-9)
@@ -99,7 +100,7 @@ def test_demo_metrics_agree_with_the_pure_simulator(demo_run):
     commands = read_run(out / 'bag').series['cmd_vel']
     assert np.all(np.diff(commands['t']) > 0.004)  # one command per 5 ms odom
     assert len(commands['t']) >= 0.99 * np.count_nonzero(sent)
-    index = np.round(commands['t'] / scenario.control_period).astype(int)
+    index = np.round(commands['t'] / 0.005).astype(int)
     np.testing.assert_allclose(commands['t'], result['t'][index], rtol=0, atol=1e-9)
     assert np.abs(commands['u_ref'] - result['u_ref'][index]).max() < 1e-9
     assert np.abs(commands['w_ref'] - result['w_ref'][index]).max() < 1e-9

@@ -6,6 +6,11 @@ Identification through the ROS graph, as a user brings up a robot.
 ``identify BAG``: the identified theta, the validation fit, the parameter file the dynamic
 controller loads, and the paper circle tracked with it as well as with the true theta.
 Through the bridge and the emulated Arduino in real time: test_arduino_bridge.
+
+One preset goes through the graph (another than the launch files' default, which
+test_cli's ``ros2 launch`` excitation identifies): every preset is identified from the
+same excitation, encoders, noise and latency through the pure simulator in
+test_identification, and the lock-step graph is that simulator (test_lock_step).
 """
 
 from dataclasses import replace
@@ -24,6 +29,8 @@ from wmr_backstepping.tools import identify as identify_tool
 
 #: Excitation length of the graph runs [s] (the last 30 % validates).
 DURATION = 60.0
+#: The preset of the graph run (``--set sim_plant:robot:=``).
+PRESET = 'pioneer3dx'
 #: th1, th2, th4, th6: the dominant parameters (th3 and th5 are a hundred times smaller).
 DOMINANT = (0, 1, 3, 5)
 
@@ -57,13 +64,13 @@ def _error_after_step(preset: str, theta) -> float:
     return float(np.sqrt(np.mean(result.distance_error[after] ** 2)))
 
 
-@pytest.mark.parametrize('preset', sorted(PRESETS))
-def test_each_preset_is_identified_through_the_lock_step_graph(tmp_path, preset):
+def test_a_preset_is_identified_through_the_lock_step_graph(tmp_path):
+    preset = PRESET
     bag = tmp_path / 'bag'
     launch_excitation(
         python_module('wmr_backstepping.tools.launcher', 'excite', '--record', str(bag),
                       '--duration', str(DURATION), '--set', 'sim_plant:robot:=' + preset),
-        domain_id(72 + sorted(PRESETS).index(preset)), tmp_path, 240.0)
+        domain_id(72), tmp_path, 240.0)
     result = identified_model(bag)
     true = PRESETS[preset].as_tuple()
     errors = [abs(result.theta[i] - true[i]) / abs(true[i]) for i in DOMINANT]

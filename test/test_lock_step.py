@@ -1,14 +1,17 @@
 """
 The lock-step graph is the pure simulator, bit for bit, under any CPU load.
 
-The four nodes run in separate processes over DDS while two busy processes load both
-cores; an observer in this process records every ``odom``. The plant starts once the
-observer subscribes (``wait_for_nodes``), so the recording starts at t = 0, and the
-recorded odometry must equal ``simulate``'s measured odometry of the same scenario file to
-1e-9 m at every instant of the whole run.
+The four nodes of sensors_circle.yaml (encoder quantization, velocity noise, a command
+latency: every source of a difference a schedule could cause) run in separate processes
+over DDS while two busy processes keep both cores loaded; an observer in this process
+records every ``odom``. The plant starts once the observer subscribes
+(``wait_for_nodes``), so the recording starts at t = 0, and the recorded odometry must
+equal ``simulate``'s measured odometry of the same scenario file to 1e-9 m at every instant
+of the whole run. (The paper circle's graph against the simulator: test_nodes.)
 """
 
 from contextlib import contextmanager
+import os
 from pathlib import Path
 import subprocess
 import sys
@@ -32,10 +35,18 @@ SCENARIOS = Path(__file__).parent / 'data' / 'scenarios'
 OBSERVER = 'lock_step_observer'
 
 
+#: The busy processes' nice value: the lowest priority, so that they take the cores
+#: whenever the graph (nice 5 under the suite) leaves them, and preempt it at every tick,
+#: without taking the other tests' time.
+HOG_NICE = 19
+
+
 @contextmanager
 def cpu_hog(count: int = 2):
     """Keep ``count`` processes spinning on the CPU (both cores of this machine)."""
-    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(count)]
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                             preexec_fn=lambda: os.setpriority(os.PRIO_PROCESS, 0, HOG_NICE))
+            for _ in range(count)]
     try:
         yield
     finally:
@@ -84,9 +95,8 @@ def run_graph(params_file: str, duration: float, offset: int):
     return np.array([(stamp, *values) for stamp, values in rows]), output
 
 
-@pytest.mark.parametrize('name,duration', [('paper_circle.yaml', 60.0),
-                                           ('sensors_circle.yaml', 30.0)])
-def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog(name, duration):
+def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
+    name, duration = 'sensors_circle.yaml', 30.0
     params = SCENARIOS / name if (SCENARIOS / name).exists() else find_config(name)
     scenario = load_scenario(params)
     scenario.duration = duration

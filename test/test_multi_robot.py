@@ -1,14 +1,13 @@
 """Several robots in one domain: one plant, one /clock, lock-step across all of them."""
 
-import copy
 import subprocess
 import threading
 import time
 
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
-    started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, PUSH_AT,
+    PUSH_SETTING, python_module, short_paper_simulation, SHORT_RUN, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -17,14 +16,13 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from wmr_backstepping.config.parameters import ConfigError
-from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.config.scenario import read_parameter_file
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds
-from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools.launcher import robot_sections, ROBOT_SPACING, write_robot_files
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 PERIOD = 0.005
-DURATION = 60.0
+DURATION = SHORT_RUN
 #: rmw's name of an endpoint whose node it does not know yet.
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 #: Robots of the shared run: several namespaces, frames and lock-step partners of one plant.
@@ -87,17 +85,9 @@ class MultiRecording:
 
 
 def shifted_simulation(k: int, duration: float):
-    """Return the pure simulator's run of the paper scenario placed as robot k."""
-    document = copy.deepcopy(read_parameter_file('paper_circle.yaml'))
-    dx, dy = (k - 1) * ROBOT_SPACING[0], (k - 1) * ROBOT_SPACING[1]
-    generator = document['/**/trajectory_generator']['ros__parameters']
-    generator['center'] = [generator['center'][0] + dx, generator['center'][1] + dy]
-    plant = document['/**/sim_plant']['ros__parameters']
-    plant['initial_x'] += dx
-    plant['initial_y'] += dy
-    scenario = load_scenario(document)
-    scenario.duration = duration
-    return simulate(scenario)
+    """Return the pure simulator's run of the graph's scenario placed as robot k."""
+    return short_paper_simulation(duration, (k - 1) * ROBOT_SPACING[0],
+                                  (k - 1) * ROBOT_SPACING[1])
 
 
 def run_robots(tmp_path, robots: int, duration: float, offset: int):
@@ -107,7 +97,8 @@ def run_robots(tmp_path, robots: int, duration: float, offset: int):
     recording = MultiRecording(observer, robots)
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--robots', str(robots),
                          '--duration', str(duration),
-                         '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER))
+                         '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER),
+                         '--set', PUSH_SETTING)
     clock_publishers = set()
     clock_counts = set()
     graph = []  # the graph's nodes whenever /clock had other than one publisher
@@ -201,22 +192,23 @@ def test_every_robot_tracks_its_own_trajectory_as_the_pure_simulator(robots_run)
         errors = np.hypot(expected['hdx'][:steps] - (x + A * np.cos(yaw)),
                           expected['hdy'][:steps] - (y + A * np.sin(yaw)))
         assert errors[0] > 0.1  # converging from its start, (2, 3) shifted
-        assert errors[t >= 55.0].max() < 0.005, 'robot{}'.format(k)
-        window = (t >= 20.0) & (t <= 50.0)
+        assert errors[t >= PUSH_AT + 5.0].max() < 0.005, 'robot{}'.format(k)
+        window = (t >= 15.0) & (t < PUSH_AT)
         assert np.sqrt(np.mean(errors[window] ** 2)) < 0.005, 'robot{}'.format(k)
-        last = t >= DURATION - 40.0  # the issue's bar: the last 40 s, the step included
-        assert np.sqrt(np.mean(errors[last] ** 2)) < 0.005, 'robot{}'.format(k)
+        converged = t >= 15.0  # from the circle to the end, the push included
+        assert np.sqrt(np.mean(errors[converged] ** 2)) < 0.005, 'robot{}'.format(k)
         # Every estimate received is the pure simulator's of its instant.
         force = recording.forces(k)
         index = np.round(force[:, 0] / PERIOD).astype(int)
         assert np.abs(force[:, 1] - expected['force_hat'][index]).max() < 1e-9, \
             'robot{}'.format(k)
-        late = force[:, 0] >= 55.0
+        late = force[:, 0] >= PUSH_AT + 5.0
         # The plant waits for this observer to take its last instants, the controllers do
         # not: stopped at the plant's end, a dynamic controller can go before a starved
         # observer is repaired of its last estimates (docs/topics.md, section 3). Half of
-        # the last 5 s is evidence enough; what arrived is checked stamp by stamp above.
-        assert late.sum() >= 0.5 * 5.0 / PERIOD, 'robot{}: {} estimates'.format(k, late.sum())
+        # the last 3 s is evidence enough; what arrived is checked stamp by stamp above.
+        assert late.sum() >= 0.5 * (DURATION - PUSH_AT - 5.0) / PERIOD, \
+            'robot{}: {} estimates'.format(k, late.sum())
         assert np.all(np.abs(force[late, 1] + 0.5) <= 0.05 * 0.5), 'robot{}'.format(k)
 
 

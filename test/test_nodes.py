@@ -6,8 +6,9 @@ import threading
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
-    refused_start, run_to_end, started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, PUSH_AT,
+    PUSH_SETTING, python_module, refused_start, run_to_end, short_paper_simulation, SHORT_RUN,
+    started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -22,7 +23,6 @@ from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     from_seconds, odometry_message, odometry_state, reference_samples, to_seconds, twist_stamped)
 from wmr_backstepping.nodes.common import InputWatchdog
-from wmr_backstepping.runtime.simulator import simulate
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
@@ -173,15 +173,16 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=())
 
 @pytest.fixture(scope='module')
 def backstepping_run(tmp_path_factory):
-    return run_scenario(tmp_path_factory.mktemp('bs'), 70.0, 'backstepping', 1)
+    return run_scenario(tmp_path_factory.mktemp('bs'), SHORT_RUN, 'backstepping', 1,
+                        [PUSH_SETTING])
 
 
 def test_estimate_and_error_from_the_topics(backstepping_run):
     recording, output = backstepping_run
     force = np.array(recording.force)
-    assert len(force) > 10000  # 200 Hz over 70 s, nearly all received
+    assert len(force) > 0.7 * SHORT_RUN / 0.005  # 200 Hz, nearly all received
     t = force[:, 0]
-    late = t >= 55.0
+    late = t >= PUSH_AT + 5.0
     assert late.any()
     warnings = [line for line in output.splitlines() if 'WARN' in line]
     assert '\x1b[' not in output  # a redirected log carries no colour codes
@@ -196,39 +197,42 @@ def test_estimate_and_error_from_the_topics(backstepping_run):
     assert min(t for t, _ in recording.odom) == 0.0
     assert times[0] == 0.0
     assert errors[0] > 0.1  # converging from (2, 3)
-    assert times.max() >= 69.0
-    assert errors[times >= 60.0].max() < 0.005
-    assert errors[(times >= 50.0)].max() < 0.02
+    assert times.max() >= SHORT_RUN - 1.0
+    assert errors[(times >= 15.0) & (times < PUSH_AT)].max() < 0.005  # on the circle
+    assert errors[times >= PUSH_AT + 5.0].max() < 0.005  # the push compensated
+    assert errors[times >= PUSH_AT].max() < 0.02
 
 
 def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
-    # Lock-step makes the graph deterministic from t = 0: every force estimate received
-    # is the pure simulator's of the same instant (test_lock_step checks odom under load).
+    # Lock-step makes the graph deterministic from t = 0: every odom and force estimate
+    # received is the pure simulator's of the same instant (test_lock_step: under a CPU hog).
     recording, _ = backstepping_run
-    scenario = load_scenario('paper_circle.yaml')
-    scenario.duration = 70.0
-    reference = simulate(scenario)
+    reference = short_paper_simulation()
+    period = 0.005
     force = np.array(sorted(recording.force))
-    index = np.round(force[:, 0] / scenario.control_period).astype(int)
+    index = np.round(force[:, 0] / period).astype(int)
     np.testing.assert_allclose(force[:, 0], reference['t'][index], rtol=0, atol=1e-9)
     assert np.abs(force[:, 1] - reference['force_hat'][index]).max() < 1e-9
     assert np.abs(force[:, 2] - reference['torque_hat'][index]).max() < 1e-9
     states = once_per_stamp(recording.odom)
-    x = np.array([state.x for _, state in states])
-    assert len(x) == 14000 and states[0][0] == 0.0
-    assert np.abs(x - reference['odom_x'][:14000]).max() < 1e-9
+    steps = int(round(SHORT_RUN / period))
+    assert len(states) == steps and states[0][0] == 0.0
+    np.testing.assert_allclose([stamp for stamp, _ in states], reference['t'][:steps],
+                               rtol=0, atol=1e-9)
+    for field in ('x', 'y', 'u', 'w'):
+        got = np.array([getattr(state, field) for _, state in states])
+        assert np.abs(got - reference['odom_' + field][:steps]).max() < 1e-9, field
+    heading = np.array([state.yaw for _, state in states]) - reference['odom_yaw'][:steps]
+    assert np.abs(np.arctan2(np.sin(heading), np.cos(heading))).max() < 1e-9
 
 
 def test_kinematic_baseline_keeps_an_error(tmp_path):
-    # The paper's push 30 s earlier (the robot has converged by then): the run is as long
-    # as the assertion needs.
-    recording, _ = run_scenario(tmp_path, 28.0, 'kinematic', 2,
-                                ['sim_plant:disturbance_start:=20.0'])
+    recording, _ = run_scenario(tmp_path, SHORT_RUN, 'kinematic', 2, [PUSH_SETTING])
     assert recording.reference_deviation() < 1e-9
     times, errors = recording.distance_error()
-    assert times.max() >= 27.0
-    assert errors[(times >= 14.0) & (times < 20.0)].max() < 0.01  # tracking before the push
-    assert errors[(times >= 24.0)].min() > 0.05
+    assert times.max() >= SHORT_RUN - 1.0
+    assert errors[(times >= 14.0) & (times < PUSH_AT)].max() < 0.01  # tracking before the push
+    assert errors[(times >= PUSH_AT + 4.0)].min() > 0.05
 
 
 def test_a_late_message_of_one_input_does_not_revive_another():
