@@ -164,25 +164,45 @@ def python_module(module: str, *args: str) -> list:
     return [sys.executable, '-m', module, *args]
 
 
-class Observer:
-    """An rclpy node of the test process, on its own context and spin thread."""
+#: Longest wait of the events executor's spin slice [s]: a close is seen within it.
+SPIN_SLICE = 0.1
 
-    def __init__(self, domain: int, name: str = 'test_observer') -> None:
+
+class Observer:
+    """
+    An rclpy node of the test process, on its own context and spin thread.
+
+    :param domain: the ROS domain id
+    :param name: the node's name (what ``wait_for_nodes`` names)
+    :param events: spin it with rclpy's EventsExecutor instead of the SingleThreadedExecutor:
+        several times cheaper per message, which an observer of a lock-step run at 200 Hz
+        needs (under the Python executor it took as much CPU as the whole graph); it runs
+        no timers in this Jazzy build, so an observer with a timer keeps the default
+    """
+
+    def __init__(self, domain: int, name: str = 'test_observer', events: bool = False) -> None:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = Node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        if events:
+            from rclpy.experimental import EventsExecutor
+            self.executor = EventsExecutor(context=self.context)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         #: What ended the spin thread other than a shutdown (a callback's exception), or None.
         self.failure = None
+        self._closing = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         try:
-            self.executor.spin()
+            # Slices, not spin(): the events executor's spin() does not end on shutdown().
+            while self.context.ok() and not self._closing.is_set():
+                self.executor.spin_once(timeout_sec=SPIN_SLICE)
         except Exception as exc:
-            if self.context.ok():  # not a shutdown while spinning: the test is told
+            if self.context.ok() and not self._closing.is_set():  # the test is told
                 self.failure = exc
 
     def wait_for(self, condition, timeout: float) -> bool:
@@ -196,7 +216,8 @@ class Observer:
 
     def close(self) -> None:
         """Destroy the node and shut the context down."""
+        self._closing.set()
+        self._thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)

@@ -58,7 +58,7 @@ def cpu_hog(count: int = 2):
 def run_graph(params_file: str, duration: float, offset: int):
     """Run the graph (5 ms period) with an observer of odom; return the (t, x, y, yaw, u)."""
     domain = domain_id(offset)
-    observer = Observer(domain, OBSERVER)
+    observer = Observer(domain, OBSERVER, events=True)
     received = []
     # Raw bytes, decoded after the run: under the CPU hog this process must keep up with
     # the graph, or the plant's keep-last writer history overtakes its reader.

@@ -93,7 +93,7 @@ def shifted_simulation(k: int, duration: float):
 def run_robots(tmp_path, robots: int, duration: float, offset: int):
     """Run the launcher with ``robots`` robots; return the recording, output and graph."""
     domain = domain_id(offset)
-    observer = Observer(domain, OBSERVER)
+    observer = Observer(domain, OBSERVER, events=True)
     recording = MultiRecording(observer, robots)
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--robots', str(robots),
                          '--duration', str(duration),

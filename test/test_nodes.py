@@ -145,7 +145,7 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=())
     :returns: (the Recording, the launcher's output)
     """
     domain = domain_id(offset)
-    observer = Observer(domain)
+    observer = Observer(domain, events=True)
     recording = Recording(observer, LATCHED)  # sim_plant offers odom transient local
     # Time starts once the observer (this process) subscribes to odom: it sees t = 0.
     argv = python_module('wmr_backstepping.tools.launcher', 'sim', '--duration', str(duration),
