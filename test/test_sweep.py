@@ -3,8 +3,9 @@ Robustness sweep (issue #13): ``compare --sweep N`` in the pure simulator.
 
 The realistic scenario is built here from ``config/paper_circle.yaml`` (encoder
 quantization, command latency, velocity noise and gains that tolerate the latency), so the
-tests do not depend on a shipped file. The shared sweep runs 6 runs of 60 s per mode on two
-workers through the command line; the other tests reuse its outputs.
+tests do not depend on a shipped file; its push comes at 25 s instead of 50 s (the robot is on
+the circle by 15 s). The shared sweep runs 6 runs of 32 s per mode on two workers through the
+command line; the other tests reuse its outputs.
 """
 
 import contextlib
@@ -29,7 +30,8 @@ from wmr_backstepping.tools import compare, sweep
 import yaml
 
 RUNS = 6
-DURATION = 60.0  # the disturbance is at 50 s: 10 s of error after the step
+PUSH_AT = 25.0  # [s] the disturbance's start
+DURATION = 32.0  # [s] 7 s of error after the step
 MODEL_ERROR = 0.2
 TRUE_THETA = PRESETS['pioneer3dx_laser'].as_tuple()
 
@@ -44,7 +46,8 @@ def realistic_document():
     """Return the paper's scenario with realistic sensors and gains for the latency."""
     document = paper_document()
     document['/**/sim_plant']['ros__parameters'].update(
-        encoder_ticks=600, command_latency=0.01, velocity_noise=[0.005, 0.01])
+        encoder_ticks=600, command_latency=0.01, velocity_noise=[0.005, 0.01],
+        disturbance_start=PUSH_AT)
     document['/**/dynamic_controller']['ros__parameters'].update(
         k1=[20.0, 10.0], k2=[10.0, 5.0], gamma=[1.0, 1.0])
     return document
@@ -120,7 +123,7 @@ def test_outputs_exist_and_the_table_has_every_mode(cli_sweep):
     assert_real_png(out / 'sweep.png')
     assert '{} simulations'.format(RUNS * len(MODES)) in printed
     assert report['runs'] == RUNS and report['duration'] == DURATION
-    assert report['disturbance_onset'] == 50.0 and report['jobs'] == 2
+    assert report['disturbance_onset'] == PUSH_AT and report['jobs'] == 2
     assert all(len(report['outcomes'][mode]) == RUNS for mode in MODES)
 
 
@@ -270,8 +273,8 @@ def test_a_file_without_sensor_noise_or_disturbance_is_refused(tmp_path, capsys)
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert 'the sweep needs sensor noise on' in line and 'velocity_noise' in line
     document = realistic_document()
-    with pytest.raises(ConfigError, match='the run ends at 40 s and the disturbance starts'):
-        sweep.run_sweep(document, runs=1, duration=40.0)
+    with pytest.raises(ConfigError, match='the run ends at 20 s and the disturbance starts'):
+        sweep.run_sweep(document, runs=1, duration=20.0)
     with pytest.raises(ConfigError, match='model error must be in'):
         sweep.run_sweep(document, runs=1, model_error=1.0)
     with pytest.raises(ConfigError, match='at least 1 run'):
