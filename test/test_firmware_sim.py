@@ -181,8 +181,14 @@ def test_mcu_reset_is_seen_and_odometry_stays_continuous(mcu):
         tail = samples[-20:]
         rate = (tail[-1].left - tail[0].left) / (tail[-1].time - tail[0].time)
         assert rate == pytest.approx(3000, rel=0.03)
-        # Only the motion during the reboot (motors off, wheel coasting) is unseen.
-        assert 0 <= truth['left_counts'] - samples[-1].left < 600, (truth, samples[-1])
+        # Only the motion during the reboot (motors off, wheel coasting) is unseen: compared
+        # with the wheels at rest, so that the pins' count is read at the samples' instant
+        # (while they turn, the count runs on between the last sample and the read).
+        _hold(link, 0, 0, 1.0)
+        rest = _drain(link)
+        truth = mcu.truth()
+        assert rest[-1].left == rest[-10].left, rest[-10:]  # at rest
+        assert 0 <= truth['left_counts'] - rest[-1].left < 600, (truth, rest[-1])
     finally:
         link.close()
 
