@@ -79,6 +79,9 @@ LANES = {
     'test_bridge_faults': 'lane_loops',
     # the link harness's userspace relay, which the two-host runs' delay goes through
     'test_netlab': 'lane_loops',
+    # the serial link's and the emulated Arduino's threads over a pty and TCP: a thread
+    # held up half a second beside the suite's other tiers skipped a report
+    'test_link_transports': 'lane_loops',
 }
 
 #: The SCHED_RR priority of the lane's tests and of what they start (1-99; low: above
@@ -93,11 +96,11 @@ NICE_SIM_TIME = 5
 #: Modules not listed come after, in file order.
 COST = {
     'test_two_hosts': 300, 'test_arduino_bridge': 110, 'test_firmware_sim': 80,
-    'test_web_planner': 65, 'test_bridge_faults': 15, 'test_multi_robot': 240,
-    'test_nodes': 200, 'test_lock_step': 180, 'test_sweep': 110, 'test_analysis': 80,
-    'test_identification_graph': 55, 'test_realistic': 75, 'test_paper_scenario': 50,
-    'test_cli': 10, 'test_netlab': 26, 'test_recorder': 13, 'test_identification': 9,
-    'test_signals': 5,
+    'test_web_planner': 65, 'test_bridge_faults': 15, 'test_link_transports': 15,
+    'test_netlab': 26, 'test_multi_robot': 90, 'test_nodes': 110, 'test_lock_step': 40,
+    'test_sweep': 45, 'test_analysis': 50, 'test_identification_graph': 45,
+    'test_realistic': 40, 'test_paper_scenario': 30, 'test_cli': 10, 'test_recorder': 13,
+    'test_identification': 9, 'test_signals': 5,
 }
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}

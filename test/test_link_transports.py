@@ -66,7 +66,8 @@ def test_the_link_speaks_to_the_emulator_and_stops_it_on_close(tmp_path, transpo
         targets = emulator.targets()
     received = samples.snapshot()
     periods = [b.time - a.time for a, b in zip(received, received[1:])]
-    assert all(p == pytest.approx(0.025, abs=1e-9) for p in periods), periods  # MCU clock
+    off = [(index, p) for index, p in enumerate(periods) if abs(p - 0.025) > 1e-9]
+    assert not off, (off, len(periods), stats)  # the MCU clock's report period, every one
     assert stats.firmware.endswith('(EMULATOR)')
     assert stats.frames_bad == 0 and stats.frames_dropped == 0, stats
     assert targets == (0, 0)  # the STOP sent on close
