@@ -36,6 +36,7 @@ import json
 import os
 import resource
 import signal
+import time
 
 import pytest
 
@@ -310,7 +311,7 @@ def _cpu_seconds() -> float:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """
-    Record each test's CPU seconds when WMR_CPU_RECORD names a file (the suite's costs).
+    Record each test's CPU and wall seconds when WMR_CPU_RECORD names a file (its costs).
 
     A test's figure includes its fixtures' setup and teardown run with it and the processes
     it started and waited for (their children too, when they waited for them).
@@ -320,8 +321,10 @@ def pytest_runtest_protocol(item, nextitem):
     """
     record = os.environ.get('WMR_CPU_RECORD')
     before = _cpu_seconds() if record else 0.0
+    started = time.monotonic()
     yield
     if record:
         with open(record, 'a', encoding='utf-8') as out:
             out.write(json.dumps({'test': item.nodeid,
-                                  'cpu_s': round(_cpu_seconds() - before, 2)}) + '\n')
+                                  'cpu_s': round(_cpu_seconds() - before, 2),
+                                  'wall_s': round(time.monotonic() - started, 2)}) + '\n')
