@@ -188,7 +188,10 @@ def run(kind: str, duration: float, domain: int) -> dict:
                 'duration': float(duration), 'stats_file': stats_file,
                 'wait_for_nodes': ['kinematic_controller', 'dynamic_controller']}}, folder)
             files = [str(ROOT / 'config' / 'paper_circle.yaml')] + overrides
-            commands = {node: node_command(node, files)[1:] for node in NODES}
+            # The node's arguments after the interpreter (and the launcher's prefix before
+            # it): the wrapper runs them in its own interpreter.
+            commands = {node: argv[argv.index(sys.executable) + 1:] for node, argv in (
+                (node, node_command(node, files)) for node in NODES)}
         else:
             script = str(Path(__file__).resolve().parent / 'bare_chain.py')
             commands = {node: [script, '--role', node, '--duration', str(duration),

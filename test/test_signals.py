@@ -27,7 +27,8 @@ from rosbags.highlevel import AnyReader
 
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.nodes.common import DESTROY_LIMIT
-from wmr_backstepping.tools.launcher import GRAPHS, node_command, recorder_command
+from wmr_backstepping.tools.launcher import (
+    blocked_start, GRAPHS, node_command, recorder_command)
 
 #: Every executable that runs a node, each with the arguments it needs to start here. The
 #: bridge runs on ``loop://`` (no hardware) in its own namespace, beside the plant; it uses
@@ -216,6 +217,37 @@ def test_a_node_stopped_while_it_still_imports_ends_quietly(tmp_path, signum):
     assert process.returncode == 0, errors
     assert not [word for word in FORBIDDEN if word in output + errors], errors
     assert output == '', output  # it ended before it logged anything
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_during_the_interpreters_own_start_waits_for_the_quiet_stop(tmp_path, signum):
+    # As the launchers start a node (tools/launcher.blocked_start): the signal sent at once,
+    # while the interpreter itself starts (before any code of the package runs), is held and
+    # delivered once nodes/entry.py has its quiet stop in place: status 0, where Python's
+    # own handling would end it with a KeyboardInterrupt or the signal's status.
+    prefix = blocked_start()
+    assert prefix, 'no env --block-signal (coreutils 8.31 or later) on this machine'
+    script = Path(sys.executable).with_name('dynamic_controller')
+    process = subprocess.Popen(prefix + [sys.executable, str(script)],
+                               env=environment(domain_id(95)), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, cwd=str(tmp_path),
+                               start_new_session=True)
+    try:
+        # The moment env has made itself the interpreter (signals blocked by then): the
+        # interpreter's start-up takes tens of milliseconds, this wait microseconds.
+        cmdline = Path('/proc/{}/cmdline'.format(process.pid))
+        started = [sys.executable.encode(), str(script).encode()]
+        guard = time.monotonic() + UP_TIMEOUT  # liveness only
+        while cmdline.read_bytes().split(b'\0')[:2] != started and process.poll() is None \
+                and time.monotonic() < guard:
+            pass
+        process.send_signal(signum)
+        output, errors = process.communicate(timeout=30)
+    finally:
+        kill_tree(process)
+    assert process.returncode == 0, errors
+    assert not [word for word in FORBIDDEN if word in output + errors], errors
+    assert output == '', output
 
 
 #: A node whose destruction hangs in C with the GIL held, as the deletion of a DDS participant

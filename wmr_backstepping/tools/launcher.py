@@ -17,8 +17,10 @@ robot's computer (the bridge) and a PC (the rest), which find each other over DD
 """
 
 import argparse
+import functools
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -82,6 +84,33 @@ ROBOT_NODES = GRAPHS['sim'][:-1]
 ROBOT_SPACING = (4.0, 0.0)
 
 
+def blocked_start() -> List[str]:
+    """
+    Return the prefix that starts a node with SIGINT and SIGTERM blocked, or [] without one.
+
+    A terminal's Ctrl-C reaches every node at once, and launch forwards it too: one that
+    lands while a node's interpreter still starts (its site module, before any code of the
+    package) prints a KeyboardInterrupt traceback, or a fatal error. Blocked, the signal
+    waits until ``nodes/entry.py`` has its quiet stop in place and unblocks it. coreutils'
+    ``env --block-signal`` (8.31 and later) does it; without it the nodes start as they are.
+    """
+    return list(_block_signal_prefix())
+
+
+@functools.lru_cache(maxsize=None)
+def _block_signal_prefix() -> tuple:
+    """Return ``env --block-signal=INT,TERM`` when this machine's env has it (asked once)."""
+    env = shutil.which('env')
+    prefix = (env, '--block-signal=INT,TERM') if env else ()
+    try:
+        if prefix and subprocess.run(list(prefix) + ['true'], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL, timeout=10).returncode == 0:
+            return prefix
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return ()
+
+
 def node_command(name: str, params_files: Sequence[str], namespace: str = '') -> List[str]:
     """
     Return the command line that starts one node with parameter files.
@@ -92,10 +121,11 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
     :returns: the argv; ``-P``: the current folder is not put on ``sys.path``, so a
         ``wmr_backstepping/`` folder there is never imported instead of the package
         (``PYTHONPATH`` still applies); the node starts in ``nodes/entry.py``, as its
-        console script does, so a stop while it still imports ends it quietly
+        console script does, so a stop while it still imports ends it quietly, and after
+        :func:`blocked_start`, so a stop while its interpreter starts waits for that
     """
-    argv = [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.entry', name, '--ros-args',
-            '-r', '__node:=' + name]
+    argv = blocked_start() + [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.entry', name,
+                              '--ros-args', '-r', '__node:=' + name]
     if namespace:
         argv += ['-r', '__ns:=' + namespace]
     for path in params_files:
