@@ -190,8 +190,10 @@ def run(kind: str, duration: float, domain: int) -> dict:
             files = [str(ROOT / 'config' / 'paper_circle.yaml')] + overrides
             # The node's arguments after the interpreter (and the launcher's prefix before
             # it): the wrapper runs them in its own interpreter.
-            commands = {node: argv[argv.index(sys.executable) + 1:] for node, argv in (
-                (node, node_command(node, files)) for node in NODES)}
+            commands = {}
+            for node in NODES:
+                argv = node_command(node, files)
+                commands[node] = argv[argv.index(sys.executable) + 1:]
         else:
             script = str(Path(__file__).resolve().parent / 'bare_chain.py')
             commands = {node: [script, '--role', node, '--duration', str(duration),

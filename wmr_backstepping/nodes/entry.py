@@ -13,8 +13,8 @@ stop (it is an entry point only, imported by nothing else). As a module:
 
 # The quiet stop is in place before anything else is imported: only the interpreter's own
 # start-up (its site module) and the console script's first line come before it. _signal is
-# built in and loads at once; the signal module (enum) and typing take milliseconds, a
-# window in which a Ctrl-C printed a KeyboardInterrupt traceback.
+# built in and loads at once; the signal module (enum) and typing take milliseconds, in
+# which a Ctrl-C would raise KeyboardInterrupt.
 import _signal
 import os
 
@@ -47,13 +47,11 @@ NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', '
 
 def run(name: str) -> None:
     """
-    Run one node's ``main()``, stopping quietly on a signal until it handles them itself.
+    Run one node's ``main()``; until it handles signals itself, the import's quiet stop holds.
 
     :param name: the node (one of :data:`NODES`)
     :raises SystemExit: with the node's exit status
     """
-    for signum in STOP_SIGNALS:  # in place since the import; again for a caller's changes
-        _signal.signal(signum, _stop_while_starting)
     importlib.import_module('wmr_backstepping.nodes.' + name).main()
 
 
