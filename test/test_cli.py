@@ -37,7 +37,6 @@ import pytest
 
 from wmr_backstepping.config.parameters import node_parameters, resolve
 from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER, SIM_PLANT
-from wmr_backstepping.tools.launcher import blocked_start
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -427,23 +426,6 @@ def test_missing_params_file_is_refused_before_any_node(tmp_path):
     errors = [line for line in launch.output.splitlines() if 'ERROR' in line]
     assert len(errors) == 1 and str(missing) in errors[0], launch.output
     assert 'Traceback' not in launch.output
-
-
-def test_a_users_launch_prefix_follows_the_blocked_start():
-    # Each node's prefix (its stop signals blocked while its interpreter starts) replaces
-    # ros2 launch's --launch-prefix: the user's prefix and its filter apply after it, as
-    # launch applies them.
-    from wmr_backstepping.launch_graph import _prefix
-    block = blocked_start()
-    assert block, 'no env --block-signal (coreutils 8.31 or later) on this machine'
-
-    class Context:
-        launch_configurations = {'launch-prefix': 'xterm -e', 'launch-prefix-filter': 'sim_.*'}
-
-    assert _prefix(Context(), 'sim_plant') == ' '.join(block + ['xterm -e'])
-    assert _prefix(Context(), 'recorder') == ' '.join(block)  # filtered out
-    Context.launch_configurations = {'launch-prefix': 'xterm -e'}
-    assert _prefix(Context(), 'recorder') == ' '.join(block + ['xterm -e'])
 
 
 # -- the plant ends the run; logs through a pipe -------------------------------------------

@@ -221,7 +221,7 @@ def test_a_node_stopped_while_it_still_imports_ends_quietly(tmp_path, signum):
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_during_the_interpreters_own_start_waits_for_the_quiet_stop(tmp_path, signum):
-    # As the launchers start a node (tools/launcher.blocked_start): the signal sent at once,
+    # As wmr_launch starts a node (tools/launcher.blocked_start): the signal sent at once,
     # while the interpreter itself starts (before any code of the package runs), is held and
     # delivered once nodes/entry.py has its quiet stop in place: status 0, where Python's
     # own handling would end it with a KeyboardInterrupt or the signal's status.

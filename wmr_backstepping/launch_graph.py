@@ -8,13 +8,11 @@ before any node starts.
 """
 
 import os
-import re
-import shlex
 import signal
 import sys
 import tempfile
 import threading
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
@@ -92,24 +90,6 @@ def _on_exit(name: str, ends_run: bool):
         return None
 
     return handle
-
-
-def _prefix(context, executable: str) -> Optional[str]:
-    """
-    Return a node's launch prefix: :func:`blocked_start`, then the user's ``--launch-prefix``.
-
-    A prefix given to a Node replaces ``launch-prefix`` (and its filter), so both are
-    applied here as launch would: the user's only when ``launch-prefix-filter`` matches.
-
-    :returns: the prefix, or None for launch's own (nothing to block with)
-    """
-    from wmr_backstepping.tools.launcher import blocked_start
-    user = context.launch_configurations.get('launch-prefix', '')
-    pattern = context.launch_configurations.get('launch-prefix-filter', '')
-    if user and pattern and re.match(pattern, executable) is None:
-        user = ''
-    words = [shlex.quote(word) for word in blocked_start()] + ([user] if user else [])
-    return ' '.join(words) or None
 
 
 def _robot_state_publisher(params_file: str, **options):
@@ -219,7 +199,7 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
             package=PACKAGE, executable=name, name=name,
             namespace='/' + node_namespace if node_namespace else '',
             parameters=[params_file] + extra + files + _overrides(context, name, overrides),
-            prefix=_prefix(context, name), **options)
+            **options)
     options['namespace'] = '/' + namespace if namespace else ''
     actions = []
     if robot_description and \

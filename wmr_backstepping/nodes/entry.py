@@ -31,7 +31,7 @@ STOP_SIGNALS = (_signal.SIGINT, _signal.SIGTERM)
 
 for _signum in STOP_SIGNALS:
     _signal.signal(_signum, _stop_while_starting)
-# The launchers start the nodes with both blocked (tools/launcher.blocked_start), so that
+# wmr_launch starts the nodes with both blocked (tools/launcher.blocked_start), so that
 # one sent while the interpreter itself started is delivered here, to the quiet stop.
 if hasattr(_signal, 'pthread_sigmask'):
     _signal.pthread_sigmask(_signal.SIG_UNBLOCK, STOP_SIGNALS)

@@ -88,11 +88,11 @@ def blocked_start() -> List[str]:
     """
     Return the prefix that starts a node with SIGINT and SIGTERM blocked, or [] without one.
 
-    A terminal's Ctrl-C reaches every node at once, and launch forwards it too: one that
-    lands while a node's interpreter still starts (its site module, before any code of the
-    package) prints a KeyboardInterrupt traceback, or a fatal error. Blocked, the signal
-    waits until ``nodes/entry.py`` has its quiet stop in place and unblocks it. coreutils'
-    ``env --block-signal`` (8.31 and later) does it; without it the nodes start as they are.
+    A stop that lands while a node's interpreter still starts (its site module, before any
+    code of the package) prints a KeyboardInterrupt traceback, or a fatal error. Blocked,
+    the signal waits until ``nodes/entry.py`` has its quiet stop in place and unblocks it.
+    coreutils' ``env --block-signal`` (8.31 and later) does it; without it the nodes start
+    as they are.
     """
     return list(_block_signal_prefix())
 
