@@ -45,6 +45,10 @@ PACKAGE = 'wmr_backstepping'
 DEADLINE = 60.0
 #: ros2 launch must be gone this long after SIGINT, or after a node failed [s].
 STOP_TIMEOUT = 30.0
+#: A lock-step launch that ends by itself must end within this long [s]: a guard against a
+#: hang, not a bound on speed (the excitation's 30 s took 28-100 s here, beside the
+#: real-time tests and a busy process).
+RUN_TIMEOUT = 300.0
 
 
 def _find_ros2() -> Optional[str]:
@@ -111,6 +115,28 @@ def param_get(env: dict, node: str, name: str) -> str:
                   lambda r: r.returncode == 0 and 'value is:' in r.stdout)
     assert result.returncode == 0 and 'value is:' in result.stdout, result.stdout
     return result.stdout.split('value is:', 1)[1].strip()
+
+
+def poll_bag(bag: Path, done: Callable[[dict], bool], deadline: float = DEADLINE) -> dict:
+    """
+    Read a bag being recorded until its messages per topic satisfy ``done``.
+
+    :returns: topic -> messages on disk, the first counts ``done`` accepts or the last
+        read before the deadline
+    """
+    from wmr_backstepping.bag.reader import BagError, BagReader
+    end = time.monotonic() + deadline
+    while True:
+        counts = {}
+        if bag.is_dir():
+            try:  # the open chunk is cut off: tolerant reading stops there
+                counts = {name: info.message_count
+                          for name, info in BagReader(bag, tolerant=True).topics().items()}
+            except BagError:  # no MCAP header yet
+                pass
+        if done(counts) or time.monotonic() > end:
+            return counts
+        time.sleep(0.5)
 
 
 class Daemon:
@@ -294,19 +320,16 @@ def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(t
     env = cli_environment(62, tmp_path)
     env['RCUTILS_COLORIZED_OUTPUT'] = '1'  # the user's choice stands, even on a pipe
     document = yaml.safe_load((ROOT / 'config' / 'hardware.yaml').read_text())
-    document['/**/arduino_bridge']['ros__parameters']['duration'] = 25.0
+    document['/**/arduino_bridge']['ros__parameters']['duration'] = 5.0
     params = tmp_path / 'hardware.yaml'
     params.write_text(yaml.safe_dump(document))
-    with Daemon(env), Launch(['hardware.launch.py', 'params_file:={}'.format(params),
-                              'port:=loop://', 'mode:=kinematic'], env) as launch:
-        assert param_get(env, '/arduino_bridge', 'port') == 'loop://', launch.output
-        assert param_get(env, '/dynamic_controller', 'mode') == 'kinematic'
-        # Not an argument: the file's value.
-        assert float(param_get(env, '/arduino_bridge', 'wheel_radius')) == 0.035
-        status = launch.wait(timeout=60.0)  # the bridge's 25 s
+    # No graph query here: the bridge's 5 s would race it (the next test queries the bridge).
+    with Launch(['hardware.launch.py', 'params_file:={}'.format(params), 'port:=loop://'],
+                env) as launch:
+        status = launch.wait(timeout=RUN_TIMEOUT)
         pids = launch.node_pids()
     assert status != 0, launch.output
-    assert 'scenario not complete: the link to loop:// never connected in 25.0 s' in \
+    assert 'scenario not complete: the link to loop:// never connected in 5.0 s' in \
         launch.output, launch.output
     assert 'arduino_bridge exited with status 1: stopping the launch' in launch.output
     assert len(pids) == 4
@@ -318,26 +341,27 @@ def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(t
 def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_path):
     # host:=pc: everything but the bridge, ended by Ctrl-C; host:=robot: the bridge alone.
     env = cli_environment(70, tmp_path)
-    with Daemon(env), Launch(['hardware.launch.py', 'host:=pc',
+    with Daemon(env), Launch(['hardware.launch.py', 'host:=pc', 'mode:=kinematic',
                               'extra_params_file:=wifi_qos.yaml'], env) as launch:
         assert param_get(env, '/dynamic_controller', 'odom_reliability') == 'best_effort', \
             launch.output
+        assert param_get(env, '/dynamic_controller', 'mode') == 'kinematic'
         assert param_get(env, '/dynamic_controller', 'cmd_vel_depth') == '1'
         assert float(param_get(env, '/dynamic_controller', 'input_timeout')) == 0.2
         pids = launch.node_pids()
         assert launch.stop() == 0, launch.output
     assert len(pids) == 3 and 'arduino_bridge' not in launch.output, launch.output
     assert_gone(pids)
-    document = yaml.safe_load((ROOT / 'config' / 'hardware.yaml').read_text())
-    document['/**/arduino_bridge']['ros__parameters']['duration'] = 5.0
-    params = tmp_path / 'hardware.yaml'
-    params.write_text(yaml.safe_dump(document))
-    with Daemon(env), Launch(['hardware.launch.py', 'host:=robot', 'port:=loop://',
-                              'params_file:={}'.format(params)], env) as launch:
+    with Daemon(env), Launch(['hardware.launch.py', 'host:=robot', 'port:=loop://'],
+                             env) as launch:
+        # The shipped file's bridge runs until stopped, here by Ctrl-C.
+        assert param_get(env, '/arduino_bridge', 'port') == 'loop://', launch.output
         assert param_get(env, '/arduino_bridge', 'odom_reliability') == 'reliable'
-        status = launch.wait(timeout=40.0)  # the bridge's 5 s end the launch
+        # Not an argument: the file's value.
+        assert float(param_get(env, '/arduino_bridge', 'wheel_radius')) == 0.035
         pids = launch.node_pids()
-    assert status != 0 and len(pids) == 1, launch.output  # never connected: status 1
+        assert launch.stop() == 0, launch.output
+    assert len(pids) == 1, launch.output
     assert 'kinematic_controller' not in launch.output, launch.output
     assert_gone(pids)
 
@@ -442,6 +466,11 @@ def test_plant_ends_the_launch_and_piped_logs_have_no_colour_codes(tmp_path):
     assert b'\x1b[' not in launch.raw, launch.output
 
 
+def _both_recorded(counts: dict) -> bool:
+    """Tell whether a bag's counts per topic hold more than 100 odom and cmd_vel each."""
+    return min(counts.get('/odom', 0), counts.get('/cmd_vel', 0)) > 100
+
+
 def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_path):
     # Ctrl-C in a terminal: SIGINT to the whole process group, and launch forwards another.
     env = cli_environment(68, tmp_path)
@@ -449,11 +478,9 @@ def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_pat
     bag = tmp_path / 'run'
     with Launch(['sim.launch.py', 'params_file:={}'.format(params), 'record:=true',
                  'bag:={}'.format(bag)], env) as launch:
-        deadline = time.monotonic() + DEADLINE
-        while 'inputs present: tracking' not in launch.output and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert 'inputs present: tracking' in launch.output, launch.output
-        time.sleep(2.0)  # a few seconds recorded
+        # The Ctrl-C comes once the bag on disk holds the loop's messages.
+        recorded = poll_bag(bag, _both_recorded)
+        assert _both_recorded(recorded), (recorded, launch.output)
         os.killpg(launch.process.pid, signal.SIGINT)
         status = launch.wait()
     output = launch.output
@@ -465,7 +492,7 @@ def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_pat
     from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as reader:  # metadata.yaml and the MCAP summary are there
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts.get('/odom', 0) > 100 and counts.get('/cmd_vel', 0) > 100, \
+    assert _both_recorded(counts), \
         (counts, [line for line in output.splitlines() if 'recorder' in line])
 
 
@@ -479,7 +506,7 @@ def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp
     bag = tmp_path / 'excite_bag'
     with Launch(['excite.launch.py', 'params_file:={}'.format(params), 'record:=true',
                  'bag:={}'.format(bag)], env) as launch:
-        status = launch.wait(timeout=120.0)
+        status = launch.wait(timeout=RUN_TIMEOUT)
     output = launch.output
     assert status == 0, output
     assert 'excitation complete' in output, output
@@ -487,7 +514,7 @@ def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp
     assert_gone(launch.node_pids())
     theta = tmp_path / 'theta.yaml'
     result = ros2(env, 'run', PACKAGE, 'identify', str(bag), '--out', str(theta),
-                  timeout=120.0)
+                  timeout=RUN_TIMEOUT)
     assert result.returncode == 0, result.stdout
     values = node_parameters(yaml.safe_load(theta.read_text()), 'dynamic_controller')
     assert values['robot'] == 'custom' and len(values['theta']) == 6, values
