@@ -27,6 +27,7 @@ from rosbags.highlevel import AnyReader
 
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.nodes.common import DESTROY_LIMIT
+from wmr_backstepping.tools import launcher
 from wmr_backstepping.tools.launcher import (
     blocked_start, GRAPHS, node_command, recorder_command)
 
@@ -394,3 +395,45 @@ def test_ctrl_c_on_the_demo(tmp_path):
     assert '[recorder' in output and 'closed {}'.format(out / 'bag') in output, output[-3000:]
     topics = _assert_finished_bag(out / 'bag')
     assert set(GRAPH_TOPICS) <= topics
+
+
+#: A stand-in node: notes its stop in the shared log, then takes a while to exit, as a node
+#: waiting for its readers' acknowledgements does. The last one (the plant) ends the run.
+_STAND_IN = """
+import signal, sys, time
+name, log = sys.argv[1], sys.argv[2]
+
+def note(event):
+    with open(log, 'a') as stream:
+        stream.write('{} {}\\n'.format(name, event))
+
+def stop(signum, frame):
+    note('stopping')
+    time.sleep(0.3)
+    note('gone')
+    sys.exit(0)
+
+signal.signal(signal.SIGINT, stop)
+note('up')
+if name == 'plant':  # once the three others can take their stop
+    while open(log).read().count(' up') < 4:
+        time.sleep(0.01)
+    sys.exit(0)
+while True:
+    signal.pause()
+"""
+
+
+def test_the_launcher_stops_the_recorder_after_the_nodes(tmp_path, monkeypatch):
+    # What the nodes send while they stop reaches a recorder that is still there.
+    log = tmp_path / 'events.log'
+    monkeypatch.setattr(launcher, 'node_command', lambda name, files, namespace='': [
+        sys.executable, '-c', _STAND_IN, name, str(log)])
+    recorder = ['recorder', sys.executable, '-c', _STAND_IN, 'recorder', str(log)]
+    # The plant ends by itself; the launcher then stops the others.
+    status = launcher.run_processes(['generator', 'controller', 'plant'], [], [recorder])
+    events = log.read_text().splitlines()
+    assert status == 0, events
+    recorder_stop = events.index('recorder stopping')
+    for name in ('generator', 'controller'):
+        assert events.index(name + ' gone') < recorder_stop, events

@@ -21,6 +21,7 @@ from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -535,6 +536,35 @@ class DestructionDeadline:
             self._timer = None
 
 
+#: How long a stopping node waits for its readers to acknowledge what it sent [s]: a reliable
+#: writer that goes away drops the samples its slower readers (a recorder) have not taken
+#: in yet; a reader gone without a word costs the whole wait once.
+LAST_SAMPLES_WAIT = 1.0
+
+
+def deliver_last_samples(node: Node, timeout: float) -> bool:
+    """
+    Wait until every reader of the node's publishers acknowledged what they sent.
+
+    :param node: the node about to be destroyed (its context still valid; after a shutdown
+        of the context the middleware cannot be asked, and nothing is waited for)
+    :param timeout: for all publishers together [s]
+    :returns: whether every reader acknowledged in time
+    """
+    if not node.context.ok():
+        return False
+    clock = Clock(clock_type=ClockType.STEADY_TIME)
+    end = clock.now() + Duration(seconds=timeout)
+    for publisher in list(node.publishers):
+        left = end - clock.now()
+        try:
+            if left.nanoseconds <= 0 or not publisher.wait_for_all_acked(left):
+                return False
+        except Exception:  # a publisher the middleware no longer knows: nothing to deliver
+            continue
+    return True
+
+
 def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
              name: str = 'node', summary: str = '',
              specs: Sequence[ParamSpec] = ()) -> int:
@@ -587,6 +617,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
         if node is not None:
             # A node that ended its own run in failure (sim_plant's diverged model) says so.
             status = status or getattr(node, 'exit_status', 0)
+            deliver_last_samples(node, LAST_SAMPLES_WAIT)
             deadline = DestructionDeadline()
             node.destroy_node()
             deadline.cancel()

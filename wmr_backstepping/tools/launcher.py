@@ -217,6 +217,9 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
     """
     Run nodes as separate processes until the last one (the plant) exits.
 
+    The run ends with the nodes stopped (SIGINT, then SIGTERM, then SIGKILL), then the extra
+    commands.
+
     :param names: executables; the last one ends the run when it exits
     :param params_files: parameter files for all
     :param extra: further commands to run alongside, as ``[name, argv...]``
@@ -265,6 +268,11 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
             if process.poll() not in (None, 0) and status == 0:
                 status = process.returncode
     finally:
+        # The nodes first, the extra commands (recorders) once the nodes are gone: a
+        # recorder takes what the nodes sent before their stop, delivered while they stop.
+        nodes = {name: processes[name] for name, _ in commands[:len(names)]
+                 if name in processes}
+        stop_all(nodes)
         stop_all(processes)
         for thread in threads:
             thread.join(timeout=2.0)
