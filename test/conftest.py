@@ -2,7 +2,10 @@
 Test tiers: every test module belongs to exactly one, marked here rather than in the files.
 
 - core: plain pytest, no rclpy context and no ROS process, time only from clocks the tests
-  step (`make test-core`, under a minute);
+  step: the model, the controllers, the pure simulator, the protocols, bags (`make
+  test-core`, under a minute);
+- package: the code style (ament_flake8, ament_pep257) and the packaging (package.xml, a
+  colcon build);
 - node: rclpy in-process, one node at a time in a private context;
 - graph: several ROS processes talking over DDS, on simulated time (lock-step or sim time):
   whole scenarios, the same run under any load;
@@ -42,14 +45,15 @@ import pytest
 
 TIERS = {
     'core': (
-        'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_flake8', 'test_link',
-        'test_model', 'test_odometry', 'test_paper_scenario', 'test_pep257', 'test_protocol',
+        'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_link',
+        'test_model', 'test_odometry', 'test_paper_scenario', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
         'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
-        'test_clock',
-        # package.xml with catkin_pkg and a colcon build into a scratch workspace: only what
-        # the venv installs, no rclpy context, no DDS, about 10 s.
-        'test_package'),
+        'test_clock'),
+    # The package as delivered: ament_flake8 and ament_pep257 over the sources, package.xml
+    # with catkin_pkg and a colcon build into a scratch workspace (only what the venv
+    # installs, no rclpy context, no DDS).
+    'package': ('test_flake8', 'test_pep257', 'test_package'),
     'node': ('test_sim_plant', 'test_trajectory_generator', 'test_excitation'),
     'graph': ('test_analysis', 'test_lock_step', 'test_nodes', 'test_multi_robot',
               'test_identification_graph'),

@@ -20,6 +20,8 @@ import math
 from typing import Callable, Dict, Optional, Tuple
 
 Vector2 = Tuple[float, float]
+#: A state as plain floats: (x [m], y [m], yaw [rad], u [m/s], w [rad/s]).
+State5 = Tuple[float, float, float, float, float]
 
 
 def require_finite(name: str, value: float) -> float:
@@ -247,9 +249,6 @@ def rk4_step(robot: RobotParameters, state: RobotState, command: Vector2, dt: fl
     """
     Advance the model by ``dt`` with the command held (zero-order hold), classic RK4.
 
-    The same arithmetic as :func:`derivative` at each stage, on plain floats: the plant
-    runs this several times per control period on the lock-step path.
-
     :param robot: robot parameters
     :param state: state at time ``t``
     :param command: (u_ref [m/s], w_ref [rad/s]) held over the step
@@ -258,33 +257,69 @@ def rk4_step(robot: RobotParameters, state: RobotState, command: Vector2, dt: fl
     :param disturbance: external (force, torque) as a function of (t, state), or None
     :returns: state at ``t + dt``
     """
+    return RobotState(*rk4_floats(robot, (state.x, state.y, state.yaw, state.u, state.w),
+                                  command, dt, t, disturbance))
+
+
+def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: float,
+               t: float, disturbance: Optional[DisturbanceFunction],
+               time_only_state: Optional[RobotState] = None) -> State5:
+    """
+    Do what :func:`rk4_step` does, on a state of plain floats (x, y, yaw, u, w).
+
+    The same arithmetic as :func:`derivative` at each stage, without an object per stage:
+    the plant runs this several times per control period on the lock-step path.
+
+    :param time_only_state: what a load of time alone (``depends_on_state`` false) is
+        given as the state; None: ``state`` as a :class:`RobotState`
+    """
     p = robot.dynamics
     th1, th2, th3, th4, th5, th6 = p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6
-    mass, inertia = robot.mass, robot.inertia
     input_u, input_w = command[0] / th1, command[1] / th2
-    # A load of time alone needs no state object per stage.
-    needs_state = getattr(disturbance, 'depends_on_state', True)
-
-    def f(time: float, x: float, y: float, yaw: float, u: float, w: float) -> Tuple[float, ...]:
-        if disturbance is None:
-            d_u = d_w = 0.0
-        else:
-            force, torque = disturbance(
-                time, RobotState(x, y, yaw, u, w) if needs_state else state)
-            d_u, d_w = force / mass, torque / inertia
-        return (u * math.cos(yaw), u * math.sin(yaw), w,
-                (th3 * w * w - th4 * u) / th1 + input_u + d_u,
-                (-th5 * u * w - th6 * w) / th2 + input_w + d_w)
-
-    x0, y0, yaw0, u0, w0 = state.x, state.y, state.yaw, state.u, state.w
+    x0, y0, yaw0, u0, w0 = state
     half = 0.5 * dt
-    k1 = f(t, x0, y0, yaw0, u0, w0)
-    k2 = f(t + half, x0 + half * k1[0], y0 + half * k1[1], yaw0 + half * k1[2],
-           u0 + half * k1[3], w0 + half * k1[4])
-    k3 = f(t + half, x0 + half * k2[0], y0 + half * k2[1], yaw0 + half * k2[2],
-           u0 + half * k2[3], w0 + half * k2[4])
-    k4 = f(t + dt, x0 + dt * k3[0], y0 + dt * k3[1], yaw0 + dt * k3[2], u0 + dt * k3[3],
-           w0 + dt * k3[4])
-    slope = [(a + 2.0 * b + 2.0 * c + d) / 6.0 for a, b, c, d in zip(k1, k2, k3, k4)]
-    return RobotState(x0 + dt * slope[0], y0 + dt * slope[1], yaw0 + dt * slope[2],
-                      u0 + dt * slope[3], w0 + dt * slope[4])
+    mass, inertia = robot.mass, robot.inertia
+    per_stage = disturbance is not None and getattr(disturbance, 'depends_on_state', True)
+    if disturbance is None:
+        f1 = f2 = f3 = f4 = t1 = t2 = t3 = t4 = 0.0
+    elif not per_stage:  # a load of time alone: no state object per stage
+        at_start = time_only_state or RobotState(x0, y0, yaw0, u0, w0)
+        f1, t1 = disturbance(t, at_start)
+        f2, t2 = f3, t3 = disturbance(t + half, at_start)
+        f4, t4 = disturbance(t + dt, at_start)
+    else:
+        f1, t1 = disturbance(t, RobotState(x0, y0, yaw0, u0, w0))
+    # Stage 1 at the start.
+    cos, sin = math.cos(yaw0), math.sin(yaw0)
+    kx1, ky1, kp1 = u0 * cos, u0 * sin, w0
+    ku1 = (th3 * w0 * w0 - th4 * u0) / th1 + input_u + f1 / mass
+    kw1 = (-th5 * u0 * w0 - th6 * w0) / th2 + input_w + t1 / inertia
+    # Stage 2 at the middle, from stage 1's slope.
+    x, y, yaw = x0 + half * kx1, y0 + half * ky1, yaw0 + half * kp1
+    u, w = u0 + half * ku1, w0 + half * kw1
+    if per_stage:
+        f2, t2 = disturbance(t + half, RobotState(x, y, yaw, u, w))
+    kx2, ky2, kp2 = u * math.cos(yaw), u * math.sin(yaw), w
+    ku2 = (th3 * w * w - th4 * u) / th1 + input_u + f2 / mass
+    kw2 = (-th5 * u * w - th6 * w) / th2 + input_w + t2 / inertia
+    # Stage 3 at the middle, from stage 2's slope.
+    x, y, yaw = x0 + half * kx2, y0 + half * ky2, yaw0 + half * kp2
+    u, w = u0 + half * ku2, w0 + half * kw2
+    if per_stage:
+        f3, t3 = disturbance(t + half, RobotState(x, y, yaw, u, w))
+    kx3, ky3, kp3 = u * math.cos(yaw), u * math.sin(yaw), w
+    ku3 = (th3 * w * w - th4 * u) / th1 + input_u + f3 / mass
+    kw3 = (-th5 * u * w - th6 * w) / th2 + input_w + t3 / inertia
+    # Stage 4 at the end, from stage 3's slope.
+    x, y, yaw = x0 + dt * kx3, y0 + dt * ky3, yaw0 + dt * kp3
+    u, w = u0 + dt * ku3, w0 + dt * kw3
+    if per_stage:
+        f4, t4 = disturbance(t + dt, RobotState(x, y, yaw, u, w))
+    kx4, ky4, kp4 = u * math.cos(yaw), u * math.sin(yaw), w
+    ku4 = (th3 * w * w - th4 * u) / th1 + input_u + f4 / mass
+    kw4 = (-th5 * u * w - th6 * w) / th2 + input_w + t4 / inertia
+    return (x0 + dt * ((kx1 + 2.0 * kx2 + 2.0 * kx3 + kx4) / 6.0),
+            y0 + dt * ((ky1 + 2.0 * ky2 + 2.0 * ky3 + ky4) / 6.0),
+            yaw0 + dt * ((kp1 + 2.0 * kp2 + 2.0 * kp3 + kp4) / 6.0),
+            u0 + dt * ((ku1 + 2.0 * ku2 + 2.0 * ku3 + ku4) / 6.0),
+            w0 + dt * ((kw1 + 2.0 * kw2 + 2.0 * kw3 + kw4) / 6.0))

@@ -19,8 +19,9 @@ dynamics and are left out.
 """
 
 from dataclasses import replace
+import functools
 import math
-from typing import Iterable, List, Sequence, Tuple
+from typing import Iterable, List, Tuple
 
 import numpy as np
 
@@ -70,25 +71,35 @@ def _check_path(latency: float, measurement: str) -> None:
             ', '.join(MEASUREMENTS), measurement))
 
 
-def _plant_velocity(p: DynamicParameters, v: Sequence[float], segments, d: Sequence[float],
-                    substeps: int) -> Tuple[float, float, float, float]:
+def _plant_velocities(p: DynamicParameters, v: np.ndarray, segments,
+                      substeps: int) -> np.ndarray:
     """
-    Integrate the velocity dynamics over the period's segments ``[(duration, tau), ...]``.
+    Integrate the velocity dynamics of several starts over the period's segments, unloaded.
 
-    :returns: (u, w) at the end and the integrals of u and w over the period
+    Each row is integrated on its own, with the very arithmetic one row alone would get.
+
+    :param p: model parameters
+    :param v: (k, 2) velocities (u [m/s], w [rad/s]) at the period's start
+    :param segments: ``[(duration [s], taus (k, 2) held over it), ...]``
+    :param substeps: RK4 steps over the whole period (each segment takes its share)
+    :returns: (k, 4): (u, w) at the end and the integrals of u and w over the period
     """
-    u, w = v
-    iu = iw = 0.0
+    u, w = v[:, 0].copy(), v[:, 1].copy()
+    iu = np.zeros(len(u))
+    iw = np.zeros(len(u))
+    th1, th2, th3, th4, th5, th6 = p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6
     total = sum(duration for duration, _ in segments)
-    for duration, tau in segments:
+    for duration, taus in segments:
         if duration <= 0.0:
             continue
         steps = max(1, int(math.ceil(substeps * duration / total - 1e-9)))
         h = duration / steps
+        input_u, input_w = taus[:, 0] / th1, taus[:, 1] / th2
 
-        def f(u_: float, w_: float, tau=tau) -> Tuple[float, float]:
-            drift = phi(p, u_, w_)
-            return (drift[0] + tau[0] / p.theta1 + d[0], drift[1] + tau[1] / p.theta2 + d[1])
+        def f(u_: np.ndarray, w_: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+            # phi(p, u, w) plus the input, as model.phi writes it
+            return ((th3 * w_ * w_ - th4 * u_) / th1 + input_u + 0.0,
+                    (-th5 * u_ * w_ - th6 * w_) / th2 + input_w + 0.0)
 
         for _ in range(steps):
             a1 = f(u, w)
@@ -101,20 +112,51 @@ def _plant_velocity(p: DynamicParameters, v: Sequence[float], segments, d: Seque
             # The integral of v: RK4 of the augmented system (its derivative is v).
             iu += h * (u + 2 * b2[0] + 2 * b3[0] + b4[0]) / 6.0
             iw += h * (w + 2 * b2[1] + 2 * b3[1] + b4[1]) / 6.0
-            u += h * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]) / 6.0
-            w += h * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]) / 6.0
-    return u, w, iu, iw
+            u = u + h * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]) / 6.0
+            w = w + h * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]) / 6.0
+    return np.column_stack([u, w, iu, iw])
+
+
+def _central_steps(x0: np.ndarray) -> np.ndarray:
+    """Return the central-difference step of each coordinate of ``x0``."""
+    return np.array([1e-6 * max(1.0, abs(value)) for value in x0])
 
 
 def _jacobian(function, x0: np.ndarray) -> np.ndarray:
     """Central-difference Jacobian of ``function`` at ``x0``."""
     f0 = function(x0)
     result = np.zeros((len(f0), len(x0)))
-    for i in range(len(x0)):
-        step = 1e-6 * max(1.0, abs(x0[i]))
+    for i, step in enumerate(_central_steps(x0)):
         dx = np.zeros(len(x0))
         dx[i] = step
         result[:, i] = (function(x0 + dx) - function(x0 - dx)) / (2.0 * step)
+    return result
+
+
+@functools.lru_cache(maxsize=256)
+def _plant_jacobian(dynamics: DynamicParameters, period: float, operating_point: Vector2,
+                    fraction: float) -> np.ndarray:
+    """
+    Return the Jacobian of the plant's one-period map at an equilibrium, read-only.
+
+    The map takes (v_k, the older command, the newer command) to (v_(k+1), the mean of v
+    over the period); the older command acts over the first ``fraction`` of the period. It
+    does not depend on the gains: the gain searches of the advice share it.
+    """
+    v0 = np.array(operating_point, dtype=float)
+    drift = phi(dynamics, *v0)
+    tau0 = np.array([-dynamics.theta1 * drift[0], -dynamics.theta2 * drift[1]])
+    x0 = np.concatenate([v0, tau0, tau0])
+    steps = _central_steps(x0)
+    points = np.vstack([x0] + [x0 + step * np.eye(6)[i] for i, step in enumerate(steps)] +
+                       [x0 - step * np.eye(6)[i] for i, step in enumerate(steps)])
+    segments = [(fraction * period, points[:, 2:4]),
+                ((1.0 - fraction) * period, points[:, 4:6])]
+    substeps = max(4, int(math.ceil(period / 2.5e-4)))  # RK4 steps of at most 0.25 ms
+    values = _plant_velocities(dynamics, points[:, 0:2], segments, substeps)
+    values[:, 2:4] /= period
+    result = ((values[1:7] - values[7:13]) / (2.0 * steps[:, None])).T
+    result.flags.writeable = False
     return result
 
 
@@ -146,7 +188,6 @@ def loop_matrix(mode: str, dynamics: DynamicParameters, gains: DynamicGains, per
         raise ValueError(
             'command latency {:g} s is {:.0f} control periods of {:g} s: the check evaluates '
             'at most {}'.format(latency, latency / period, period, MAX_DELAY_PERIODS))
-    substeps = max(4, int(math.ceil(period / 2.5e-4)))
     v0 = np.array(operating_point, dtype=float)
     drift = phi(dynamics, *v0)
     tau0 = np.array([-dynamics.theta1 * drift[0], -dynamics.theta2 * drift[1]])
@@ -159,14 +200,9 @@ def loop_matrix(mode: str, dynamics: DynamicParameters, gains: DynamicGains, per
         tau = controller.step(tuple(v0), tuple(x[0:2]), period)
         return np.concatenate([tau, controller.d_hat])
 
-    def plant(x: np.ndarray) -> np.ndarray:
-        # (v_k, older command, newer command) -> (v_(k+1), mean of v over the period)
-        segments = [(fraction * period, x[2:4]), ((1.0 - fraction) * period, x[4:6])]
-        u, w, iu, iw = _plant_velocity(dynamics, x[0:2], segments, (0.0, 0.0), substeps)
-        return np.array([u, w, iu / period, iw / period])
-
     c_jac = _jacobian(control, np.concatenate([v0, tau0, np.zeros(2)]))
-    p_jac = _jacobian(plant, np.concatenate([v0, tau0, tau0]))
+    p_jac = _plant_jacobian(dynamics, period, tuple(float(value) for value in operating_point),
+                            fraction)
     estimates = mode != 'inverse_dynamics'  # that law holds d_hat constant: not a state
     encoder = measurement == 'encoder'
     # Past commands held: c[j] = tau_(k-j); c[1] is a state, c[2..m] the buffer.

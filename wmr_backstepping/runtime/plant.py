@@ -12,18 +12,21 @@ seeded generator). Time is the plant's own: it starts at 0 and moves by the ``dt
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Deque, Optional, Tuple
+from typing import Deque, List, Optional, Tuple
 
 import numpy as np
 
 from wmr_backstepping.core.disturbance import Disturbance
-from wmr_backstepping.core.model import rk4_step, RobotParameters, RobotState
+from wmr_backstepping.core.model import rk4_floats, RobotParameters, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 
 Command = Tuple[float, float]
 
 #: Commands that become due within this of an integration instant act from it [s].
 _DUE = 1e-12
+
+#: Standard normals of the velocity noise drawn at once.
+NORMALS_BLOCK = 512
 
 
 class PlantDiverged(ArithmeticError):
@@ -105,6 +108,7 @@ class Plant:
             self._encoder = DiffDriveOdometry(self.kinematics)
             self._encoder.reset_pose(self.state.x, self.state.y, self.state.yaw)
         self._rng = np.random.default_rng(config.seed)
+        self._normals: List[float] = []  # standard normals drawn ahead, next one last
         self._pending: Deque[Tuple[float, Command]] = deque()  # (due time, command)
         self._command: Command = (0.0, 0.0)
         self._command_since: Optional[float] = None  # when the acting command took effect
@@ -164,27 +168,35 @@ class Plant:
         substeps = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
         h = dt / substeps
         r = self.kinematics.wheel_radius
-        separation = self.kinematics.track
+        half_track = 0.5 * self.kinematics.track
+        robot, disturbance = self.config.robot, self.config.disturbance
         t0 = self.time
-        for i in range(substeps):
-            t = t0 + i * h
-            start = self.state
-            try:
-                state = rk4_step(self.config.robot, start, self._acting(t), h, t,
-                                 self.config.disturbance)
-            except (OverflowError, ValueError) as exc:  # math.cos(inf): math domain error
-                raise PlantDiverged('the model diverged at t = {:.3f} s: {}'.format(
-                    t, exc)) from None
-            if not all(math.isfinite(value) for value in
-                       (state.x, state.y, state.yaw, state.u, state.w)):
-                raise PlantDiverged('the model diverged at t = {:.3f} s (state {})'.format(
-                    t, state))
-            self.state = state
-            # Wheel angles from the mean body velocities over the substep.
-            u = 0.5 * (start.u + self.state.u)
-            w = 0.5 * (start.w + self.state.w)
-            self._wheels[0] += h * (u - 0.5 * separation * w) / r
-            self._wheels[1] += h * (u + 0.5 * separation * w) / r
+        start = self.state  # also what a load of time alone is given: it ignores the state
+        state = (start.x, start.y, start.yaw, start.u, start.w)
+        left, right = self._wheels
+        try:
+            for i in range(substeps):
+                t = t0 + i * h
+                try:
+                    after = rk4_floats(robot, state, self._acting(t), h, t, disturbance,
+                                       start)
+                except (OverflowError, ValueError) as exc:  # math.cos(inf): domain error
+                    raise PlantDiverged('the model diverged at t = {:.3f} s: {}'.format(
+                        t, exc)) from None
+                # One test for the five: a nan or an inf anywhere makes the sum so (and
+                # so do finite values near 1e308, a divergence too).
+                if not math.isfinite(sum(after)):
+                    raise PlantDiverged('the model diverged at t = {:.3f} s (state {})'.format(
+                        t, RobotState(*after)))
+                # Wheel angles from the mean body velocities over the substep.
+                u = 0.5 * (state[3] + after[3])
+                w = 0.5 * (state[4] + after[4])
+                left += h * (u - half_track * w) / r
+                right += h * (u + half_track * w) / r
+                state = after
+        finally:  # after a divergence: the last finite state and the wheels up to it
+            self.state = RobotState(*state)
+            self._wheels = [left, right]
         self._time_ns += int(round(dt * 1e9))
 
     def measure(self) -> Measurement:
@@ -200,21 +212,34 @@ class Plant:
         if not all(math.isfinite(angle * per_rad) for angle in wheels):
             raise PlantDiverged('the measurement diverged at t = {:.3f} s: wheel angles '
                                 '{} rad'.format(self.time, wheels))
-        measured = self.state
-        if self._encoder is not None:
-            wheels = tuple(math.floor(angle * per_rad) / per_rad for angle in wheels)
-            self._encoder.update(self.time, wheels[0], wheels[1])
-            encoder = self._encoder
-            measured = RobotState(encoder.x, encoder.y, encoder.yaw, encoder.linear,
-                                  encoder.angular)
+        true = self.state
+        x, y, yaw, u, w = true.x, true.y, true.yaw, true.u, true.w
+        encoder = self._encoder
+        if encoder is not None:
+            wheels = (math.floor(wheels[0] * per_rad) / per_rad,
+                      math.floor(wheels[1] * per_rad) / per_rad)
+            encoder.update(self.time, wheels[0], wheels[1])
+            x, y, yaw, u, w = encoder.x, encoder.y, encoder.yaw, encoder.linear, encoder.angular
         noise = self.config.velocity_noise
         if noise[0] > 0.0 or noise[1] > 0.0:
-            measured = RobotState(measured.x, measured.y, measured.yaw,
-                                  measured.u + self._rng.normal(0.0, noise[0]),
-                                  measured.w + self._rng.normal(0.0, noise[1]))
+            u += noise[0] * self._normal()
+            w += noise[1] * self._normal()
+        measured = true if encoder is None and u == true.u and w == true.w else \
+            RobotState(x, y, yaw, u, w)
         return Measurement(self.time, measured, wheels,
                            self.kinematics.body_to_wheels(measured.u, measured.w),
                            self.config.disturbance(self.time, self.state))
+
+    def _normal(self) -> float:
+        """
+        Return the next standard normal of the plant's generator.
+
+        Drawn in blocks, the very numbers one draw at a time gives (``normal(0, s)`` is
+        ``s`` times the standard normal of the same draw), at a fraction of the cost.
+        """
+        if not self._normals:
+            self._normals = self._rng.standard_normal(NORMALS_BLOCK)[::-1].tolist()
+        return self._normals.pop()
 
     def step(self, command: Command, dt: float) -> Measurement:
         """
