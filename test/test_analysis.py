@@ -7,13 +7,12 @@ import struct
 import subprocess
 
 from geometry_msgs.msg import Twist
-from graph_helpers import (
-    assert_gone, domain_id, environment, paper_document, PUSH_AT, python_module,
-    short_paper_simulation, SHORT_RUN, started_pids)
+from graph_helpers import assert_gone, domain_id, environment, python_module, started_pids
 from matplotlib import image
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
+from short_paper import paper_document, PUSH_AT, short_paper_simulation, SHORT_RUN
 
 from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.analysis.series import read_run

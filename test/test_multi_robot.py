@@ -6,14 +6,15 @@ import time
 
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, PUSH_AT,
-    PUSH_SETTING, python_module, short_paper_simulation, SHORT_RUN, started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
+    started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
+from short_paper import PUSH_AT, PUSH_SETTING, short_paper_simulation, SHORT_RUN
 
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import read_parameter_file

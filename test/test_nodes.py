@@ -6,15 +6,15 @@ import threading
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from graph_helpers import (
-    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, PUSH_AT,
-    PUSH_SETTING, python_module, refused_start, run_to_end, short_paper_simulation, SHORT_RUN,
-    started_pids)
+    assert_gone, domain_id, environment, kill_tree, Observer, once_per_stamp, python_module,
+    refused_start, run_to_end, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
+from short_paper import PUSH_AT, PUSH_SETTING, short_paper_simulation, SHORT_RUN
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.analysis.metrics import distance_error

@@ -19,9 +19,9 @@ import struct
 from matplotlib import image
 import numpy as np
 import pytest
+from short_paper import paper_document, PUSH_AT, SHORT_RUN
 
 from wmr_backstepping.config.parameters import ConfigError
-from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.dynamic import MODES
 from wmr_backstepping.core.model import DynamicParameters, PRESETS
@@ -30,24 +30,16 @@ from wmr_backstepping.tools import compare, sweep
 import yaml
 
 RUNS = 6
-PUSH_AT = 25.0  # [s] the disturbance's start
-DURATION = 32.0  # [s] 7 s of error after the step
+DURATION = SHORT_RUN  # [s] 7 s of error after the push at PUSH_AT
 MODEL_ERROR = 0.2
 TRUE_THETA = PRESETS['pioneer3dx_laser'].as_tuple()
 
 
-def paper_document():
-    """Return the parsed ``config/paper_circle.yaml``."""
-    with open(find_config('paper_circle.yaml'), encoding='utf-8') as stream:
-        return yaml.safe_load(stream)
-
-
 def realistic_document():
-    """Return the paper's scenario with realistic sensors and gains for the latency."""
+    """Return the paper's scenario, pushed at PUSH_AT, with realistic sensors and gains."""
     document = paper_document()
     document['/**/sim_plant']['ros__parameters'].update(
-        encoder_ticks=600, command_latency=0.01, velocity_noise=[0.005, 0.01],
-        disturbance_start=PUSH_AT)
+        encoder_ticks=600, command_latency=0.01, velocity_noise=[0.005, 0.01])
     document['/**/dynamic_controller']['ros__parameters'].update(
         k1=[20.0, 10.0], k2=[10.0, 5.0], gamma=[1.0, 1.0])
     return document
