@@ -125,7 +125,8 @@ def python_module(module: str, *args: str) -> list:
     return [sys.executable, '-m', module, *args]
 
 
-#: Longest wait of the events executor's spin slice [s]: a close is seen within it.
+#: Longest wait of one spin slice of an observer's executor, either kind [s]: a close is
+#: seen within it.
 SPIN_SLICE = 0.1
 
 
