@@ -147,11 +147,17 @@ def test_wheels_follow_the_targets(mcu, left, right):
         for name, target in (('left', left), ('right', right)):
             speed = (after[name] - before[name]) / elapsed * COUNTS_PER_RAD
             assert speed == pytest.approx(target, rel=0.02), (name, speed, after)
-        # The host's counts are those on the pins (no edge lost by the ISR).
+        # The host's counts are those on the pins (no edge lost by the ISR): its last sample
+        # against the pins' counts at the sample's MCU time (the wheels turn at a held speed
+        # between the two truths; when the host read them does not matter). Within 2.5
+        # counts in six wheels measured; 10 allowed.
         host_rate = (samples[-1].left - samples[0].left) / (samples[-1].time - samples[0].time)
         assert host_rate == pytest.approx(left, rel=0.02)
-        assert abs(samples[-1].left - after['left_counts']) < abs(left) * 0.05 + 10
-        assert abs(samples[-1].right - after['right_counts']) < abs(right) * 0.05 + 10
+        last = samples[-1]
+        for name, target, counts in (('left', left, last.left), ('right', right, last.right)):
+            rate = (after[name + '_counts'] - before[name + '_counts']) / elapsed
+            on_pins = after[name + '_counts'] + rate * (last.time - after['t'])
+            assert abs(counts - on_pins) < 10.0, (name, counts, on_pins)
     finally:
         link.close()
 

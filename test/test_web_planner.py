@@ -178,12 +178,17 @@ def test_the_page_shows_the_robot_and_plans_stops_and_pushes_it(tmp_path):
         state = 'return window.planner && window.planner.state'
         _wait_until(lambda: (driver.execute_script(state) or {}).get('odom'), UP_TIMEOUT,
                     'odom on the page', graph_log)
-        # The robot drawn moves with odom (the circle from (2, 3)), at >= 10 updates/s.
+        # The robot drawn moves with odom (the circle from (2, 3)), at >= 10 updates/s. It
+        # starts from rest, turning: how far it gets in a given time depends on when the
+        # page first showed it, so the test waits for the move.
         first = driver.execute_script('return planner.state.odom')
         first_text = _text(driver, 'robot-pose')
-        time.sleep(2.0)
-        second = driver.execute_script('return planner.state.odom')
-        assert math.hypot(second['x'] - first['x'], second['y'] - first['y']) > 0.1
+
+        def moved() -> bool:
+            now = driver.execute_script('return planner.state.odom')
+            return math.hypot(now['x'] - first['x'], now['y'] - first['y']) > 0.1
+
+        _wait_until(moved, UP_TIMEOUT, 'the robot moving on the page', graph_log)
         assert _text(driver, 'robot-pose') != first_text
         assert _text(driver, 'robot-pose').startswith('robot: x ')
         assert within('web.update_rate_shortfall_hz', 20.0 - float(_text(driver, 'update-rate')),
