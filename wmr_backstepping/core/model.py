@@ -268,7 +268,8 @@ def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: floa
     Do what :func:`rk4_step` does, on a state of plain floats (x, y, yaw, u, w).
 
     The same arithmetic as :func:`derivative` at each stage, without an object per stage:
-    the plant runs this several times per control period on the lock-step path.
+    the plant runs this several times per control period on the lock-step path. The four
+    stages are written out: a loop over them or a function per stage costs a third more.
 
     :param time_only_state: what a load of time alone (``depends_on_state`` false) is
         given as the state; None: ``state`` as a :class:`RobotState`
