@@ -269,7 +269,7 @@ def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: floa
 
     The same arithmetic as :func:`derivative` at each stage, without an object per stage:
     the plant runs this several times per control period on the lock-step path. The four
-    stages are written out: a loop over them or a function per stage costs a third more.
+    stages are written out: with a function per stage the step costs 1.4 to 1.8 times as much.
 
     :param time_only_state: what a load of time alone (``depends_on_state`` false) is
         given as the state; None: ``state`` as a :class:`RobotState`
