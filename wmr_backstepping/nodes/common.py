@@ -538,8 +538,10 @@ class DestructionDeadline:
 
 #: How long a stopping node waits for its readers to acknowledge what it sent [s]: a reliable
 #: writer that goes away drops the samples its slower readers (a recorder) have not taken
-#: in yet; a reader gone without a word costs the whole wait once.
-LAST_SAMPLES_WAIT = 1.0
+#: in yet; a reader gone without a word costs the whole wait once. With DESTROY_LIMIT it
+#: stays under the 4 s after which a stop is reported as stuck (and the launchers' SIGTERM
+#: at 5 s).
+LAST_SAMPLES_WAIT = 0.4
 
 
 def deliver_last_samples(node: Node, timeout: float) -> bool:
