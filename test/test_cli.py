@@ -28,7 +28,7 @@ import sys
 import textwrap
 import threading
 import time
-from typing import Callable, List, Optional
+from typing import Any, Callable, List, Optional
 import urllib.request
 import xml.etree.ElementTree as ElementTree
 
@@ -98,15 +98,21 @@ def ros2(env: dict, *args: str, timeout: float = 60.0) -> subprocess.CompletedPr
                           timeout=timeout)
 
 
+def repeat_until(read: Callable[[], Any], done: Callable[[Any], bool],
+                 deadline: float = DEADLINE) -> Any:
+    """Read again every half second until ``done`` accepts the value or the deadline passes."""
+    end = time.monotonic() + deadline
+    while True:
+        value = read()
+        if done(value) or time.monotonic() > end:
+            return value
+        time.sleep(0.5)
+
+
 def poll(env: dict, args: List[str], done: Callable[[subprocess.CompletedProcess], bool],
          deadline: float = DEADLINE) -> subprocess.CompletedProcess:
     """Repeat a ros2 command until ``done`` accepts its result or the deadline passes."""
-    end = time.monotonic() + deadline
-    while True:
-        result = ros2(env, *args)
-        if done(result) or time.monotonic() > end:
-            return result
-        time.sleep(0.5)
+    return repeat_until(lambda: ros2(env, *args), done, deadline)
 
 
 def param_get(env: dict, node: str, name: str) -> str:
@@ -117,26 +123,16 @@ def param_get(env: dict, node: str, name: str) -> str:
     return result.stdout.split('value is:', 1)[1].strip()
 
 
-def poll_bag(bag: Path, done: Callable[[dict], bool], deadline: float = DEADLINE) -> dict:
-    """
-    Read a bag being recorded until its messages per topic satisfy ``done``.
-
-    :returns: topic -> messages on disk, the first counts ``done`` accepts or the last
-        read before the deadline
-    """
+def bag_counts(bag: Path) -> dict:
+    """Return topic -> messages on disk of a bag being recorded ({} before its first bytes)."""
     from wmr_backstepping.bag.reader import BagError, BagReader
-    end = time.monotonic() + deadline
-    while True:
-        counts = {}
-        if bag.is_dir():
-            try:  # the open chunk is cut off: tolerant reading stops there
-                counts = {name: info.message_count
-                          for name, info in BagReader(bag, tolerant=True).topics().items()}
-            except BagError:  # no MCAP header yet
-                pass
-        if done(counts) or time.monotonic() > end:
-            return counts
-        time.sleep(0.5)
+    if not bag.is_dir():
+        return {}
+    try:  # the open chunk is cut off: tolerant reading stops there
+        return {name: info.message_count
+                for name, info in BagReader(bag, tolerant=True).topics().items()}
+    except BagError:  # no MCAP header yet
+        return {}
 
 
 class Daemon:
@@ -479,7 +475,7 @@ def test_a_terminal_ctrl_c_stops_every_node_cleanly_and_finishes_the_bag(tmp_pat
     with Launch(['sim.launch.py', 'params_file:={}'.format(params), 'record:=true',
                  'bag:={}'.format(bag)], env) as launch:
         # The Ctrl-C comes once the bag on disk holds the loop's messages.
-        recorded = poll_bag(bag, _both_recorded)
+        recorded = repeat_until(lambda: bag_counts(bag), _both_recorded)
         assert _both_recorded(recorded), (recorded, launch.output)
         os.killpg(launch.process.pid, signal.SIGINT)
         status = launch.wait()
