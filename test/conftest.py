@@ -110,6 +110,24 @@ COST = {
 
 MODULE_TIER = {module: tier for tier, modules in TIERS.items() for module in modules}
 
+#: The Fast DDS profile of every participant of the suite (its comment says why).
+FASTDDS_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds_profile.xml')
+
+
+def _use_the_test_profile() -> None:
+    """
+    Give the test process and every ROS process it starts the suite's Fast DDS profile.
+
+    Set when this file is imported, before any participant exists (Fast DDS reads the
+    profile once, when its first participant is made), in the environment that the started
+    processes inherit. A profile the user has set already is kept.
+    """
+    for name in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        os.environ.setdefault(name, FASTDDS_PROFILE)
+
+
+_use_the_test_profile()
+
 
 def pytest_configure(config):
     """
