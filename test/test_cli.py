@@ -375,10 +375,15 @@ def _fake_robot_state_publisher(prefix: Path) -> None:
         import rclpy
         from rclpy.executors import ExternalShutdownException
         from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
 
-        rclpy.init()
+        # Python's own SIGINT handler, not rclpy's: rclpy's shuts the context down from its
+        # signal thread, racing try_shutdown below (an RCLError, exit 1, seen under load).
+        # The timer wakes the executor, so that the KeyboardInterrupt is raised in spin.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = Node('robot_state_publisher',
                     automatically_declare_parameters_from_overrides=True)
+        node.create_timer(0.1, lambda: None)
         try:
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
