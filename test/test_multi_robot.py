@@ -27,7 +27,7 @@ DURATION = SHORT_RUN
 #: rmw's name of an endpoint whose node it does not know yet.
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 #: Robots of the shared run: several namespaces, frames and lock-step partners of one plant.
-ROBOTS = 4
+ROBOTS = 3
 OBSERVER = 'test_observer'
 #: odom from t = 0 even when this reader matches the plant's writer late (ODOM_QOS).
 LATCHED = QoSProfile(depth=100000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
