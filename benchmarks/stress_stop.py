@@ -35,6 +35,7 @@ The launchers come from this venv (``make venv cli-kit``); each job has its own
 
 import argparse
 import collections
+from datetime import timedelta
 import itertools
 import os
 from pathlib import Path
@@ -49,6 +50,8 @@ import tempfile
 import threading
 import time
 from typing import Dict, List, Optional
+
+from wmr_backstepping.nodes.common import DESTROY_STACK_DUMP, STOP_STACK_DUMP
 
 #: The source tree, its venv and the launchers in it.
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,11 +75,12 @@ STOP_LIMIT = 12.0
 #: A node still alive this long after the signal has its stacks read, before the launchers
 #: escalate to SIGTERM at 5 s [s].
 NATIVE_STACKS_AFTER = 4.2
-#: What a node prints when it is still stopping STOP_STACK_DUMP (4 s) after its signal.
-STACK_DUMP = 'Timeout (0:00:04)!'
-#: What a node prints when its destruction has not returned DESTROY_STACK_DUMP (3 s) after
-#: it began; its DestructionDeadline ends it 0.5 s later (nodes/common.py).
-DESTRUCTION_DUMP = 'Timeout (0:00:03)!'
+#: What a node prints (faulthandler) when it is still stopping STOP_STACK_DUMP after its
+#: signal.
+STACK_DUMP = 'Timeout ({})!'.format(timedelta(seconds=STOP_STACK_DUMP))
+#: What a node prints when its destruction has not returned DESTROY_STACK_DUMP after it
+#: began; its DestructionDeadline ends it at DESTROY_LIMIT (nodes/common.py).
+DESTRUCTION_DUMP = 'Timeout ({})!'.format(timedelta(seconds=DESTROY_STACK_DUMP))
 #: The pids the launchers report.
 STARTED = (re.compile(r'started \S+ \(pid (\d+)\)'),            # wmr_launch
            re.compile(r'process started with pid \[(\d+)\]'))  # ros2 launch

@@ -465,10 +465,12 @@ def _spin(node: Node, stop: Optional[StopRequest]) -> None:
 
 #: A node whose destruction has not returned this long after it began prints every thread's
 #: stack on stderr (faulthandler) [s].
-DESTROY_STACK_DUMP = 3.0
-#: ... and this long after it began, the process ends at once with status 0 [s]: below the
-#: 5 s after which ``ros2 launch`` and ``wmr_launch`` escalate to SIGTERM and SIGKILL.
-DESTROY_LIMIT = 3.5
+DESTROY_STACK_DUMP = 2.5
+#: ... and this long after it began, the process ends at once with status 0 [s]. A
+#: destruction begins within about a second of the stop's signal (LAST_SAMPLES_WAIT
+#: included), so the process is gone before STOP_STACK_DUMP, and well before the 5 s after
+#: which ``ros2 launch`` and ``wmr_launch`` escalate to SIGTERM and SIGKILL.
+DESTROY_LIMIT = 3.0
 
 
 class _SigEvent(ctypes.Structure):
