@@ -273,6 +273,13 @@ def make_plant(request):
 
 
 @pytest.fixture
+def make_recorder():
+    """Build recorder nodes on a private context (no spinning: methods are called)."""
+    from wmr_backstepping.nodes.recorder import Recorder
+    yield from _node_builder(Recorder, 108)
+
+
+@pytest.fixture
 def make_excitation():
     """
     Build excitation nodes on a private context; what each publishes is kept in ``sent``.

@@ -22,17 +22,19 @@ from nav_msgs.msg import Odometry, Path as PathMsg
 import pytest
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_backstepping.bag import BagError, BagReader, SchemaSource
 from wmr_backstepping.bag.writer import DEFAULT_FLUSH_PERIOD
-from wmr_backstepping.nodes.recorder import SimTimeline
+from wmr_backstepping.nodes.recorder import SimTimeline, WAIT_FOR_TOPICS_LIMIT
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -345,6 +347,44 @@ def test_sigterm_closes_bag_with_late_topic_and_one_never_seen(tmp_path, process
             {'zstd'}
     spins = [m.message.angular.z for m in BagReader(bag_path).messages()]
     assert spins == pytest.approx([0.1 * i for i in range(10)])
+
+
+def test_wait_for_topics_holds_every_subscription_until_each_has_a_publisher(
+        tmp_path, make_recorder):
+    # A clean-clone run's demo: its plant started once the recorder took odom, and the
+    # recorder found the commands' publisher 0.34 s later; the bag lacked 68 commands.
+    recorder = make_recorder(topics=['odom', 'cmd_vel', 'joint_states'],
+                             wait_for_topics=['odom', 'cmd_vel', 'not_recorded'],
+                             output=str(tmp_path / 'bag'))
+    publishers = rclpy.create_node('publishers', context=recorder.context)
+    try:
+        publishers.create_publisher(Odometry, 'odom', 10)
+        recorder._check_graph()
+        assert recorder.recorded_topics == []  # odom has its publisher, cmd_vel not yet
+        publishers.create_publisher(Twist, 'cmd_vel', 10)
+        recorder._check_graph()
+        assert sorted(recorder.recorded_topics) == ['/cmd_vel', '/odom']
+        publishers.create_publisher(JointState, 'joint_states', 10)  # then each as it comes
+        recorder._check_graph()
+        assert sorted(recorder.recorded_topics) == ['/cmd_vel', '/joint_states', '/odom']
+    finally:
+        publishers.destroy_node()
+
+
+def test_wait_for_topics_ends_after_its_limit(tmp_path, make_recorder):
+    recorder = make_recorder(topics=['odom', 'cmd_vel'], wait_for_topics=['cmd_vel'],
+                             output=str(tmp_path / 'bag'))
+    publishers = rclpy.create_node('publishers', context=recorder.context)
+    try:
+        publishers.create_publisher(Odometry, 'odom', 10)
+        recorder._check_graph()
+        assert recorder.recorded_topics == []
+        # The steady clock the wait is timed on, moved past the limit.
+        recorder._wait_started -= Duration(seconds=WAIT_FOR_TOPICS_LIMIT)
+        recorder._check_graph()
+        assert recorder.recorded_topics == ['/odom']
+    finally:
+        publishers.destroy_node()
 
 
 @pytest.mark.parametrize('case', ['missing', 'read_only'])

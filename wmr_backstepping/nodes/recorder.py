@@ -63,6 +63,10 @@ TAKE_PERIOD = 0.02
 #: The topic whose messages give the simulated time (``use_sim_time``).
 CLOCK_TOPIC = '/clock'
 
+#: Longest wait for the publishers of ``wait_for_topics`` before the recorder subscribes to
+#: what it has found (a WARN names the missing) [s] (steady clock).
+WAIT_FOR_TOPICS_LIMIT = 10.0
+
 
 def _check_topics(value: Any) -> Optional[str]:
     names = list(value)
@@ -79,6 +83,12 @@ SPECS = (
     ParamSpec('output', '',
               'bag folder to create (must not exist; its parent must); empty: '
               'rosbag2_YYYY_MM_DD-HH_MM_SS in the working folder', read_only=True),
+    ParamSpec('wait_for_topics', [], 'of the recorded topics, those that must all have a '
+              'publisher before the recorder subscribes to any: a lock-step plant that waits '
+              'for this recorder (its wait_for_nodes) then starts once every one of them is '
+              'recorded, and the bag holds each from t = 0; names it does not record are '
+              'ignored; after {:g} s it subscribes to what it has found'.format(
+                  WAIT_FOR_TOPICS_LIMIT), kind='string_array', read_only=True),
     ParamSpec('storage_compression', 'none', 'MCAP chunk compression',
               read_only=True, choices=COMPRESSIONS),
     ParamSpec('flush_period', DEFAULT_FLUSH_PERIOD,
@@ -222,6 +232,13 @@ class Recorder(Node):
                     name, str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
             if resolved not in self._wanted:
                 self._wanted.append(resolved)
+        waited = [self.resolve_topic_name(name.strip()) for name in params['wait_for_topics']]
+        self._wait_for = [name for name in waited if name in self._wanted]
+        if len(self._wait_for) < len(waited):
+            self.get_logger().info('wait_for_topics: not recorded, not waited for: {}'.format(
+                ', '.join(name for name in waited if name not in self._wanted)))
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wait_started = self._steady.now()
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self._timeline = SimTimeline()
         self._subscribed: Dict[str, Any] = {}
@@ -272,13 +289,25 @@ class Recorder(Node):
         if not pending:
             return
         types = dict(self.get_topic_names_and_types())
-        for topic in pending:
-            if topic not in types:
-                continue
-            publishers = self.get_publishers_info_by_topic(topic)
-            if not publishers:
-                continue
+        found = {topic: self.get_publishers_info_by_topic(topic) for topic in pending
+                 if topic in types}
+        found = {topic: publishers for topic, publishers in found.items() if publishers}
+        if self._wait_for and not self._waited(found):
+            return
+        for topic, publishers in found.items():
             self._subscribe(topic, publishers)
+
+    def _waited(self, found: Dict[str, Any]) -> bool:
+        """Tell whether every topic of ``wait_for_topics`` has a publisher (or the wait ended)."""
+        missing = [topic for topic in self._wait_for if topic not in found]
+        if missing:
+            waited = (self._steady.now() - self._wait_started).nanoseconds * 1e-9
+            if waited < WAIT_FOR_TOPICS_LIMIT:
+                return False
+            self.get_logger().warning('no publisher of {} after {:g} s: recording what there '
+                                      'is'.format(', '.join(missing), WAIT_FOR_TOPICS_LIMIT))
+        self._wait_for = []  # waited once: from now on each topic as it comes
+        return True
 
     def _subscribe(self, topic: str, publishers: Sequence[Any]) -> None:
         type_name = publishers[0].topic_type

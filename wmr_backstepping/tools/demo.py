@@ -28,7 +28,8 @@ from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.tools.launcher import (
-    GRAPHS, recorder_command, RECORDER_TAP, run_processes, write_overrides)
+    GRAPHS, RECORDED_FROM_START, recorder_command, RECORDER_TAP, run_processes,
+    write_overrides)
 
 #: Simulated time between progress lines [s].
 PROGRESS_PERIOD = 10.0
@@ -98,7 +99,8 @@ def main(args: Optional[List[str]] = None) -> int:
             {'sim_plant': {'duration': float(duration), 'progress_period': PROGRESS_PERIOD,
                            # Time starts once the recorder takes odom: the bag has t = 0.
                            'wait_for_nodes': [RECORDER_TAP]}}, folder)
-        status = run_processes(GRAPHS['sim'], files, [recorder_command(files, bag)])
+        status = run_processes(GRAPHS['sim'], files, [recorder_command(
+            files, bag, RECORDED_FROM_START['sim'])])
     if status != 0:
         print('demo: error: the run ended with status {}'.format(status), file=sys.stderr)
         return status

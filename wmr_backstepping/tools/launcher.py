@@ -77,6 +77,16 @@ def host_nodes(names: Sequence[str], host: str) -> List[str]:
 #: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
 #: plant waits for it, so the bag holds the run from t = 0.
 RECORDER_TAP = '_recorder_tap'
+#: What the recorder of a graph with ``sim_plant`` waits to find before it subscribes to any
+#: topic (its ``wait_for_topics``): the topics published from the first instant. The plant
+#: starts once the recorder takes odom, so every one of them is recorded from t = 0 (a
+#: recorder that found the commands' publisher late once missed the first 0.34 s of them).
+RECORDED_FROM_START = {
+    'sim': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom', '/clock'),
+    'planner': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom',
+                '/clock'),
+    'excite': ('cmd_vel', 'odom', '/clock'),
+}
 
 #: The nodes each robot of a multi-robot sim has in its namespace (the plant is shared).
 ROBOT_NODES = GRAPHS['sim'][:-1]
@@ -133,16 +143,21 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
     return argv
 
 
-def recorder_command(params_files: Sequence[str], bag: Path) -> List[str]:
+def recorder_command(params_files: Sequence[str], bag: Path,
+                     wait_for_topics: Sequence[str] = ()) -> List[str]:
     """
     Return the recorder's entry for :func:`run_processes`.
 
     :param params_files: the run's parameter files (``use_sim_time`` comes from them)
     :param bag: bag folder to create
+    :param wait_for_topics: the recorder's ``wait_for_topics`` (:data:`RECORDED_FROM_START`)
     :returns: ``[name, argv...]``
     """
-    return ['recorder'] + node_command('recorder', params_files) + \
+    argv = ['recorder'] + node_command('recorder', params_files) + \
         ['-p', 'output:={}'.format(bag.resolve())]
+    if wait_for_topics:
+        argv += ['-p', 'wait_for_topics:=[{}]'.format(', '.join(wait_for_topics))]
+    return argv
 
 
 def write_overrides(overrides: Dict[str, Dict[str, object]], folder: str) -> List[str]:
@@ -558,12 +573,14 @@ def main(args: Optional[List[str]] = None) -> int:
         params_files = [params_file] + extra_files + write_overrides(overrides, folder)
         if options.single_process:
             return run_single_process(names, params_files)
-        return run_processes(names, params_files, _recorder(options.record, params_files))
+        return run_processes(names, params_files, _recorder(
+            options.record, params_files, RECORDED_FROM_START.get(options.graph, ())))
 
 
-def _recorder(bag: Optional[str], params_files: Sequence[str]) -> List[List[str]]:
+def _recorder(bag: Optional[str], params_files: Sequence[str],
+              wait_for_topics: Sequence[str] = ()) -> List[List[str]]:
     """Return the recorder's entry when recording, else none."""
-    return [recorder_command(params_files, Path(bag))] if bag else []
+    return [recorder_command(params_files, Path(bag), wait_for_topics)] if bag else []
 
 
 if __name__ == '__main__':
