@@ -378,7 +378,7 @@ def _fake_robot_state_publisher(prefix: Path) -> None:
         from rclpy.signals import SignalHandlerOptions
 
         # Python's own SIGINT handler, not rclpy's: rclpy's shuts the context down from its
-        # signal thread, racing try_shutdown below (an RCLError, exit 1, seen under load).
+        # signal thread, racing try_shutdown below (RCLError, exit 1).
         # The timer wakes the executor, so that the KeyboardInterrupt is raised in spin.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = Node('robot_state_publisher',

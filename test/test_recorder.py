@@ -351,8 +351,8 @@ def test_sigterm_closes_bag_with_late_topic_and_one_never_seen(tmp_path, process
 
 def test_wait_for_topics_holds_every_subscription_until_each_has_a_publisher(
         tmp_path, make_recorder):
-    # A clean-clone run's demo: its plant started once the recorder took odom, and the
-    # recorder found the commands' publisher 0.34 s later; the bag lacked 68 commands.
+    # A lock-step plant starts once the recorder takes odom: were odom subscribed before the
+    # commands' publisher is found, the bag would miss the first commands.
     recorder = make_recorder(topics=['odom', 'cmd_vel', 'joint_states'],
                              wait_for_topics=['odom', 'cmd_vel', 'not_recorded'],
                              output=str(tmp_path / 'bag'))

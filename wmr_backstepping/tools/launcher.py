@@ -80,7 +80,7 @@ RECORDER_TAP = '_recorder_tap'
 #: What the recorder of a graph with ``sim_plant`` waits to find before it subscribes to any
 #: topic (its ``wait_for_topics``): the topics published from the first instant. The plant
 #: starts once the recorder takes odom, so every one of them is recorded from t = 0 (a
-#: recorder that found the commands' publisher late once missed the first 0.34 s of them).
+#: topic found after odom would miss its first instants).
 RECORDED_FROM_START = {
     'sim': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom', '/clock'),
     'planner': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom',
