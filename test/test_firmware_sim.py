@@ -270,6 +270,10 @@ def test_bad_frames_are_counted_and_never_move_the_wheels(mcu):
         assert truth['left_duty'] == 0.0 and truth['right_duty'] == 0.0
 
 
+#: The uno-test build's encoder counters at its start (wmr_firmware.ino, WMR_TEST_WRAP).
+WRAP_START_COUNTS = 2 ** 31 - 1 - 3000
+
+
 def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
     # The uno-test build starts its counters 3000 counts below 2^31 and its clock 3 s
     # below 2^32 us: both wrap within seconds of driving forward.
@@ -280,6 +284,10 @@ def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
             assert link.wait_for_state(LinkState.OK, 2.0)
             _hold(link, 3000, 3000, 2.0)  # 6 s of MCU time
             samples = _drain(link)
+            # Then at rest, so that the pins' counts no longer change between the host's
+            # last sample and the read of the truth, however long the host takes.
+            _hold(link, 0, 0, 1.0)
+            resting = _drain(link)
             truth = mcu.truth()
         finally:
             link.close()
@@ -294,8 +302,11 @@ def test_counter_and_clock_wrap_around_keep_odometry_continuous(build_dir):
     tail = samples[-50:]
     rate = (tail[-1].left - tail[0].left) / (tail[-1].time - tail[0].time)
     assert rate == pytest.approx(3000, rel=0.02)  # the PID sees no jump either
-    # The wheel stood still at the first report: the host's total is the pins' total.
-    assert samples[-1].left - samples[0].left == pytest.approx(truth['left_counts'], abs=200)
+    # At rest at the last reports: the host's total since the build's start value is the
+    # pins' total since the reset, within the edges of a wheel that settles between two
+    # (3 counts at most measured; 10 allowed, as for the wheels at speed).
+    assert resting[-1].left - resting[-10].left == 0 and truth['left_speed'] == 0.0, truth
+    assert abs(resting[-1].left - WRAP_START_COUNTS - truth['left_counts']) <= 10, truth
 
 
 def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_the_motors_stop(build_dir):
