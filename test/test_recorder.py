@@ -34,6 +34,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from wmr_backstepping.bag import BagError, BagReader, SchemaSource
 from wmr_backstepping.bag.writer import DEFAULT_FLUSH_PERIOD
+from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.nodes.recorder import SimTimeline, WAIT_FOR_TOPICS_LIMIT
 
 REPO = Path(__file__).resolve().parents[1]
@@ -369,6 +370,16 @@ def test_wait_for_topics_holds_every_subscription_until_each_has_a_publisher(
         assert sorted(recorder.recorded_topics) == ['/cmd_vel', '/joint_states', '/odom']
     finally:
         publishers.destroy_node()
+
+
+@pytest.mark.parametrize('parameter', ['topics', 'wait_for_topics'])
+def test_an_invalid_topic_name_is_refused_with_its_parameter(tmp_path, make_recorder,
+                                                             parameter):
+    values = {'topics': ['odom'], parameter: ['odom', 'bad name']}
+    with pytest.raises(ConfigError, match="parameter '{}': invalid topic name 'bad name'"
+                       .format(parameter)):
+        make_recorder(output=str(tmp_path / 'bag'), **values)
+    assert not (tmp_path / 'bag').exists()  # refused before the bag was opened
 
 
 def test_wait_for_topics_ends_after_its_limit(tmp_path, make_recorder):

@@ -224,15 +224,10 @@ class Recorder(Node):
         super().__init__(NODE_NAME, **kwargs)
         params = declare_parameters(self, SPECS)
         self._wanted: List[str] = []
-        for name in params['topics']:
-            try:
-                resolved = self.resolve_topic_name(name.strip())
-            except Exception as exc:  # rclpy raises its own invalid-name errors
-                raise ConfigError("parameter 'topics': invalid topic name {!r}: {}".format(
-                    name, str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
+        for resolved in self._resolved(params, 'topics'):
             if resolved not in self._wanted:
                 self._wanted.append(resolved)
-        waited = [self.resolve_topic_name(name.strip()) for name in params['wait_for_topics']]
+        waited = self._resolved(params, 'wait_for_topics')
         self._wait_for = [name for name in waited if name in self._wanted]
         if len(self._wait_for) < len(waited):
             self.get_logger().info('wait_for_topics: not recorded, not waited for: {}'.format(
@@ -270,6 +265,18 @@ class Recorder(Node):
         except BaseException:
             self.close()  # nobody destroys a node that was never built: finish the bag
             raise
+
+    def _resolved(self, params: Any, parameter: str) -> List[str]:
+        """Return a parameter's topic names resolved in this node's namespace."""
+        names = []
+        for name in params[parameter]:
+            try:
+                names.append(self.resolve_topic_name(name.strip()))
+            except Exception as exc:  # rclpy raises its own invalid-name errors
+                raise ConfigError('parameter {!r}: invalid topic name {!r}: {}'.format(
+                    parameter, name,
+                    str(exc).splitlines()[0] if str(exc) else type(exc).__name__)) from None
+        return names
 
     @property
     def bag(self) -> BagWriter:
