@@ -253,12 +253,11 @@ class Recorder(Node):
                              namespace=self.get_namespace(), context=self.context,
                              use_global_arguments=False, start_parameter_services=False,
                              enable_rosout=False)
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all, clock=steady)
+            self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all, clock=self._steady)
             self._graph_timer = self.create_timer(GRAPH_CHECK_PERIOD, self._check_graph,
-                                                  clock=steady)
+                                                  clock=self._steady)
             self._flush_timer = self.create_timer(params['flush_period'] / 2.0,
-                                                  self._bag.flush_if_due, clock=steady)
+                                                  self._bag.flush_if_due, clock=self._steady)
             self.get_logger().info('recording {} to {}'.format(
                 ', '.join(self._wanted), self._bag.mcap_path))
             self._check_graph()

@@ -81,10 +81,11 @@ RECORDER_TAP = '_recorder_tap'
 #: topic (its ``wait_for_topics``): the topics published from the first instant. The plant
 #: starts once the recorder takes odom, so every one of them is recorded from t = 0 (a
 #: topic found after odom would miss its first instants).
+_CLOSED_LOOP_TOPICS = ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom',
+                       '/clock')
 RECORDED_FROM_START = {
-    'sim': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom', '/clock'),
-    'planner': ('reference', 'velocity_reference', 'cmd_vel', 'force_estimate', 'odom',
-                '/clock'),
+    'sim': _CLOSED_LOOP_TOPICS,
+    'planner': _CLOSED_LOOP_TOPICS,
     'excite': ('cmd_vel', 'odom', '/clock'),
 }
 
