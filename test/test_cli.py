@@ -45,6 +45,11 @@ PACKAGE = 'wmr_backstepping'
 DEADLINE = 60.0
 #: ros2 launch must be gone this long after SIGINT, or after a node failed [s].
 STOP_TIMEOUT = 30.0
+#: How long each launch of these tests gives its nodes to end after SIGINT before it
+#: escalates to SIGTERM (launch's ``sigterm_timeout``, 5 s by default) [s]: three times the
+#: p99 of a stop measured beside two CPU hogs (benchmarks/stress_stop.py, docs/performance.md,
+#: Stopping), as every bound of the real-time tier; launch's 5 s is tighter than that.
+SIGTERM_TIMEOUT = 10.0
 #: A lock-step launch that ends by itself must end within this long [s]: a guard against a
 #: hang, not a bound on speed (the excitation's 30 s took 28-100 s here, beside the
 #: real-time tests and a busy process).
@@ -160,7 +165,8 @@ class Launch:
 
     def __init__(self, arguments: List[str], env: dict) -> None:
         self.process = subprocess.Popen(
-            [ROS2, 'launch', PACKAGE, *arguments], env=env, stdin=subprocess.DEVNULL,
+            [ROS2, 'launch', PACKAGE, *arguments,
+             'sigterm_timeout:={}'.format(SIGTERM_TIMEOUT)], env=env, stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         self._chunks: List[bytes] = []
         self._reader = threading.Thread(target=self._read, daemon=True)

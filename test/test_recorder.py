@@ -89,6 +89,15 @@ def _wait_matched(publishers, recorder, log_path):
     raise AssertionError('recorder never subscribed:\n' + Path(log_path).read_text())
 
 
+def _wait_for_output(process, log_path, text):
+    """Wait until the process's output holds ``text``."""
+    deadline = time.monotonic() + DISCOVERY_TIMEOUT
+    while text not in Path(log_path).read_text():
+        assert process.poll() is None and time.monotonic() < deadline, \
+            Path(log_path).read_text()
+        time.sleep(0.05)
+
+
 def _stop(process, sig, log_path):
     process.send_signal(sig)
     try:
@@ -329,15 +338,16 @@ def test_sigterm_closes_bag_with_late_topic_and_one_never_seen(tmp_path, process
                                '-p', 'output:={}'.format(bag_path),
                                '-p', 'storage_compression:=zstd')
     with _publisher_node(domain, '/') as node:
-        time.sleep(1.5)  # the recorder is up and has seen neither topic yet
+        # The publisher comes after the recorder is up and has looked for both topics.
+        _wait_for_output(recorder, log_path, 'recording /odom, /cmd_vel to')
         publisher = node.create_publisher(Twist, 'cmd_vel', QoSProfile(depth=50))
         _wait_matched([publisher], recorder, log_path)
         for i in range(10):
             msg = Twist()
             msg.angular.z = 0.1 * i
             publisher.publish(msg)
-            time.sleep(0.005)
-        time.sleep(0.5)
+        # In the recorder's queue once acknowledged: its stop takes what is queued.
+        assert publisher.wait_for_all_acked(Duration(seconds=DISCOVERY_TIMEOUT))
         assert _stop(recorder, signal.SIGTERM, log_path) == 0, log_path.read_text()
     assert 'never seen: /odom' in log_path.read_text()
     with Reader(bag_path) as reader:
