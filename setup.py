@@ -26,6 +26,7 @@ EXECUTABLES = [
     ('excitation', 'wmr_backstepping.nodes.entry:excitation'),
     ('identify', 'wmr_backstepping.tools.identify:main'),
     ('web_planner', 'wmr_backstepping.nodes.entry:web_planner'),
+    ('node_group', 'wmr_backstepping.nodes.entry:node_group'),
 ]
 
 setup(

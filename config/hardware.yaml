@@ -75,6 +75,8 @@
     initial_y: 3.0
     initial_yaw: 0.0
     duration: 0.0                # run until stopped
+    odom_tf_rate: 10.0           # [Hz] /tf and joint_states for a viewer; the loop takes
+    joint_states_rate: 10.0      # odom at sample_rate (a thin link: README, Robot and PC)
     odom_reliability: reliable
     odom_depth: 1
     cmd_vel_reliability: reliable

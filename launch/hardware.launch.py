@@ -45,8 +45,11 @@ OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'port': ('arduino_bridge', 
 
 def _actions(context) -> list:
     # host:=robot on the robot's computer (the bridge), host:=pc on the PC (the rest).
-    nodes = host_nodes(NODES, LaunchConfiguration('host').perform(context))
-    return graph_actions(context, nodes, 'arduino_bridge', OVERRIDES)
+    # The PC's nodes in one process: one participant, so the robot's topics cross the link
+    # once (README, "Robot and PC").
+    host = LaunchConfiguration('host').perform(context)
+    return graph_actions(context, host_nodes(NODES, host), 'arduino_bridge', OVERRIDES,
+                         group=host == 'pc')
 
 
 def generate_launch_description() -> LaunchDescription:

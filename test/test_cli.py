@@ -341,7 +341,8 @@ def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(t
 
 
 def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_path):
-    # host:=pc: everything but the bridge, ended by Ctrl-C; host:=robot: the bridge alone.
+    # host:=pc: everything but the bridge, in one process (one DDS participant: the robot's
+    # topics cross the link once), ended by Ctrl-C; host:=robot: the bridge alone.
     env = cli_environment(70, tmp_path)
     with Daemon(env), Launch(['hardware.launch.py', 'host:=pc', 'mode:=kinematic',
                               'extra_params_file:=wifi_qos.yaml'], env) as launch:
@@ -350,9 +351,13 @@ def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_
         assert param_get(env, '/dynamic_controller', 'mode') == 'kinematic'
         assert param_get(env, '/dynamic_controller', 'cmd_vel_depth') == '1'
         assert float(param_get(env, '/dynamic_controller', 'input_timeout')) == 0.2
+        expected = {'/trajectory_generator', '/kinematic_controller', '/dynamic_controller'}
+        nodes = poll(env, ['node', 'list'], lambda r: expected <= set(r.stdout.split()))
+        assert set(nodes.stdout.split()) == expected, nodes.stdout
         pids = launch.node_pids()
         assert launch.stop() == 0, launch.output
-    assert len(pids) == 3 and 'arduino_bridge' not in launch.output, launch.output
+    assert len(pids) == 1 and 'node_group' in launch.output, launch.output
+    assert 'arduino_bridge' not in launch.output, launch.output
     assert_gone(pids)
     with Daemon(env), Launch(['hardware.launch.py', 'host:=robot', 'port:=loop://'],
                              env) as launch:

@@ -338,13 +338,16 @@ def test_the_relay_delays_each_way_and_the_veth_does_not():
         relayed * 1e3, direct * 1e3))
 
 
-def test_the_relay_jitter_stays_in_its_band_and_keeps_the_order():
+@pytest.mark.parametrize('reorder', [False, True])
+def test_the_relay_jitter_stays_in_its_band_and_reorders_only_when_asked(reorder):
     delay, jitter = 0.02, 0.01
-    with two_hosts(link='relay', delay=delay, jitter=jitter) as lab:
+    with two_hosts(link='relay', delay=delay, jitter=jitter, reorder=reorder) as lab:
         sent, got = one_way(lab, PC, ROBOT, count=300, interval=0.002)
     assert sent['sent'] == 300 and got['count'] == 300
     seqs = [seq for seq, _, _ in got['records']]
-    assert seqs == list(range(300))  # all of them, in order
+    assert sorted(seqs) == list(range(300))  # all of them
+    # In order; reordered by their jitter (10 ms over 2 ms spacing) when asked.
+    assert (seqs != list(range(300))) == reorder
     delays = [received - sent for _, sent, received in got['records']]
     # The relay holds a packet at least `delay` after it read it, which is after the send.
     assert min(delays) >= delay, min(delays)
@@ -352,6 +355,37 @@ def test_the_relay_jitter_stays_in_its_band_and_keeps_the_order():
     assert max(delays) - min(delays) >= 0.3 * jitter  # the jitter is there
     print('one-way delay {:.1f} to {:.1f} ms, median {:.1f} ms'.format(
         min(delays) * 1e3, max(delays) * 1e3, statistics.median(delays) * 1e3))
+
+
+def test_the_relay_delay_changes_while_it_runs():
+    with two_hosts(link='relay', delay=0.0) as lab:
+        before = round_trip(lab, count=20, interval=0.01)
+        lab.set_delay(0.1)
+        slowed = round_trip(lab, count=20, interval=0.01)
+        lab.set_delay(0.0)
+        after = round_trip(lab, count=20, interval=0.01)
+        with pytest.raises(LabError, match='refused'):
+            lab.set_delay(-1.0)
+    medians = [statistics.median(rtt for _, rtt in echo['replies'])
+               for echo in (before, slowed, after)]
+    assert all(len(echo['replies']) == 20 for echo in (before, slowed, after))
+    assert medians[1] >= 0.2, medians  # 100 ms each way
+    assert within('netlab.relay_changed_rtt_excess_s', medians[1] - 0.2, 0.02), medians
+    assert within('netlab.relay_restored_rtt_s', max(medians[0], medians[2]), 0.02), medians
+
+
+def test_the_traffic_counts_what_crossed_each_way():
+    with two_hosts() as lab:
+        first = lab.traffic()
+        sent, got = one_way(lab, PC, ROBOT, count=500, interval=0.0005, size=1000)
+        last = lab.traffic()
+    assert sent['sent'] == got['count'] == 500
+    # 1000 bytes of UDP payload each, and 28 of UDP and IP headers.
+    pc_sent = last[PC]['sent'] - first[PC]['sent']
+    robot_received = last[ROBOT]['received'] - first[ROBOT]['received']
+    for counted in (pc_sent, robot_received):  # the same bytes, seen from each end
+        assert 500 * 1028 <= counted <= 500 * 1028 + 20000, (pc_sent, robot_received)
+    assert last[ROBOT]['sent'] - first[ROBOT]['sent'] < 20000  # nothing came back but chatter
 
 
 def test_a_rate_limit_caps_the_throughput():

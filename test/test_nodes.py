@@ -137,11 +137,13 @@ class Recording:
         return times, errors
 
 
-def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=()):
+def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=(),
+                 single_process: bool = False):
     """
     Run paper_circle.yaml's graph in lock-step with this process observing from t = 0.
 
     :param settings: further ``--set NODE:NAME:=VALUE`` of the launcher
+    :param single_process: every node in one process (``--single-process``, node_group)
     :returns: (the Recording, the launcher's output)
     """
     domain = domain_id(offset)
@@ -152,6 +154,8 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=())
                          '--mode', mode, '--set', 'sim_plant:wait_for_nodes:=[test_observer]')
     for setting in settings:
         argv += ['--set', setting]
+    if single_process:
+        argv.append('--single-process')
     try:
         process, output = run_to_end(argv, domain, tmp_path, duration * 3 + 60)
         assert process.returncode == 0, output[-3000:]
@@ -166,7 +170,7 @@ def run_scenario(tmp_path, duration: float, mode: str, offset: int, settings=())
     finally:
         observer.close()
     pids = started_pids(output)
-    assert len(pids) == 4
+    assert len(pids) == (1 if single_process else 4)
     assert_gone(pids)
     return recording, output
 
@@ -226,8 +230,11 @@ def test_lock_step_graph_matches_the_pure_simulator(backstepping_run):
     assert np.abs(np.arctan2(np.sin(heading), np.cos(heading))).max() < 1e-9
 
 
-def test_kinematic_baseline_keeps_an_error(tmp_path):
-    recording, _ = run_scenario(tmp_path, SHORT_RUN, 'kinematic', 2, [PUSH_SETTING])
+def test_kinematic_baseline_keeps_an_error_all_nodes_in_one_process(tmp_path):
+    # One process, one participant (node_group): the same lock-step graph, the same result.
+    recording, output = run_scenario(tmp_path, SHORT_RUN, 'kinematic', 2, [PUSH_SETTING],
+                                     single_process=True)
+    assert 'started node_group' in output, output[-3000:]
     assert recording.reference_deviation() < 1e-9
     times, errors = recording.distance_error()
     assert times.max() >= SHORT_RUN - 1.0

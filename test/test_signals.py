@@ -6,8 +6,9 @@ forwards SIGINT to each node as well: every node gets SIGINT twice, the second o
 it shuts down. ``ros2 launch`` and the launcher stop a node with SIGINT, a supervisor or
 ``docker stop`` with SIGTERM. Each case runs the whole graph (the nodes talk to each other,
 so callbacks are running when the signal comes) on a private ROS domain, under both
-executors; the recorder's bag must then be finished: ``metadata.yaml`` and the MCAP
-summary and footer written, so that ``rosbags`` reads it.
+executors, for the repeated signals with the PC's nodes and the recorder in one process
+(``node_group``, as ``--host pc`` runs them); the recorder's bag must then be finished:
+``metadata.yaml`` and the MCAP summary and footer written, so that ``rosbags`` reads it.
 """
 
 import os
@@ -30,6 +31,7 @@ from wmr_backstepping.nodes.common import DESTROY_LIMIT
 from wmr_backstepping.tools import launcher
 from wmr_backstepping.tools.launcher import (
     blocked_start, GRAPHS, node_command, recorder_command)
+import yaml
 
 #: Every executable that runs a node, each with the arguments it needs to start here. The
 #: bridge runs on ``loop://`` (no hardware) in its own namespace, beside the plant; it uses
@@ -60,6 +62,11 @@ STOPS = {
 }
 
 EXECUTORS = ('single_threaded', 'events')
+
+#: The stops whose graph runs these nodes in one process (node_group), as ``wmr_launch
+#: --host pc`` and ``host:=pc`` do: the same signals, a whole group to stop.
+GROUPED_STOPS = ('sigint_twice', 'sigint_burst')
+GROUP = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'recorder')
 
 #: Topics of the recorded paper scenario that the bag must hold (the recorder subscribes to
 #: each once it has seen its publisher: the stop waits for that).
@@ -98,14 +105,14 @@ def _report(processes, logs, statuses=None):
         for name, process in processes.items())
 
 
-def _wait_up(observer, processes, logs):
+def _wait_up(observer, processes, logs, nodes, recorder_log):
     """Wait until every node is in the graph and the recorder records odom."""
-    wanted = set(processes) | {'_recorder_tap'}
+    wanted = set(nodes) | {'_recorder_tap'}
     deadline = time.monotonic() + UP_TIMEOUT
     while time.monotonic() < deadline:
         assert all(p.poll() is None for p in processes.values()), _report(processes, logs)
         names = set(observer.node.get_node_names())
-        if wanted <= names and _records(_text(logs['recorder']), ['/odom']):
+        if wanted <= names and _records(_text(recorder_log), ['/odom']):
             return
         time.sleep(0.1)
     raise AssertionError('graph not up within {:.0f} s: {}\n{}'.format(
@@ -164,17 +171,29 @@ def test_every_node_stops_cleanly(tmp_path, executor, stop):
     bag = tmp_path / 'bag'
     observer = Observer(domain, 'signals_observer')
     processes, logs = {}, {}
+    nodes = [name for name in NODES if executor != 'events' or name not in NOT_EVENTS]
+    # process -> (module, its nodes)
+    layout = {name: (name, [name]) for name in nodes}
+    if stop in GROUPED_STOPS:
+        layout = {name: entry for name, entry in layout.items() if name not in GROUP}
+        layout['node_group'] = ('node_group', list(GROUP))
+    recorder = next(name for name, (_, members) in layout.items() if 'recorder' in members)
+    # The bag in the recorder's own file section: a -p reaches every node of a group, and
+    # the others refuse a parameter they do not have.
+    recorder_file = tmp_path / 'recorder.yaml'
+    recorder_file.write_text(yaml.safe_dump({'/recorder': {'ros__parameters': {
+        'output': str(bag)}}}))
     try:
-        for name, extra in NODES.items():
-            if executor == 'events' and name in NOT_EVENTS:
-                continue
-            argv = python_module('wmr_backstepping.nodes.' + name, '--ros-args',
+        for name, (module, members) in layout.items():
+            extra = [arg for member in members for arg in NODES[member]]
+            argv = python_module('wmr_backstepping.nodes.' + module,
+                                 *(members if module == 'node_group' else []), '--ros-args',
                                  '-p', 'executor:=' + executor, *extra)
-            if name == 'recorder':
-                argv += ['-p', 'output:={}'.format(bag)]
+            if 'recorder' in members:
+                argv += ['--params-file', str(recorder_file)]
             logs[name] = tmp_path / (name + '.log')
             processes[name] = _start(argv, domain, logs[name], tmp_path)
-        _wait_up(observer, processes, logs)
+        _wait_up(observer, processes, logs, nodes, logs[recorder])
         time.sleep(0.5)  # timers and subscriptions busy: callbacks run when the signal comes
         _send(processes, stop)
         statuses = _wait_all(processes, STOP_TIMEOUT)
@@ -187,7 +206,7 @@ def test_every_node_stops_cleanly(tmp_path, executor, stop):
     assert statuses == dict.fromkeys(processes, 0), report
     for name, output in outputs.items():
         assert not [word for word in FORBIDDEN if word in output], report
-    assert 'closed {}'.format(bag) in outputs['recorder'], report
+    assert 'closed {}'.format(bag) in outputs[recorder], report
     _assert_finished_bag(bag)
 
 

@@ -1,11 +1,13 @@
 """
-The ROS-free pieces of the two-host split: loop latency, odometry gaps, hosts, files.
+The ROS-free pieces of the two-host split: loop latency, odometry gaps, hosts, files, the
+PC's nodes in one process, the bridge's lower rates of /tf and joint_states, the corridor.
 
 The graph across two network namespaces is in test_two_hosts.py; these check the parts it
 relies on against what they must give by construction.
 """
 
 import math
+import random
 
 import numpy as np
 import pytest
@@ -15,8 +17,10 @@ from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
 from wmr_backstepping.core.latency import AnswerLatency
-from wmr_backstepping.core.metrics import gaps
-from wmr_backstepping.tools.launcher import GRAPHS, host_nodes, main, merge_documents
+from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
+from wmr_backstepping.core.throttle import StampThrottle
+from wmr_backstepping.tools.launcher import (
+    GRAPHS, group_command, host_nodes, main, merge_documents, node_command)
 
 WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter microsecond
 
@@ -104,12 +108,28 @@ def test_hosts_split_a_hardware_graph_in_two():
     (['sim', '--host', 'pc'], 'only a graph with a robot bridge'),
     (['hardware', '--host', 'pc', '--duration', '5'],
      '--duration is the run length of arduino_bridge, which --host pc does not start'),
+    (['sim', '--single-process', '--record', 'bag'],
+     'the end of sim_plant would end the recorder before its last samples'),
+    (['hardware', '--host', 'pc', '--single-process', '--separate-processes'],
+     'not allowed with argument'),
 ])
 def test_launcher_refuses_a_split_it_cannot_make(capsys, argv, expected):
     with pytest.raises(SystemExit) as exit_info:
         main(argv)
     assert exit_info.value.code == 2
     assert expected in capsys.readouterr().err
+
+
+def test_the_pcs_nodes_start_as_one_process_without_a_rename():
+    argv = group_command(['trajectory_generator', 'recorder'], ['a.yaml', 'b.yaml'], '/r1')
+    start = argv.index('node_group')
+    assert argv[start:start + 4] == ['node_group', 'trajectory_generator', 'recorder',
+                                     '--ros-args']
+    assert argv[start + 4:] == ['-r', '__ns:=/r1', '--params-file', 'a.yaml',
+                                '--params-file', 'b.yaml']
+    # A rename would name every node of the group alike; one node's command has it.
+    assert not [arg for arg in argv if arg.startswith('__node:=')]
+    assert '__node:=recorder' in node_command('recorder', ['a.yaml'])
 
 
 def test_later_files_win_parameter_by_parameter():
@@ -163,3 +183,87 @@ def test_the_hardware_scenario_keeps_only_the_newest_sample_on_the_link():
         assert value == (1 if key.endswith('_depth') else 'reliable'), (name, key, value)
     # Lock-step needs every message: the simulated scenario keeps the nodes' defaults.
     assert set(_link_qos('paper_circle.yaml').values()) == {'reliable', 10}
+
+
+# -- the lean link: /tf and joint_states below the odometry's rate -----------------------
+
+SAMPLE = 0.02  # the bridge's 50 Hz reports [s]
+
+
+def _passed(throttle: StampThrottle, stamps) -> np.ndarray:
+    return np.array([stamp for stamp in stamps if throttle.due(stamp)])
+
+
+def test_throttle_zero_passes_every_sample():
+    stamps = SAMPLE * np.arange(100)
+    assert np.array_equal(_passed(StampThrottle(0.0), stamps), stamps)
+
+
+def test_throttle_keeps_the_rate_on_average_under_jitter():
+    draw = random.Random(3)
+    jitter = 0.004
+    stamps = [k * SAMPLE + draw.uniform(-jitter, jitter) for k in range(5000)]  # 100 s
+    passed = _passed(StampThrottle(10.0), stamps)
+    assert len(passed) == pytest.approx(1000, abs=1)
+    intervals = np.diff(passed)
+    # Within one sample of the period, give or take the jitter of the two stamps.
+    assert intervals.min() > 0.1 - SAMPLE - 2 * jitter
+    assert intervals.max() < 0.1 + SAMPLE + 2 * jitter
+    assert np.mean(intervals) == pytest.approx(0.1, rel=1e-3)
+
+
+def test_throttle_passes_the_first_sample_and_the_first_after_a_gap_go_at_once():
+    throttle = StampThrottle(10.0)
+    assert throttle.due(5.0)
+    assert not throttle.due(5.02)
+    assert throttle.due(5.1)
+    assert throttle.due(9.0)  # a gap of seconds (the link was down): no burst follows
+    assert [throttle.due(9.0 + k * SAMPLE) for k in range(1, 6)] == [False] * 4 + [True]
+
+
+def test_throttle_at_a_rate_above_the_sample_rate_passes_every_sample():
+    stamps = SAMPLE * np.arange(50)
+    assert len(_passed(StampThrottle(200.0), stamps)) == 50
+
+
+@pytest.mark.parametrize('rate', [-1.0, float('nan'), float('inf')])
+def test_throttle_refuses_bad_rates(rate):
+    with pytest.raises(ValueError, match='rate must be'):
+        StampThrottle(rate)
+
+
+# -- the corridor around the path --------------------------------------------------------
+
+def _circle(radius: float, count: int) -> np.ndarray:
+    angle = np.linspace(0.0, 2.0 * math.pi, count)
+    return radius * np.column_stack((np.cos(angle), np.sin(angle)))
+
+
+def test_path_distance_of_a_segment_its_ends_and_a_single_point():
+    path = np.array([[0.0, 0.0], [2.0, 0.0]])
+    points = np.array([[1.0, 0.5], [-3.0, 4.0], [5.0, -4.0], [2.0, 0.0]])
+    np.testing.assert_allclose(path_distance(points, path), [0.5, 5.0, 5.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(path_distance(points, path[:1]),
+                               np.hypot(points[:, 0], points[:, 1]), atol=1e-12)
+    # A repeated point (a reference at rest) is a segment of no length.
+    np.testing.assert_allclose(path_distance(points, path[[0, 0, 1]]),
+                               [0.5, 5.0, 5.0, 0.0], atol=1e-12)
+
+
+def test_path_distance_to_a_circle_is_the_radial_offset():
+    radius, count = 2.0, 2000
+    path = _circle(radius, count)
+    draw = np.random.default_rng(4)
+    r = draw.uniform(0.5, 4.0, 3000)  # more than one chunk of points
+    angle = draw.uniform(0.0, 2.0 * math.pi, 3000)
+    points = np.column_stack((r * np.cos(angle), r * np.sin(angle)))
+    chord = radius * (1.0 - math.cos(math.pi / (count - 1)))  # the polyline's sag
+    np.testing.assert_allclose(path_distance(points, path), np.abs(r - radius), atol=chord)
+
+
+def test_the_corridor_holds_from_the_first_sample_within():
+    distance = np.array([1.0, 0.8, 0.4, 0.1, 0.05, 0.3, 0.1])  # started 1 m off its path
+    assert corridor_excursion(distance, 0.5) == pytest.approx(0.4)
+    assert corridor_excursion(np.append(distance, 0.7), 0.5) == pytest.approx(0.7)  # left
+    assert corridor_excursion(np.array([1.0, 0.9]), 0.5) is None  # never within
+

@@ -177,6 +177,11 @@ def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, opti
     else:
         assert within(case + '.loop_p50_ms', loop['p50'], 35.0), loop
         assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.08), loop
+        # A lean link: the PC's nodes in one process take one copy of each odometry, /tf
+        # and joint_states go at 10 Hz (hardware.yaml): what the loop needs at 50 Hz.
+        rates = run.link_rates()
+        assert within(case + '.robot_to_pc_kbit_s', rates['robot_to_pc'], 450.0), rates
+        assert within(case + '.pc_to_robot_kbit_s', rates['pc_to_robot'], 150.0), rates
 
 
 @pytest.fixture(scope='module')

@@ -21,6 +21,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+import yaml
 
 PACKAGE = 'wmr_backstepping'
 RSP = 'robot_state_publisher'
@@ -159,9 +160,30 @@ def quiet_sigint() -> None:
         signal.signal(signal.SIGINT, _launch_has_the_signal)
 
 
+def _group_overrides(context, names: Sequence[str], namespace: str,
+                     overrides: Dict[str, Tuple[str, str]]) -> list:
+    """
+    Return a parameter file of the launch arguments given for a group's nodes, or none.
+
+    Each node's values in a section keyed by its full name, as :func:`_overrides` gives a
+    node of its own (a dictionary would reach every node of the group).
+    """
+    prefix = '/' + namespace if namespace else ''
+    document = {}
+    for name in names:
+        for values in _overrides(context, name, overrides):
+            document['{}/{}'.format(prefix, name)] = {'ros__parameters': values}
+    if not document:
+        return []
+    handle, path = tempfile.mkstemp(prefix='wmr_launch_group_', suffix='.yaml')
+    with os.fdopen(handle, 'w', encoding='utf-8') as stream:
+        yaml.safe_dump(document, stream)
+    return [path]
+
+
 def graph_actions(context, nodes: Sequence[str], ends_run: str,
                   overrides: Dict[str, Tuple[str, str]], robot_description: bool = False,
-                  robots: bool = False) -> list:
+                  robots: bool = False, group: bool = False) -> list:
     """
     Build the nodes and their exit handlers from the evaluated launch arguments.
 
@@ -175,6 +197,8 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
     :param robot_description: offer ``robot_state_publisher`` with ``urdf/wmr.urdf``
     :param robots: offer the ``robots`` argument: N robots under one plant, each robot's
         other nodes in the namespace ``robotK``
+    :param group: the nodes (and the recorder) in one process, ``node_group``: one DDS
+        participant, so that what crosses a network link crosses it once
     :returns: the actions
     """
     quiet_sigint()
@@ -192,6 +216,16 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
     if IfCondition(LaunchConfiguration('record')).evaluate(context):
         layout.append(('recorder', namespace, []))
     started = {}
+    if group:
+        names = [name for name, _, _ in layout]
+        started['node_group'] = Node(
+            package=PACKAGE, executable='node_group', arguments=names,
+            namespace='/' + namespace if namespace else '',
+            parameters=[params_file] + extra + _group_overrides(context, names, namespace,
+                                                                overrides),
+            **options)
+        layout = []
+        ends_run = 'node_group' if ends_run in names else ends_run
     for name, node_namespace, files in layout:
         label = node_namespace.rsplit('/', 1)[-1] + '/' + name if node_namespace != namespace \
             else name

@@ -360,6 +360,12 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
     ParamSpec('initial_yaw', 0.0, 'heading at start-up [rad]', read_only=True),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publication period [s]',
               min_value=0.05, max_value=60.0, read_only=True),
+    ParamSpec('odom_tf_rate', 0.0, 'odom_frame_id -> base_frame_id on /tf at most this often, '
+              'on the odometry stamps (a thin link: the loop needs odom only) [Hz]; 0 = with '
+              'every odometry', min_value=0.0, max_value=1000.0, read_only=True),
+    ParamSpec('joint_states_rate', 0.0, 'joint_states at most this often, on the odometry '
+              'stamps [Hz]; 0 = with every odometry', min_value=0.0, max_value=1000.0,
+              read_only=True),
     ParamSpec('duration', 0.0, 'run length from start-up [s]; the bridge stops the robot and '
               'ends the run after it; 0 = run forever', min_value=0.0, read_only=True),
     *ODOM_QOS,

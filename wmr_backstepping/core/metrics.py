@@ -197,6 +197,53 @@ def gaps(t: np.ndarray, factor: float = 5.0, floor: float = 0.1) -> List[Tuple[f
     return [(float(t[i]), float(t[i + 1])) for i in np.nonzero(steps > limit)[0]]
 
 
+def path_distance(points: np.ndarray, path: np.ndarray, chunk: int = 512) -> np.ndarray:
+    """
+    Return each point's distance to a path, the polyline through its points in order.
+
+    :param points: (N, 2) positions [m]
+    :param path: (M, 2) the path's points, M >= 1 (one point: the distance to it)
+    :param chunk: points compared with every segment at once (memory: chunk x M)
+    :returns: (N,) distances [m]
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    path = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(path) == 0:
+        raise ValueError('a path needs at least one point')
+    start = path[:-1] if len(path) > 1 else path
+    along = (path[1:] if len(path) > 1 else path) - start
+    length2 = np.einsum('ij,ij->i', along, along)
+    safe = np.where(length2 > 0.0, length2, 1.0)
+    result = np.empty(len(points))
+    for first in range(0, len(points), chunk):
+        block = points[first:first + chunk, None, :] - start[None, :, :]
+        # The nearest point of each segment: its start plus the clipped projection.
+        share = np.clip(np.einsum('nmj,mj->nm', block, along) / safe, 0.0, 1.0)
+        share[:, length2 == 0.0] = 0.0
+        offset = block - share[:, :, None] * along[None, :, :]
+        result[first:first + chunk] = np.sqrt(np.einsum('nmj,nmj->nm', offset,
+                                                        offset).min(axis=1))
+    return result
+
+
+def corridor_excursion(distance: np.ndarray, width: float) -> Optional[float]:
+    """
+    Return how far a run strayed from its path once it was within a corridor around it.
+
+    A robot that starts off its path (the paper's start at (2, 3), 1 m outside the circle)
+    is held to the corridor only from the first sample within it.
+
+    :param distance: the distance to the path of each sample, in time order [m]
+    :param width: the corridor's half-width [m]
+    :returns: the largest distance from the first sample within on [m], None when the run
+        never came within the corridor
+    """
+    inside = np.nonzero(np.asarray(distance) <= width)[0]
+    if len(inside) == 0:
+        return None
+    return float(np.max(distance[inside[0]:]))
+
+
 def summary_lines(summary: Dict[str, object]) -> List[str]:
     """
     Format a run's metrics as aligned lines with units, leaving out those that do not apply.

@@ -18,7 +18,9 @@ another host): from each odometry's publish to the arrival of the ``cmd_vel`` ca
 stamp, in ``diagnostics`` and in its closing line (``core/latency.py``). The QoS of ``odom``
 and ``cmd_vel`` are parameters (``config/wifi_qos.yaml`` for a lossy link). Each ``cmd_vel``
 sent to the wheels is echoed on ``cmd_vel_applied`` (what was sent, after clamping, with the
-command's stamp), so a controller knows its commands reach the robot.
+command's stamp), so a controller knows its commands reach the robot. ``/tf`` and
+``joint_states`` go with every odometry, or at most ``odom_tf_rate`` and ``joint_states_rate``
+times a second (a thin link to the PC: the loop needs ``odom`` only).
 """
 
 import collections
@@ -38,6 +40,7 @@ from wmr_backstepping.core.clock import StampMapper
 from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
+from wmr_backstepping.core.throttle import StampThrottle
 from wmr_backstepping.hardware.link import (
     EncoderSample, LinkState, LinkStats, PidGains, SerialLink)
 from wmr_backstepping.messages.conversions import (
@@ -184,6 +187,8 @@ class ArduinoBridge(Node):
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.odom_tf = OdomBroadcaster(self, values['enable_odom_tf'])
+        self._tf_due = StampThrottle(values['odom_tf_rate'])
+        self._joints_due = StampThrottle(values['joint_states_rate'])
         # The I/O thread only appends and triggers; the executor does the rest.
         self._wake = self.create_guard_condition(self._drain)
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
@@ -298,11 +303,14 @@ class ArduinoBridge(Node):
             stamp, state, self.params['odom_frame_id'], self.params['base_frame_id'],
             self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal'])
         self.odom_pub.publish(odom)
-        self.latency.published(to_seconds(stamp), self.steady.now())
-        self.odom_tf.send(odom)
-        self.joint_pub.publish(joint_state(
-            stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
-            [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
+        seconds = to_seconds(stamp)
+        self.latency.published(seconds, self.steady.now())
+        if self._tf_due.due(seconds):
+            self.odom_tf.send(odom)
+        if self._joints_due.due(seconds):
+            self.joint_pub.publish(joint_state(
+                stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
+                [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
 
     def _watch(self) -> None:
         now = self.steady.now()

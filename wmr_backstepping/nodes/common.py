@@ -15,7 +15,7 @@ import signal
 import socket
 import sys
 import threading
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Union
 
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
@@ -392,61 +392,79 @@ def _note_signal(signum: int, frame: Any) -> None:
     """Stand in for Python's handler, which would raise KeyboardInterrupt (see _SignalWatch)."""
 
 
-def spin(node: Node, stop: Optional[StopRequest] = None) -> None:
+def spin(node: Union[Node, Sequence[Node]], stop: Optional[StopRequest] = None) -> None:
     """
     Execute the node's callbacks until a stop is requested or the context shuts down.
 
-    The node's read-only ``executor`` parameter, when declared, picks the executor.
+    The node's read-only ``executor`` parameter, when declared, picks the executor; the
+    nodes of one process (one context) share one executor and must name the same.
 
-    :param node: the node
+    :param node: the node, or the nodes of one context
     :param stop: the stop request to wait for; without one, rclpy's signal handling
         applies (its signal handlers shut the context down)
     :raises ExternalShutdownException: the context was shut down (SIGINT/SIGTERM)
     :raises ConfigError: ``executor`` is ``events`` and this rclpy has no EventsExecutor,
-        or the node uses guard conditions, which it does not support
+        or a node uses guard conditions, which it does not support; nodes of one process
+        that name different executors
     """
+    nodes = [node] if isinstance(node, Node) else list(node)
     try:
-        _spin(node, stop)
+        _spin(nodes, stop)
     except RuntimeError:
         # rclpy's shutdown race (ros2/rclpy#398): a signal shuts the context down between
         # the executor's ok() check and its wait set, which then raises RCLError. A stop.
-        if node.context.ok():
+        if nodes[0].context.ok():
             raise
 
 
-def _events_executor(node: Node) -> Any:
-    """Return an EventsExecutor spinning the node (see :func:`spin`)."""
+def _executor_kind(nodes: Sequence[Node]) -> str:
+    """Return the executor the nodes' ``executor`` parameters name ('' when none does)."""
+    kinds = {node.get_parameter('executor').value for node in nodes
+             if node.has_parameter('executor')}
+    if len(kinds) > 1:
+        raise ConfigError("the nodes of one process share its executor, but their 'executor' "
+                          'parameters name {}: set one for all'.format(
+                              ' and '.join(sorted(kinds))))
+    return kinds.pop() if kinds else ''
+
+
+def _events_executor(nodes: Sequence[Node]) -> Any:
+    """Return an EventsExecutor spinning the nodes (see :func:`spin`)."""
     try:  # experimental: not in every Jazzy rclpy, so imported only when asked for
         from rclpy.experimental import EventsExecutor
     except ImportError:
         raise ConfigError("parameter 'executor' is events, but this rclpy has no "
                           'rclpy.experimental.EventsExecutor: use single_threaded') from None
-    if list(node.guards):
-        raise ConfigError("parameter 'executor' is events, but this node wakes its executor "
-                          "with a guard condition, which rclpy's EventsExecutor does not "
-                          'support: use single_threaded')
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
+    for node in nodes:
+        if list(node.guards):
+            raise ConfigError("parameter 'executor' is events, but {} wakes its executor with "
+                              "a guard condition, which rclpy's EventsExecutor does not "
+                              'support: use single_threaded'.format(node.get_name()))
+    executor = EventsExecutor(context=nodes[0].context)
+    for node in nodes:
+        executor.add_node(node)
     return executor
 
 
-def _spin(node: Node, stop: Optional[StopRequest]) -> None:
-    """Run the executor the ``executor`` parameter names (see :func:`spin`)."""
-    kind = node.get_parameter('executor').value if node.has_parameter('executor') else ''
+def _spin(nodes: Sequence[Node], stop: Optional[StopRequest]) -> None:
+    """Run the executor the ``executor`` parameters name (see :func:`spin`)."""
+    kind = _executor_kind(nodes)
+    context = nodes[0].context
     if kind == 'events':
-        executor = _events_executor(node)
-    elif stop is None:
-        rclpy.spin(node)
+        executor = _events_executor(nodes)
+    elif stop is None and len(nodes) == 1:
+        rclpy.spin(nodes[0])
         return
     else:
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
+        executor = SingleThreadedExecutor(context=context)
+        for node in nodes:
+            executor.add_node(node)
     if stop is None:
         stop = StopRequest()
     # A node that ends its run shuts its context down: that ends the wait too.
-    node.context.on_shutdown(lambda: stop.request('context shut down'))
+    context.on_shutdown(lambda: stop.request('context shut down'))
     try:
-        while node.context.ok() and not stop.requested:
+        while context.ok() and not stop.requested:
             if kind == 'events':
                 # Its spin() runs no timers in this Jazzy build and its wake() does not end
                 # a spin_once(); completing a future from the signal thread can deadlock
@@ -459,7 +477,8 @@ def _spin(node: Node, stop: Optional[StopRequest]) -> None:
     finally:
         # Taken out first: the node's destroy_node waits until no executor uses it, and
         # under the events executor that wait once never ended (a CI run's stack dump).
-        executor.remove_node(node)
+        for node in nodes:
+            executor.remove_node(node)
         executor.shutdown()
 
 
@@ -546,20 +565,20 @@ class DestructionDeadline:
 LAST_SAMPLES_WAIT = 0.4
 
 
-def deliver_last_samples(node: Node, timeout: float) -> bool:
+def deliver_last_samples(nodes: Sequence[Node], timeout: float) -> bool:
     """
-    Wait until every reader of the node's publishers acknowledged what they sent.
+    Wait until every reader of the nodes' publishers acknowledged what they sent.
 
-    :param node: the node about to be destroyed (its context still valid; after a shutdown
-        of the context the middleware cannot be asked, and nothing is waited for)
+    :param nodes: the nodes about to be destroyed, of one context (still valid: after a
+        shutdown of the context the middleware cannot be asked, and nothing is waited for)
     :param timeout: for all publishers together [s]
     :returns: whether every reader acknowledged in time
     """
-    if not node.context.ok():
+    if not nodes or not nodes[0].context.ok():
         return False
     clock = Clock(clock_type=ClockType.STEADY_TIME)
     end = clock.now() + Duration(seconds=timeout)
-    for publisher in list(node.publishers):
+    for publisher in [publisher for node in nodes for publisher in node.publishers]:
         left = end - clock.now()
         try:
             if left.nanoseconds <= 0 or not publisher.wait_for_all_acked(left):
@@ -573,16 +592,34 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
              name: str = 'node', summary: str = '',
              specs: Sequence[ParamSpec] = ()) -> int:
     """
-    Run one node the Jazzy way and return the exit status.
+    Run one node the Jazzy way and return the exit status (see :func:`run_nodes`).
+
+    :param node_factory: builds the node (after ``rclpy.init``)
+    :param args: command line, ``sys.argv`` when None
+    :param name: executable name for messages
+    :param summary: what the executable does, for ``--help``
+    :param specs: its parameters, for ``--help``
+    :returns: process exit status
+    """
+    return run_nodes([node_factory], args, name, summary, specs)
+
+
+def run_nodes(node_factories: Sequence[Callable[[], Node]], args: Optional[List[str]] = None,
+              name: str = 'node', summary: str = '',
+              specs: Sequence[ParamSpec] = ()) -> int:
+    """
+    Run nodes in one process, one context (one DDS participant), the Jazzy way.
 
     ``--help`` prints the parameters; a refused parameter or parameter file prints one
     error line and returns :data:`EXIT_CONFIG_ERROR`. SIGINT and SIGTERM stop the node
     cleanly (status 0, no traceback), under either executor: the running callback
     finishes, the executor returns, further signals are ignored, then the node is
     destroyed (the recorder closes its bag there) and the context shut down. It is a
-    process's ``main()``: SIGINT and SIGTERM stay ignored once it returns.
+    process's ``main()``: SIGINT and SIGTERM stay ignored once it returns. Several nodes
+    share one executor; they are destroyed in their order, after every one has delivered
+    its last samples (a recorder listed last takes in what the others sent last).
 
-    :param node_factory: builds the node (after ``rclpy.init``)
+    :param node_factories: build the nodes, in this order (after ``rclpy.init``)
     :param args: command line, ``sys.argv`` when None
     :param name: executable name for messages
     :param summary: what the executable does, for ``--help``
@@ -605,11 +642,12 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
             watch.close(restore=True)
         print('[{}] error: cannot start: {}'.format(name, _one_line(exc)), file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    node = None
+    nodes: List[Node] = []
     status = 0
     try:
-        node = node_factory()
-        spin(node, None if watch is None else watch.stop)
+        for factory in node_factories:
+            nodes.append(factory())
+        spin(nodes, None if watch is None else watch.stop)
     except ConfigError as exc:
         print('[{}] error: {}'.format(name, exc), file=sys.stderr)
         status = EXIT_CONFIG_ERROR
@@ -618,12 +656,14 @@ def run_node(node_factory: Callable[[], Node], args: Optional[List[str]] = None,
     finally:
         if watch is not None:
             watch.ignore()
-        if node is not None:
+        if nodes:
             # A node that ended its own run in failure (sim_plant's diverged model) says so.
-            status = status or getattr(node, 'exit_status', 0)
-            deliver_last_samples(node, LAST_SAMPLES_WAIT)
+            for node in nodes:
+                status = status or getattr(node, 'exit_status', 0)
+            deliver_last_samples(nodes, LAST_SAMPLES_WAIT)
             deadline = DestructionDeadline()
-            node.destroy_node()
+            for node in nodes:
+                node.destroy_node()
             deadline.cancel()
         rclpy.try_shutdown()
         if watch is not None:

@@ -42,7 +42,7 @@ from typing import Callable  # noqa: E402
 
 #: The node executables (modules of ``wmr_backstepping.nodes`` with a ``main()``).
 NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant',
-         'recorder', 'arduino_bridge', 'excitation', 'web_planner')
+         'recorder', 'arduino_bridge', 'excitation', 'web_planner', 'node_group')
 
 
 def run(name: str) -> None:
@@ -72,6 +72,7 @@ recorder = _console_script('recorder')
 arduino_bridge = _console_script('arduino_bridge')
 excitation = _console_script('excitation')
 web_planner = _console_script('web_planner')
+node_group = _console_script('node_group')
 
 
 if __name__ == '__main__':

@@ -402,6 +402,10 @@ class Recorder(Node):
         super().destroy_node()
 
 
+#: The node class, for running several nodes in one process.
+NODE_CLASS = Recorder
+
+
 def main(args: Optional[List[str]] = None) -> None:
     """
     Run the recorder until SIGINT/SIGTERM; exit non-zero on a refused start.

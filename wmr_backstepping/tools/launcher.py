@@ -9,11 +9,13 @@ leaves no process behind. ``sim`` and ``hardware`` are the closed loop (``sim.la
 robot open-loop for identification (``excite.launch.py``); ``planner`` is the simulated
 robot in real time with the ``web_planner`` page (``config/planner.yaml``). ``--record
 BAG`` records the run's topics with the ``recorder`` node. ``--single-process`` runs the
-nodes in this process on a multi-threaded executor instead. ``--robots N`` runs
-N robots: one ``sim_plant`` simulating them all (one ``/clock``, lock-step across them) and,
-per robot, the controllers in namespace ``/robotK``, each robot on the scenario shifted by
-``ROBOT_SPACING``. ``--host robot`` and ``--host pc`` split a hardware graph across the
-robot's computer (the bridge) and a PC (the rest), which find each other over DDS.
+nodes in one process (``node_group``: one context, one DDS participant) instead.
+``--robots N`` runs N robots: one ``sim_plant`` simulating them all (one ``/clock``,
+lock-step across them) and, per robot, the controllers in namespace ``/robotK``, each robot
+on the scenario shifted by ``ROBOT_SPACING``. ``--host robot`` and ``--host pc`` split a
+hardware graph across the robot's computer (the bridge) and a PC (the rest), which find
+each other over DDS; the PC's nodes (the recorder too) run in one process, so that what
+the robot sends crosses the link once (``--separate-processes`` to run them apart).
 """
 
 import argparse
@@ -135,8 +137,28 @@ def node_command(name: str, params_files: Sequence[str], namespace: str = '') ->
         console script does, so a stop while it still imports ends it quietly, and after
         :func:`blocked_start`, so a stop while its interpreter starts waits for that
     """
-    argv = blocked_start() + [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.entry', name,
-                              '--ros-args', '-r', '__node:=' + name]
+    return _entry_command([name, '--ros-args', '-r', '__node:=' + name], params_files,
+                          namespace)
+
+
+def group_command(names: Sequence[str], params_files: Sequence[str],
+                  namespace: str = '') -> List[str]:
+    """
+    Return the command line that starts nodes in one process (``node_group``).
+
+    :param names: the node executables, in the order they are built and destroyed
+    :param params_files: ROS 2 parameter files, later ones overriding earlier ones
+    :param namespace: the nodes' namespace; '' = the root
+    :returns: the argv (as :func:`node_command`'s, without a node rename)
+    """
+    return _entry_command(['node_group'] + list(names) + ['--ros-args'], params_files,
+                          namespace)
+
+
+def _entry_command(arguments: List[str], params_files: Sequence[str],
+                   namespace: str) -> List[str]:
+    argv = blocked_start() + [sys.executable, '-P', '-m', 'wmr_backstepping.nodes.entry'] + \
+        arguments
     if namespace:
         argv += ['-r', '__ns:=' + namespace]
     for path in params_files:
@@ -229,9 +251,9 @@ def child_environment(environment: Dict[str, str], terminal: bool) -> Dict[str, 
 
 def run_processes(names: Sequence[str], params_files: Sequence[str],
                   extra: Sequence[List[str]] = (),
-                  namespaces: Optional[Sequence[str]] = None) -> int:
+                  namespaces: Optional[Sequence[str]] = None, group: bool = False) -> int:
     """
-    Run nodes as separate processes until the last one (the plant) exits.
+    Run nodes as separate processes (or in one) until the last one (the plant) exits.
 
     The run ends with the nodes stopped (SIGINT, then SIGTERM, then SIGKILL), then the extra
     commands.
@@ -241,13 +263,18 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
     :param extra: further commands to run alongside, as ``[name, argv...]``
     :param namespaces: each node's namespace ('' = the root; None = all at the root); a
         namespaced node's log lines are prefixed ``robot1/<name>``
+    :param group: all the nodes in one process, ``node_group`` (at the root), whose end
+        ends the run
     :returns: the plant's exit status (130 on Ctrl-C)
     """
     namespaces = list(namespaces) if namespaces is not None else [''] * len(names)
-    commands = [((namespace.strip('/') + '/' if namespace else '') + name,
-                 node_command(name, params_files, namespace))
-                for name, namespace in zip(names, namespaces)] + \
-        [(item[0], list(item[1:])) for item in extra]
+    if group:
+        nodes = [('node_group', group_command(names, params_files))]
+    else:
+        nodes = [((namespace.strip('/') + '/' if namespace else '') + name,
+                  node_command(name, params_files, namespace))
+                 for name, namespace in zip(names, namespaces)]
+    commands = nodes + [(item[0], list(item[1:])) for item in extra]
     width = max(len(name) for name, _ in commands)
     processes: Dict[str, subprocess.Popen] = {}
     threads = []
@@ -269,7 +296,7 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
                                       daemon=True)
             thread.start()
             threads.append(thread)
-        plant = processes[commands[len(names) - 1][0]]
+        plant = processes[nodes[-1][0]]
         while not interrupted.is_set():
             if plant.poll() is not None:
                 break
@@ -286,57 +313,13 @@ def run_processes(names: Sequence[str], params_files: Sequence[str],
     finally:
         # The nodes first, the extra commands (recorders) once the nodes are gone: a
         # recorder takes what the nodes sent before their stop, delivered while they stop.
-        nodes = {name: processes[name] for name, _ in commands[:len(names)]
-                 if name in processes}
-        stop_all(nodes)
+        stop_all({name: processes[name] for name, _ in nodes if name in processes})
         stop_all(processes)
         for thread in threads:
             thread.join(timeout=2.0)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print('[wmr_launch] all processes stopped', flush=True)
-    return status
-
-
-def run_single_process(names: Sequence[str], params_files: Sequence[str]) -> int:
-    """
-    Run nodes in this process on a multi-threaded executor.
-
-    :param names: node executables
-    :param params_files: parameter files for all
-    :returns: exit status
-    """
-    import importlib
-
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-
-    from wmr_backstepping.nodes.common import ConfigError as NodeConfigError
-
-    argv = ['wmr_launch', '--ros-args']
-    for path in params_files:
-        argv += ['--params-file', path]
-    rclpy.init(args=argv)
-    nodes = []
-    executor = MultiThreadedExecutor(num_threads=4)
-    status = 0
-    try:
-        for name in names:
-            module = importlib.import_module('wmr_backstepping.nodes.' + name)
-            nodes.append(module.NODE_CLASS())
-        for node in nodes:
-            executor.add_node(node)
-        executor.spin()
-    except NodeConfigError as exc:
-        print('[wmr_launch] error: {}'.format(exc), file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
     return status
 
 
@@ -504,8 +487,14 @@ def main(args: Optional[List[str]] = None) -> int:
                         help="the robot and the PC as two hosts: 'robot' starts only the "
                         "bridge (on the robot's computer), 'pc' everything else (ended by "
                         "Ctrl-C unless the graph's last node is there); default: all")
-    parser.add_argument('--single-process', action='store_true',
-                        help='run all nodes in one process (multi-threaded executor)')
+    layout = parser.add_mutually_exclusive_group()
+    layout.add_argument('--single-process', action='store_true',
+                        help='run all nodes (the recorder too) in one process, one DDS '
+                        'participant (node_group); the default of --host pc, where the '
+                        "robot's topics then cross the link once")
+    layout.add_argument('--separate-processes', action='store_true',
+                        help='run each node in a process of its own (the default but for '
+                        '--host pc)')
     parser.add_argument('--robots', type=int, default=1, metavar='N',
                         help='sim: N robots, one plant (one /clock) and per robot the '
                         'controllers in namespace /robotK, each shifted by {} m'.format(
@@ -518,10 +507,14 @@ def main(args: Optional[List[str]] = None) -> int:
         parser.error(str(exc))
     if options.robots < 1:
         parser.error('--robots must be at least 1')
+    grouped = options.single_process or (options.host == 'pc' and not
+                                         options.separate_processes)
     if options.robots > 1 and (options.graph != 'sim' or options.single_process):
         parser.error('--robots N > 1 needs the sim graph in separate processes')
-    if options.record and options.single_process:
-        parser.error('--record needs the graph in separate processes')
+    if options.record and grouped and graph_names[-1] in names:
+        parser.error('--record in one process with {0}: the end of {0} would end the '
+                     'recorder before its last samples; record with each node in its own '
+                     'process'.format(graph_names[-1]))
     if options.record and os.path.exists(options.record):
         parser.error('--record {}: exists already (the recorder never overwrites a '
                      'bag)'.format(options.record))
@@ -571,9 +564,17 @@ def main(args: Optional[List[str]] = None) -> int:
                 [node for _ in robots for node in ROBOT_NODES] + [names[-1]], files,
                 _recorder(options.record, files),
                 namespaces=['/' + robot for robot in robots for _ in ROBOT_NODES] + [''])
+        if grouped:
+            if options.record:  # one of the group: its bag in its own file section
+                names = names + ['recorder']
+                overrides.setdefault('recorder', {})['output'] = os.path.abspath(
+                    options.record)
+                if options.graph in RECORDED_FROM_START:
+                    overrides['recorder']['wait_for_topics'] = list(
+                        RECORDED_FROM_START[options.graph])
+            return run_processes(names, [params_file] + extra_files + write_overrides(
+                overrides, folder), group=True)
         params_files = [params_file] + extra_files + write_overrides(overrides, folder)
-        if options.single_process:
-            return run_single_process(names, params_files)
         return run_processes(names, params_files, _recorder(
             options.record, params_files, RECORDED_FROM_START.get(options.graph, ())))
 

@@ -4,11 +4,13 @@ Two hosts on one machine: the robot and the PC as network namespaces joined by o
 For the tests and the link benchmark of the split graph (README, "Robot and PC"). Needs
 root, iproute2 and iptables (Linux only; nothing here imports ROS). :class:`TwoHosts`
 builds the namespaces ``<tag>pc`` and ``<tag>rb`` (a tag unique to the process and the
-instance), joins them by a veth pair or, for delay and jitter, by a pair of TUN devices
-with :class:`Relay` forwarding between them, and removes all of it on :meth:`down`,
-killing whatever still runs inside. Impairments: random loss per direction (iptables'
-``statistic`` match), a rate limit (``tbf``), a cut (every packet on the link dropped) and
-a link without multicast (dropped on the link; each host keeps its route). Loss and cuts
+instance), joins them by a veth pair or, for delay, jitter and reordering, by a pair of
+TUN devices with :class:`Relay` forwarding between them, and removes all of it on
+:meth:`down`, killing whatever still runs inside. Impairments: random loss per direction
+(iptables' ``statistic`` match), a rate limit (``tbf``), delay and jitter that may change
+while the link runs, reordering, a cut (every packet on the link dropped) and a link
+without multicast (dropped on the link; each host keeps its route). :meth:`TwoHosts.traffic`
+counts the bytes each way. Loss and cuts
 drop packets as they arrive (INPUT), silently as a radio link loses them: a DROP in OUTPUT
 would fail the sender's ``sendto`` with EPERM instead.
 
@@ -16,15 +18,18 @@ The namespaces share ``/dev/shm``, but Fast DDS does not take its shared-memory 
 to a participant of another namespace (their addresses differ): during a cut nothing
 crosses, which the tests check.
 
-``python -m wmr_backstepping.tools.netlab relay --tun-a A --tun-b B --delay S --jitter S``
-runs the relay alone; ``python -m wmr_backstepping.tools.netlab sweep`` removes namespaces
-left by a killed process.
+``python -m wmr_backstepping.tools.netlab relay --tun-a A --tun-b B --delay S --jitter S
+[--reorder]`` runs the relay alone (``delay D jitter J`` lines on its input change them);
+``python -m wmr_backstepping.tools.netlab sweep`` removes namespaces left by a killed
+process.
 """
 
 import argparse
 import fcntl
 import heapq
 import itertools
+import json
+import math
 import os
 import random
 import select
@@ -103,19 +108,23 @@ class Relay:
     """
     Forward IP packets between two TUN devices, each way after a delay with jitter.
 
-    Release times never go backwards (a packet waits for the one before it), so the link
-    delays without reordering, as a Wi-Fi link's queue does.
+    By default release times never go backwards (a packet waits for the one before it), so
+    the link delays without reordering, as a Wi-Fi link's queue does; with ``reorder`` each
+    packet keeps its own delay, and a packet whose jitter is smaller overtakes the one
+    before it. The delay and jitter can change while it runs (:meth:`set_delay`; a line
+    ``delay D jitter J`` on the control input of :meth:`serve`).
 
     :param tun_a: name of the first TUN device (created by the relay)
     :param tun_b: name of the second
     :param delay: one-way delay added to every packet [s]
     :param jitter: a uniform extra delay in [0, jitter] per packet [s]
     :param seed: random seed of the jitter
+    :param reorder: let jitter reorder the packets
     """
 
     def __init__(self, tun_a: str, tun_b: str, delay: float = 0.0, jitter: float = 0.0,
-                 seed: int = 0) -> None:
-        self.delay, self.jitter = delay, jitter
+                 seed: int = 0, reorder: bool = False) -> None:
+        self.delay, self.jitter, self.reorder = delay, jitter, reorder
         self._random = random.Random(seed)
         self.fds = [self._open(tun_a), self._open(tun_b)]
         self.forwarded = [0, 0]
@@ -127,15 +136,41 @@ class Relay:
         os.set_blocking(fd, False)
         return fd
 
-    def serve(self, stop) -> None:
+    def set_delay(self, delay: float, jitter: float) -> None:
+        """
+        Change the delay and jitter of the packets read from now on.
+
+        :param delay: one-way delay [s], >= 0
+        :param jitter: uniform extra delay [s], >= 0
+        :raises ValueError: a negative or non-finite value
+        """
+        if not all(math.isfinite(v) and v >= 0.0 for v in (delay, jitter)):
+            raise ValueError('delay and jitter must be finite and >= 0 s')
+        self.delay, self.jitter = delay, jitter
+
+    def _command(self, line: str) -> None:
+        """Apply one control line, ``delay D jitter J``; answer ``ok`` or why not."""
+        words = line.split()
+        try:
+            if len(words) != 4 or words[0] != 'delay' or words[2] != 'jitter':
+                raise ValueError('expected: delay D jitter J')
+            self.set_delay(float(words[1]), float(words[3]))
+            print('ok', flush=True)
+        except ValueError as exc:
+            print('error: {}'.format(exc), flush=True)
+
+    def serve(self, stop, control: Optional[int] = None) -> None:
         """
         Forward until ``stop()`` is true (checked at least every 0.1 s).
 
         :param stop: callable returning True to end
+        :param control: a readable fd of control lines (:meth:`_command`), or None
         """
         queue: List[tuple] = []  # (release time, sequence, output fd, packet)
         last_release = [0.0, 0.0]
         sequence = itertools.count()
+        inputs = self.fds + ([control] if control is not None else [])
+        pending = b''
         while not stop():
             now = time.monotonic()
             while queue and queue[0][0] <= now:
@@ -145,17 +180,29 @@ class Relay:
                 except OSError:  # the device is down: the packet is lost, as on a link
                     pass
             timeout = 0.1 if not queue else max(0.0, queue[0][0] - time.monotonic())
-            readable, _, _ = select.select(self.fds, [], [], min(timeout, 0.1))
+            readable, _, _ = select.select(inputs, [], [], min(timeout, 0.1))
+            if control is not None and control in readable:
+                data = os.read(control, 4096)
+                if not data:  # the controller went away: keep forwarding as set
+                    inputs.remove(control)
+                    control = None
+                pending += data
+                while b'\n' in pending:
+                    line, pending = pending.split(b'\n', 1)
+                    self._command(line.decode(errors='replace'))
             for fd in readable:
+                if fd not in self.fds:
+                    continue
                 direction = self.fds.index(fd)
                 while True:
                     try:
                         packet = os.read(fd, 65536)
                     except (BlockingIOError, OSError):
                         break
-                    release = max(time.monotonic() + self.delay
-                                  + self._random.uniform(0.0, self.jitter),
-                                  last_release[direction])
+                    release = time.monotonic() + self.delay + \
+                        self._random.uniform(0.0, self.jitter)
+                    if not self.reorder:
+                        release = max(release, last_release[direction])
                     last_release[direction] = release
                     self.forwarded[direction] += 1
                     heapq.heappush(queue, (release, next(sequence), self.fds[1 - direction],
@@ -177,16 +224,18 @@ class TwoHosts:
     :param jitter: the relay's uniform extra delay [s]
     :param multicast: route 224.0.0.0/4 over the link on both sides (Fast DDS' default
         discovery needs it; without, multicast is also dropped)
+    :param reorder: the relay lets jitter reorder packets
     """
 
     _instances = itertools.count()
 
     def __init__(self, link: str = 'veth', delay: float = 0.0, jitter: float = 0.0,
-                 multicast: bool = True) -> None:
+                 multicast: bool = True, reorder: bool = False) -> None:
         if link not in ('veth', 'relay'):
             raise ValueError("link must be 'veth' or 'relay'")
         tag = '{}x{}'.format(os.getpid(), next(self._instances))
         self.link, self.delay, self.jitter, self.multicast = link, delay, jitter, multicast
+        self.reorder = reorder
         self.names = {PC: PREFIX + tag + 'pc', ROBOT: PREFIX + tag + 'rb'}
         short = tag[-9:]
         self.devices = {PC: 'wl' + short + 'p', ROBOT: 'wl' + short + 'r'}
@@ -248,9 +297,10 @@ class TwoHosts:
     def _start_relay(self) -> None:
         argv = [sys.executable, '-m', 'wmr_backstepping.tools.netlab', 'relay',
                 '--tun-a', self.devices[PC], '--tun-b', self.devices[ROBOT],
-                '--delay', repr(self.delay), '--jitter', repr(self.jitter)]
-        self._relay = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True,
-                                       start_new_session=True)
+                '--delay', repr(self.delay), '--jitter', repr(self.jitter)] + \
+            (['--reorder'] if self.reorder else [])
+        self._relay = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                       text=True, start_new_session=True)
         line = self._relay.stdout.readline()
         if not line.startswith('ready'):
             raise LabError('the relay did not start: {!r}'.format(line))
@@ -275,6 +325,7 @@ class TwoHosts:
                 self._relay.kill()
                 self._relay.wait()
             self._relay.stdout.close()
+            self._relay.stdin.close()
 
     # commands inside ----------------------------------------------------------------------
 
@@ -347,6 +398,40 @@ class TwoHosts:
                                       'root', 'tbf', 'rate', rate, 'burst', burst, 'latency',
                                       latency])
 
+    def set_delay(self, delay: float, jitter: float = 0.0) -> None:
+        """
+        Change the relay's one-way delay and jitter while the link runs.
+
+        :param delay: [s]
+        :param jitter: uniform extra delay [s]
+        :raises LabError: the link is no relay, or the relay refused the values
+        """
+        if self._relay is None:
+            raise LabError("delay needs link='relay'")
+        self._relay.stdin.write('delay {!r} jitter {!r}\n'.format(float(delay), float(jitter)))
+        self._relay.stdin.flush()
+        answer = self._relay.stdout.readline().strip()
+        if answer != 'ok':
+            raise LabError('the relay refused delay {} jitter {}: {}'.format(
+                delay, jitter, answer or 'no answer'))
+        self.delay, self.jitter = delay, jitter
+
+    def traffic(self) -> Dict[str, Dict[str, int]]:
+        """
+        Return the bytes each host has sent and received over the link so far.
+
+        :returns: host -> {'sent': bytes, 'received': bytes} (the link device's counters,
+            IP packets with their headers, before the loss rules drop any)
+        """
+        counts = {}
+        for host in (PC, ROBOT):
+            result = _run(['ip', '-j', '-s', '-n', self.names[host], 'link', 'show', 'dev',
+                           self.devices[host]])
+            stats = json.loads(result.stdout)[0]['stats64']
+            counts[host] = {'sent': int(stats['tx']['bytes']),
+                            'received': int(stats['rx']['bytes'])}
+        return counts
+
     def cut(self) -> None:
         """Drop every packet on the link both ways (the robot out of range)."""
         if self._cut_rules:
@@ -364,13 +449,14 @@ class TwoHosts:
 
 
 def _relay_main(options) -> int:
-    relay = Relay(options.tun_a, options.tun_b, options.delay, options.jitter, options.seed)
+    relay = Relay(options.tun_a, options.tun_b, options.delay, options.jitter, options.seed,
+                  options.reorder)
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     print('ready', flush=True)
     try:
-        relay.serve(lambda: bool(stopping))
+        relay.serve(lambda: bool(stopping), control=sys.stdin.fileno())
     finally:
         relay.close()
     return 0
@@ -391,6 +477,8 @@ def main(args: Optional[List[str]] = None) -> int:
     relay.add_argument('--delay', type=float, default=0.0, help='one-way [s]')
     relay.add_argument('--jitter', type=float, default=0.0, help='uniform extra [s]')
     relay.add_argument('--seed', type=int, default=0)
+    relay.add_argument('--reorder', action='store_true',
+                       help='let the jitter reorder packets (default: in order)')
     commands.add_parser('sweep', help='remove namespaces left by a killed process')
     options = parser.parse_args(args)
     if options.command == 'relay':

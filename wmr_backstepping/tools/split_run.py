@@ -1,14 +1,15 @@
 """
 Rehearse the robot and the PC as two hosts: the hardware graph split over an impaired link.
 
-``python -m wmr_backstepping.tools.split_run [--loss F] [--delay S] [--jitter S]
-[--duration S] [--params FILE] [--cut START LENGTH] [--keep DIR]`` (root; iproute2,
-iptables) builds the two hosts of :mod:`wmr_backstepping.tools.netlab`, runs in ``robot``
-the emulated Arduino and ``wmr_launch hardware --host robot`` (the bridge), in ``pc``
-``wmr_launch hardware --host pc --record BAG`` (trajectory generator, both controllers, the
-recorder), exactly as on two machines, and prints what the bridge measured of the loop
-(odom -> cmd_vel latency, odometry answered), the distance error RMS of the last 15 s and
-the gaps in the PC's odometry. The tests and ``benchmarks/bench_link.py`` use
+``python -m wmr_backstepping.tools.split_run [--loss F] [--rate R] [--delay S] [--jitter S]
+[--reorder] [--duration S] [--params FILE] [--cut START LENGTH] [--keep DIR]`` (root;
+iproute2, iptables) builds the two hosts of :mod:`wmr_backstepping.tools.netlab`, runs in
+``robot`` the emulated Arduino and ``wmr_launch hardware --host robot`` (the bridge), in
+``pc`` ``wmr_launch hardware --host pc --record BAG`` (trajectory generator, both
+controllers and the recorder in one process), exactly as on two machines, and prints what
+the bridge measured of the loop (odom -> cmd_vel latency, odometry answered), the distance
+error RMS of the last 15 s, the link's traffic each way and the gaps in the PC's
+odometry. The tests and ``benchmarks/bench_link.py`` use
 :func:`split_run`.
 """
 
@@ -23,7 +24,7 @@ import sys
 import tempfile
 import threading
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -142,6 +143,21 @@ class SplitRun:
         return {'p50': float(p50), 'p99': float(p99), 'max': float(largest),
                 'answered': int(answered), 'sent': int(sent)}
 
+    def link_rates(self) -> Dict[str, float]:
+        """
+        Return what crossed the link each way while the loop ran, per second.
+
+        :returns: ``robot_to_pc`` and ``pc_to_robot`` [kbit/s] (IP packets, headers
+            included, as sent) between the run's ``traffic_start`` and ``traffic_end``
+        :raises ValueError: the run took no such counts (a run shorter than its window)
+        """
+        if 'traffic_end' not in self.events:
+            raise ValueError('this run counted no traffic (shorter than its window)')
+        (t0, first), (t1, last) = self.events['traffic_start'], self.events['traffic_end']
+        return {'robot_to_pc': (last['robot']['sent'] - first['robot']['sent']) * 8e-3
+                / (t1 - t0),
+                'pc_to_robot': (last['pc']['sent'] - first['pc']['sent']) * 8e-3 / (t1 - t0)}
+
     def odometry_at(self, wall_time: float) -> tuple:
         """
         Return the bag's odometry position at a wall-clock instant, in the robot's frame.
@@ -161,8 +177,10 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
               pc_env: Optional[Dict[str, str]] = None,
               robot_env: Optional[Dict[str, str]] = None,
               pc_sets: Sequence[str] = (), robot_sets: Sequence[str] = (),
+              pc_options: Sequence[str] = (),
               params: Optional[Path] = None, extra_params: Sequence[str] = (),
-              port: Optional[str] = None, timeout: float = 150.0) -> SplitRun:
+              port: Optional[str] = None, timeout: float = 150.0,
+              traffic_window: Optional[Tuple[float, float]] = None) -> SplitRun:
     """
     Run the hardware graph split across the two hosts for ``duration`` seconds.
 
@@ -176,14 +194,20 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
     :param robot_env: extra environment of the robot's processes
     :param pc_sets: ``--set`` arguments of the PC's launcher
     :param robot_sets: ``--set`` arguments of the robot's launcher
+    :param pc_options: further arguments of the PC's launcher (``--separate-processes``)
     :param params: parameter file of both (default: the shipped hardware.yaml)
     :param extra_params: parameter files both apply after it (``wifi_qos.yaml``)
     :param port: the bridge's port of a robot of the caller's (the firmware in simavr: a
         serial device has no network, so where it runs does not matter); None starts the
         emulated Arduino on the robot host
     :param timeout: wall-time limit of the robot's run [s]
+    :param traffic_window: when to count the link's bytes, (start, end) [s after the robot's
+        start]; by default from 10 s (discovery is over) to 3 s before the end, in runs of
+        more than 15 s (:meth:`SplitRun.link_rates`)
     :returns: the run (``pose`` empty with ``port``); every process it started has ended
     """
+    if traffic_window is None and duration > 15.0:
+        traffic_window = (10.0, duration - 3.0)
     bag = Path(folder) / 'bag'
     file_args = ['--params', str(params)] if params else []
     for path in extra_params:
@@ -205,6 +229,7 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
                    str(bag), *file_args]
         for item in pc_sets:
             pc_argv += ['--set', item]
+        pc_argv += list(pc_options)
         pc = lab.popen('pc', pc_argv, env=dict(env, **(pc_env or {})), stdout=subprocess.PIPE,
                        stderr=subprocess.STDOUT, text=True)
         processes['pc'] = pc
@@ -219,9 +244,16 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
         processes['robot'] = robot
         robot_log = Output(robot)
         control = RunControl(lab, time.monotonic(), emulator)
+        counter = None
+        if traffic_window is not None:
+            counter = threading.Thread(target=_count_traffic, args=(control, traffic_window),
+                                       daemon=True)
+            counter.start()
         if during is not None:
             during(control)
         robot.wait(timeout=timeout)
+        if counter is not None:
+            counter.join(timeout=5.0)
         pose = tuple(float(value) for value in control.ask('pose').split()[1:]) \
             if emulator is not None else ()
         os.killpg(pc.pid, signal.SIGINT)  # the user's Ctrl-C on the PC: the bag closes
@@ -234,6 +266,16 @@ def split_run(lab: TwoHosts, folder: Path, env: Dict[str, str], duration: float 
             for stream in (process.stdin, process.stdout):
                 if stream is not None:
                     stream.close()
+
+
+def _count_traffic(control: RunControl, window: Tuple[float, float]) -> None:
+    """Note the link's byte counts at the window's start and end (a thread of the run)."""
+    for name, at in zip(('traffic_start', 'traffic_end'), window):
+        control.wait_until(at)
+        try:
+            control.events[name] = (time.monotonic(), control.lab.traffic())
+        except LabError:  # the hosts went down: the run ended first
+            return
 
 
 def link_cut(start: float, length: float) -> Callable[[RunControl], None]:
@@ -265,7 +307,9 @@ def main(args: Optional[List[str]] = None) -> int:
     parser.add_argument('--loss', type=float, default=0.0, help='loss each way (0.05 = 5 %%)')
     parser.add_argument('--delay', type=float, default=0.0, help='one-way delay [s] (relay)')
     parser.add_argument('--jitter', type=float, default=0.0, help='extra uniform delay [s]')
-    parser.add_argument('--rate', help="tbf rate limit each way, e.g. '2mbit' (veth)")
+    parser.add_argument('--reorder', action='store_true',
+                        help='let the jitter reorder packets (relay)')
+    parser.add_argument('--rate', help="tbf rate limit each way, e.g. '1mbit'")
     parser.add_argument('--cut', type=float, nargs=2, metavar=('START', 'LENGTH'),
                         help='cut the link START s after the robot starts, for LENGTH s')
     parser.add_argument('--duration', type=float, default=40.0, help='run length [s]')
@@ -275,15 +319,16 @@ def main(args: Optional[List[str]] = None) -> int:
                         help='parameter file both hosts apply after it (wifi_qos.yaml)')
     parser.add_argument('--keep', type=Path, help='keep the bag and the logs in this folder')
     options = parser.parse_args(args)
-    if options.rate and (options.delay or options.jitter):
-        parser.error('--rate shapes the veth link; --delay and --jitter need the relay')
+    if options.reorder and not options.jitter:
+        parser.error('--reorder needs --jitter (the relay reorders by its jitter)')
     link = 'relay' if options.delay or options.jitter else 'veth'
     folder = options.keep or Path(tempfile.mkdtemp(prefix='split_run_'))
     folder.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     try:
-        with TwoHosts(link=link, delay=options.delay, jitter=options.jitter) as lab:
+        with TwoHosts(link=link, delay=options.delay, jitter=options.jitter,
+                      reorder=options.reorder) as lab:
             lab.set_loss(options.loss)
             if options.rate:
                 lab.set_rate(options.rate)
@@ -303,6 +348,12 @@ def main(args: Optional[List[str]] = None) -> int:
     print('odom -> cmd_vel latency p50 {p50:.1f} ms, p99 {p99:.1f} ms, max {max:.1f} ms; '
           '{answered} of {sent} odom answered'.format(**loop))
     print('distance error RMS, last 15 s: {:.4f} m'.format(run.late_rms()))
+    try:
+        rates = run.link_rates()
+        print('link: robot -> pc {:.0f} kbit/s, pc -> robot {:.0f} kbit/s'.format(
+            rates['robot_to_pc'], rates['pc_to_robot']))
+    except ValueError:
+        pass
     for start, end in gaps(run.data().series['odom']['t']):
         print('odom gap: {:.2f} s from t = {:.2f} s'.format(end - start, start))
     print('bag and logs: {}'.format(folder))
