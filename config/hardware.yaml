@@ -8,17 +8,25 @@
 # lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
 # Its excitation section drives the robot open-loop for identification instead
 # (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): README, "Bring up a robot".
-# QoS of odom and cmd_vel, on every node of them: reliable (any subscriber matches, a viewer
-# or `ros2 topic echo` too), depth 1. A control loop wants the newest sample only, and at
-# depth 10 a reliable reader holds every sample behind a lost one until its repair: across a
-# link with 5 % loss each way odom -> cmd_vel p99 ~200-240 ms against ~25 ms at depth 1
-# (docs/topics.md, section 8). On one machine or a wire nothing is lost and both are alike.
-# config/wifi_qos.yaml (odom best effort) is the profile for a link where repairs cost air time.
+# QoS of odom and cmd_vel, on every node of them: best effort, depth 1. A control loop
+# wants the newest sample only: a repair would come after the next one, and over a link
+# every reliable reader acknowledges every sample (the PC's three readers of odom: 180
+# kbit/s back to the robot at 50 Hz), while at depth 10 a reliable reader also holds every
+# sample behind a lost one until its repair (odom -> cmd_vel p99 ~200-240 ms at 5 % loss
+# each way against ~25 ms at depth 1: docs/topics.md, section 8). A viewer subscribes best
+# effort too (`ros2 topic echo` adapts by itself, RViz: the display's Reliability Policy);
+# the recorder adapts by itself. config/wifi_qos.yaml makes cmd_vel reliable for a lossy
+# link with room to spare (fewer odometry unanswered, ~120 kbit/s more).
 /**:
   ros__parameters:
     control_period: 0.02         # [s] 50 Hz: one encoder report per period
     use_sim_time: false          # real time: every node runs on the wall clock
     lock_step: false             # real time: answer each input at once
+    # The loop latency the dynamic controller's gain/rate check accepts the gains for
+    # (odometry out to its command at the wheels), and the limit the bridge holds the loop
+    # to at run time: its gains diverge from ~0.12 s, clean links measure ~4 ms (p99), 5 %
+    # loss ~25 ms. Beyond it the robot stops until commands come in time again.
+    stability_command_latency: 0.08  # [s]
 
 /**/trajectory_generator:
   ros__parameters:
@@ -38,7 +46,7 @@
     ky: 1.0
     lx: 0.4
     ly: 0.4
-    odom_reliability: reliable
+    odom_reliability: best_effort
     odom_depth: 1
 
 /**/dynamic_controller:
@@ -52,12 +60,13 @@
     k2: [10.0, 5.0]
     gamma: [1.0, 1.0]            # low: the estimator sees 50 Hz quantized velocities
     filter_frequency: 20.0
+    stability_measurement: encoder  # odom velocities are encoder differences over a period
     input_timeout: 0.2           # [s] ten periods without odom: send zero
     command_feedback: true       # step only while the bridge echoes its commands
                                  # (cmd_vel_applied): no wind-up before they reach the robot
-    odom_reliability: reliable
+    odom_reliability: best_effort
     odom_depth: 1
-    cmd_vel_reliability: reliable
+    cmd_vel_reliability: best_effort
     cmd_vel_depth: 1
 
 /**/arduino_bridge:
@@ -71,15 +80,18 @@
     quadrature_factor: 4
     sample_rate: 50.0
     cmd_vel_timeout: 0.5
+    supervise_loop: true         # stop when the loop leaves stability_command_latency
+    supervision_recover_time: 1.0  # [s] of timely commands before driving again
     initial_x: 2.0
     initial_y: 3.0
     initial_yaw: 0.0
     duration: 0.0                # run until stopped
     odom_tf_rate: 10.0           # [Hz] /tf and joint_states for a viewer; the loop takes
     joint_states_rate: 10.0      # odom at sample_rate (a thin link: README, Robot and PC)
-    odom_reliability: reliable
+    cmd_vel_applied_rate: 10.0   # [Hz] the echo command_feedback needs within 0.2 s
+    odom_reliability: best_effort
     odom_depth: 1
-    cmd_vel_reliability: reliable
+    cmd_vel_reliability: best_effort
     cmd_vel_depth: 1
 
 /**/excitation:
@@ -93,9 +105,9 @@
     ramp_time: 2.0
     settle_time: 2.0
     seed: 1
-    odom_reliability: reliable
+    odom_reliability: best_effort
     odom_depth: 1
-    cmd_vel_reliability: reliable
+    cmd_vel_reliability: best_effort
     cmd_vel_depth: 1
     linear:
       x:
@@ -106,7 +118,7 @@
 
 /**/web_planner:                 # when a page watches the robot
   ros__parameters:
-    odom_reliability: reliable
+    odom_reliability: best_effort
     odom_depth: 1
-    cmd_vel_reliability: reliable
+    cmd_vel_reliability: best_effort
     cmd_vel_depth: 1

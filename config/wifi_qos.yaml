@@ -7,14 +7,15 @@
 # PC"): at the nodes' default depth 10 a reliable reader holds every sample behind a lost one
 # until its repair, odom -> cmd_vel p99 ~235 ms; at depth 1 there is nothing to wait for (the
 # writer keeps only the newest sample) and the p99 is ~25 ms, reliable or best effort.
-# hardware.yaml already sets reliable, depth 1 on both topics; this profile changes odom:
-# - odom best_effort, depth 1: a repair would come after the next odometry (20 ms later at
-#   50 Hz), which the controllers answer anyway; a lost one is a period without an answer,
-#   and no repair takes air time.
-#   A best_effort subscription also takes a reliable publisher (a viewer, the recorder).
-# - cmd_vel reliable, depth 1 (as in hardware.yaml): a lost command is sent again while it
-#   is still the newest, so fewer odometry go unanswered (9.5 % against 12 % best effort),
-#   at the same latency; depth 1 never queues old commands.
+# hardware.yaml sets best effort, depth 1 on both topics (the lean link: every reliable
+# reader acknowledges every sample); this profile makes cmd_vel reliable again:
+# - odom best_effort, depth 1 (as in hardware.yaml): a repair would come after the next
+#   odometry (20 ms later at 50 Hz), which the controllers answer anyway; a lost one is a
+#   period without an answer, and no repair takes air time.
+# - cmd_vel reliable, depth 1: a lost command is sent again while it is still the newest, so
+#   fewer odometry go unanswered (9.5 % against 12 % best effort), at the same latency; depth
+#   1 never queues old commands. It costs a heartbeat from the PC and an acknowledgement from
+#   the robot per command, about 120 kbit/s together at 50 Hz: for a link with room to spare.
 # Every node on these topics needs this file: a reliable subscription matches no
 # best_effort publisher (the recorder adapts by itself).
 

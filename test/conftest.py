@@ -49,7 +49,7 @@ TIERS = {
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
         'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
-        'test_clock'),
+        'test_clock', 'test_supervision'),
     # The package as delivered: ament_flake8 and ament_pep257 over the sources, package.xml
     # with catkin_pkg and a colcon build into a scratch workspace (only what the venv
     # installs, no rclpy context, no DDS).

@@ -14,7 +14,7 @@ from graph_helpers import (
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from test_identification_graph import identified_model, launch_excitation
 from test_nodes import Recording
 from tf2_msgs.msg import TFMessage
@@ -176,9 +176,11 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
     ('ticks_per_turn:=0', "parameter 'ticks_per_turn'"),
     ('quadrature_factor:=3', 'quadrature_factor must be one of'),
     ('protocol:=modbus', "'protocol' must be one of"),
+    ('supervise_loop:=true cmd_vel_stamped:=false', 'supervise_loop needs cmd_vel_stamped'),
 ])
 def test_bad_parameters_give_one_error_line(argument, expected):
-    assert expected in refused_start(python_module(BRIDGE, '--ros-args', '-p', argument),
+    settings = [word for value in argument.split() for word in ('-p', value)]
+    assert expected in refused_start(python_module(BRIDGE, '--ros-args', *settings),
                                      domain_id(21))
 
 
@@ -193,7 +195,11 @@ def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
     :returns: (the process, its output, the observer's Recording)
     """
     observer = Observer(domain)
-    recording = Recording(observer, scenario=None)  # real time: the received reference
+    # Best effort, as hardware.yaml offers odom (a reliable reader would match nothing);
+    # real time: the received reference.
+    recording = Recording(observer, QoSProfile(depth=10000,
+                                               reliability=ReliabilityPolicy.BEST_EFFORT),
+                          scenario=None)
     argv = python_module('wmr_backstepping.tools.launcher', 'hardware', '--duration', '40',
                          '--set', 'arduino_bridge:port:=' + port)
     try:

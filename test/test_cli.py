@@ -363,7 +363,7 @@ def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_
                              env) as launch:
         # The shipped file's bridge runs until stopped, here by Ctrl-C.
         assert param_get(env, '/arduino_bridge', 'port') == 'loop://', launch.output
-        assert param_get(env, '/arduino_bridge', 'odom_reliability') == 'reliable'
+        assert param_get(env, '/arduino_bridge', 'odom_reliability') == 'best_effort'
         # Not an argument: the file's value.
         assert float(param_get(env, '/arduino_bridge', 'wheel_radius')) == 0.035
         pids = launch.node_pids()

@@ -400,8 +400,12 @@ def test_a_rate_limit_caps_the_throughput():
         lab.set_rate('1mbit')
         sent, limited = one_way(lab, PC, ROBOT, count=10 ** 9, interval=0.0, size=1000,
                                 duration=2.0, summary=True)
+        lab.clear_rate()  # and back to the link's own speed
+        _, freed = one_way(lab, PC, ROBOT, count=10 ** 9, interval=0.0, size=1000,
+                           duration=0.5, summary=True)
     unlimited, capped = throughput(free), throughput(limited)
     assert unlimited > 50e6, unlimited
+    assert throughput(freed) > 50e6, throughput(freed)
     # tbf counts the headers too: 1042 bytes on the wire per 1000 of payload.
     assert capped <= 1.2e6, capped
     assert within('netlab.rate_shortfall', 1.0 - capped / 1e6, 0.5), capped

@@ -6,7 +6,7 @@ import pytest
 
 from wmr_backstepping.core.plan import (
     check_points, goal_trajectory, limits_from, plan_trajectory, PlanLimits, PlanRefused,
-    stop_trajectory, Switched)
+    ReferenceHold, stop_trajectory, Switched)
 from wmr_backstepping.core.trajectory import Circle, Figure8, TrajectorySample, Waypoints
 
 LIMITS = PlanLimits(max_speed=0.5, max_acceleration=0.5, speed=0.2, max_points=10,
@@ -228,3 +228,24 @@ def test_limits_from_parameters():
         PlanLimits(max_speed=0.2, speed=0.3)
     with pytest.raises(ValueError, match='workspace'):
         PlanLimits(workspace=(1.0, 0.0, 0.0, 1.0))
+
+
+def test_a_held_reference_stops_on_its_path_and_resumes_from_there_later():
+    circle = Circle(center=(0.0, 0.0), radius=2.0, period=40.0)
+    hold = ReferenceHold()
+    assert hold.resume(circle, 3.0) == (circle, 0.0)  # nothing held: unchanged
+    held = hold.hold(circle, 5.0)
+    assert hold.holding and hold.hold(held, 6.0) is held  # held once
+    assert held.sample(4.0) == circle.sample(4.0)  # before the switch: as it was
+    for t in (5.0, 7.5, 11.0):
+        sample = held.sample(t)
+        assert sample.position == circle.sample(5.0).position
+        assert sample.velocity == (0.0, 0.0) and sample.acceleration == (0.0, 0.0)
+    resumed, shift = hold.resume(held, 11.0)
+    assert shift == pytest.approx(6.0) and not hold.holding
+    assert resumed.sample(10.0).position == circle.sample(5.0).position  # still held
+    for t in (11.0, 13.0, 40.0):  # on from where it stood: the same path, 6 s later
+        got, want = resumed.sample(t), circle.sample(t - 6.0)
+        assert got.t == t and got.position == pytest.approx(want.position)
+        assert got.velocity == pytest.approx(want.velocity)
+    assert resumed.duration == math.inf

@@ -1,12 +1,15 @@
 """
-The ROS-free pieces of the two-host split: loop latency, odometry gaps, hosts, files, the
-PC's nodes in one process, the bridge's lower rates of /tf and joint_states, the corridor.
+The ROS-free pieces of the two-host split.
+
+The loop latency, odometry gaps, hosts, files, the PC's nodes in one process, the bridge's
+lower rates of /tf and joint_states, the corridor.
 
 The graph across two network namespaces is in test_two_hosts.py; these check the parts it
 relies on against what they must give by construction.
 """
 
 import math
+from pathlib import Path
 import random
 
 import numpy as np
@@ -21,6 +24,7 @@ from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distanc
 from wmr_backstepping.core.throttle import StampThrottle
 from wmr_backstepping.tools.launcher import (
     GRAPHS, group_command, host_nodes, main, merge_documents, node_command)
+from wmr_backstepping.tools.split_run import Output, SplitRun
 
 WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter microsecond
 
@@ -69,9 +73,13 @@ def test_latency_counts_a_stamp_once_and_ignores_strangers():
     for k in range(5):
         latency.published(WALL + k, float(k))
     assert latency.answered_at(WALL, 9.0) is None  # fell out of the pending window
+    assert latency.last_published is None
     assert latency.answered_at(WALL + 4, 4.5) == pytest.approx(0.5)
+    assert latency.last_published == 4.0
     assert latency.answered_at(WALL + 4, 4.6) is None  # answered already
+    assert latency.last_published == 4.0  # a repeat still knows its odometry
     assert latency.answered_at(WALL + 4.5, 4.6) is None  # no odometry of that stamp
+    assert latency.last_published is None
     assert latency.answered_at(WALL + 3 + 2e-6, 4.6) is None  # beyond the tolerance
     assert (latency.answered, latency.unknown, latency.sent) == (1, 4, 5)
     assert math.isnan(AnswerLatency().summary()['p50'])
@@ -174,13 +182,14 @@ def _link_qos(scenario: str) -> dict:
 
 
 def test_the_hardware_scenario_keeps_only_the_newest_sample_on_the_link():
-    # Real time over any link: reliable (any subscriber matches) and depth 1 on every end of
-    # odom and cmd_vel, so nothing waits behind a lost sample for its repair.
+    # Real time over any link: best effort and depth 1 on every end of odom and cmd_vel, so
+    # nothing waits behind a lost sample for its repair and no reader acknowledges each
+    # sample across the link; wifi_qos.yaml makes cmd_vel reliable again on every end.
     qos = _link_qos('hardware.yaml')
     assert len([key for key in qos if key[1] == 'odom_depth']) == 5
     assert len([key for key in qos if key[1] == 'cmd_vel_depth']) == 4
     for (name, key), value in qos.items():
-        assert value == (1 if key.endswith('_depth') else 'reliable'), (name, key, value)
+        assert value == (1 if key.endswith('_depth') else 'best_effort'), (name, key, value)
     # Lock-step needs every message: the simulated scenario keeps the nodes' defaults.
     assert set(_link_qos('paper_circle.yaml').values()) == {'reliable', 10}
 
@@ -267,3 +276,21 @@ def test_the_corridor_holds_from_the_first_sample_within():
     assert corridor_excursion(np.append(distance, 0.7), 0.5) == pytest.approx(0.7)  # left
     assert corridor_excursion(np.array([1.0, 0.9]), 0.5) is None  # never within
 
+
+def _log(*lines):
+    """Return a split run's Output holding (arrival time, line) pairs, no process behind."""
+    output = Output.__new__(Output)
+    output.lines = list(lines)
+    return output
+
+
+def test_the_supervision_stops_are_read_from_the_robots_log():
+    robot = _log((1.0, 'driving\n'), (5.0, '[WARN] loop out of its checked envelope: ...\n'),
+                 (6.5, '[INFO] loop back within its checked envelope: ...\n'),
+                 (9.0, '[WARN] loop out of its checked envelope: ...\n'),
+                 (12.0, '[INFO] scenario complete: 12 s on the robot\n'))
+    run = SplitRun(0, 0, robot, _log(), Path('bag'), (), 0.0)
+    count, stood = run.stops()
+    assert count == 2 and stood == pytest.approx(1.5 + 3.0)  # the last until the end
+    assert SplitRun(0, 0, _log((1.0, 'driving\n')), _log(), Path('bag'), (), 0.0).stops() == \
+        (0, 0.0)

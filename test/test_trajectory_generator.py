@@ -17,6 +17,7 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy
 from rclpy.time import Time
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from wmr_backstepping.config.parameters import ConfigError
@@ -435,3 +436,29 @@ def test_bad_plan_limits_are_refused_at_start_up(overrides, reason):
             TrajectoryGenerator(context=context, parameter_overrides=overrides)
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_the_reference_waits_while_the_robots_supervision_holds_it(generator):
+    node, clock, sent = generator
+    original, start = node.trajectory, node.params['start_time']
+
+    def position_at(seconds):
+        clock.nanoseconds = int(round(seconds * 1e9))
+        node._tick()
+        return reference_samples(sent[-1])[0][1].position
+
+    position_at(1.0)
+    node._on_supervision(String(data='loop out of its checked envelope: ...'))
+    held_at = node.switch_time()  # the farthest instant sent: 1.0 s and 4 previews of 5 ms
+    assert held_at == pytest.approx(1.02) and node.hold.holding
+    stood = original.sample(held_at - start).position
+    assert position_at(1.5) == pytest.approx(stood) and position_at(3.0) == pytest.approx(stood)
+    assert reference_samples(sent[-1])[0][1].velocity == (0.0, 0.0)  # at rest
+    node._on_supervision(String(data='loop back within its checked envelope: ...'))
+    shift = node.switch_time() - held_at  # resumed at 3.02 s: 2 s later
+    assert shift == pytest.approx(2.0) and not node.hold.holding
+    # On from where it stood, along the same path, later by the time held.
+    for seconds in (3.02, 4.0, 9.0):
+        want = original.sample(seconds - start - shift)
+        assert position_at(seconds) == pytest.approx(want.position)
+        assert reference_samples(sent[-1])[0][1].velocity == pytest.approx(want.velocity)

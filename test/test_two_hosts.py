@@ -26,11 +26,14 @@ from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.core.metrics import gaps
 from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
 from wmr_backstepping.tools.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
-from wmr_backstepping.tools.split_run import split_run
+from wmr_backstepping.tools.split_run import CONVERGED, split_run
 
 PROBE = str(Path(__file__).with_name('net_probe.py'))
 #: The bridge's cmd_vel_timeout in hardware.yaml [s].
 CMD_VEL_TIMEOUT = 0.5
+#: The bridge's supervision_recover_time in hardware.yaml: timely commands for this long end
+#: a supervision stop [s].
+RECOVER_TIME = 1.0
 
 
 @pytest.fixture
@@ -146,39 +149,50 @@ def truth_at(at: float, read=None):
 
 
 LINKS = [
-    pytest.param({}, 0.0, id='clean'),
-    pytest.param({}, 0.05, id='loss-5-percent'),
-    pytest.param({'link': 'relay', 'delay': 0.02}, 0.0, id='delay-20-ms'),
+    pytest.param('1mbit', 0.0, id='1-mbit'),
+    pytest.param(None, 0.2, id='loss-20-percent'),
 ]
 
 
-@pytest.mark.parametrize('options,loss', LINKS)
-def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, options, loss):
-    """config/hardware.yaml's circle, 40 s real time: RMS of the last 15 s below 2 cm."""
+@pytest.mark.parametrize('rate,loss', LINKS)
+def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate, loss):
+    """
+    config/hardware.yaml's circle, 40 s real time, over 1 Mbit/s or with 20 % loss each way.
+
+    At 1 Mbit/s it tracks (RMS of the last 15 s below 2 cm) on a lean link; at 20 % loss the
+    supervision stops the robot whenever the commands stop coming in time (5 periods in a
+    row lost), and it never leaves a 0.5 m corridor around the path (5 % loss tracks:
+    test_wifi_profile_keeps_the_loop_short_under_loss).
+    """
     case = 'two_hosts.' + request.node.callspec.id
-    lab = lab_factory(**options)
+    lab = lab_factory()
+    if rate:
+        lab.set_rate(rate)
     lab.set_loss(loss)
     run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0,
                     during=truth_at(30.0))
     _check_run(run)
     _, t, _ = run.errors()
     assert t.max() - t.min() >= 30.0
-    rms = run.late_rms()
-    assert within(case + '.late_rms_m', rms, 0.02), rms
+    excursion = run.corridor(0.5, since=CONVERGED)
+    assert excursion is not None and within(case + '.corridor_m', excursion, 0.5), excursion
     loop = run.loop()
     if loss:
         assert lab.dropped() > 50  # the loss happened: packets dropped on both sides
-        assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.45), loop
+        assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.6), loop
         # No command waits behind a lost sample for its repair (at depth 10 the p99 is
         # ~200-240 ms: a tenth of the circle late, and an RMS near the bound).
         assert within(case + '.loop_p99_ms', loop['p99'], 100.0), loop
-    elif options:
-        assert loop['p50'] >= 40.0, loop  # the relay's 20 ms, both ways
+        stops, _ = run.stops()
+        assert stops > 0, run.robot_log.text()[-3000:]  # said each time: the stops are read
     else:
+        rms = run.late_rms()
+        assert within(case + '.late_rms_m', rms, 0.02), rms
         assert within(case + '.loop_p50_ms', loop['p50'], 35.0), loop
         assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.08), loop
-        # A lean link: the PC's nodes in one process take one copy of each odometry, /tf
-        # and joint_states go at 10 Hz (hardware.yaml): what the loop needs at 50 Hz.
+        # A lean link, which 1 Mbit/s carries: the PC's nodes in one process take one copy
+        # of each odometry, nothing acknowledges each sample (best effort), /tf,
+        # joint_states and cmd_vel_applied go at 10 Hz (hardware.yaml).
         rates = run.link_rates()
         assert within(case + '.robot_to_pc_kbit_s', rates['robot_to_pc'], 450.0), rates
         assert within(case + '.pc_to_robot_kbit_s', rates['pc_to_robot'], 150.0), rates
@@ -259,7 +273,7 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
         control.wait_until(18.0)
         control.note('restore')  # before: the link is back during the call, which
         control.lab.restore()    # answers later (a resumption was seen before the note)
-        control.wait_until(19.0)
+        control.wait_until(18.0 + 1.0 + RECOVER_TIME)
         checks['targets_after'] = _targets(control)
         sample_truth(control, 35.0)
 
@@ -267,8 +281,12 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
     _check_run(run)
     events = run.events
     robot, pc = run.robot_log, run.pc_log
-    # The bridge zeroed the wheels on its own, within its cmd_vel_timeout of the cut.
-    zeroed = robot.first('wheel targets zero', after=events['cut'])
+    # The bridge stopped the robot on its own: its supervision once the acting command
+    # was older than the checked latency and a period, its cmd_vel_timeout after that.
+    stopped = robot.first('loop out of its checked envelope', after=events['cut'])
+    assert stopped is not None, robot.text()[-3000:]
+    assert within('two_hosts.cut.stopped_after_s', stopped - events['cut'], 0.5)
+    zeroed = robot.first('no cmd_vel for', after=events['cut'])
     assert zeroed is not None, robot.text()[-3000:]
     assert within('two_hosts.cut.zeroed_after_timeout_s',
                   zeroed - events['cut'] - CMD_VEL_TIMEOUT, 0.2), robot.text()[-3000:]
@@ -277,11 +295,12 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
     for needle in ('kinematic_controller]: stopping: odom stale',
                    'dynamic_controller]: sending zero'):
         assert pc.first(needle, after=events['cut']) is not None, pc.text()[-3000:]
-    # Tracking resumes within 1 s of the link's return: commands reach the wheels again.
+    # Tracking resumes within 1 s of the link's return and the supervision's recovery
+    # time: commands reach the wheels again.
     resumed = robot.first('cmd_vel received: driving', after=events['restore'])
     assert resumed is not None, robot.text()[-3000:]
-    assert within('two_hosts.cut.resumed_s', resumed - events['restore'], 1.0), \
-        robot.text()[-3000:]
+    assert within('two_hosts.cut.resumed_s', resumed - events['restore'],
+                  1.0 + RECOVER_TIME), robot.text()[-3000:]
     assert checks['targets_after'] != (0, 0)
     data, t, _ = run.errors()
     odom = data.series['odom']
@@ -292,8 +311,8 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
     assert len(back_again) > 20
     assert within('two_hosts.cut.odom_21st_after_return_excess_s',
                   back_again[20] - back - 0.4, 0.6)
-    after = (odom['t'] > back) & (odom['t'] < back + 1.0)
-    assert np.max(np.abs(odom['u'][after])) > 0.1  # and the robot moves
+    after = (odom['t'] > back) & (odom['t'] < back + 1.0 + RECOVER_TIME)
+    assert np.max(np.abs(odom['u'][after])) > 0.1  # and the robot moves once recovered
     # It caught the reference up again.
     assert within('two_hosts.cut.late_rms_m', run.late_rms(window=5.0), 0.02)
     # The PC's recorder kept recording; its bag shows one gap, where the link was cut.
@@ -308,3 +327,66 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
     assert within('two_hosts.cut.gap_longer_s', (end - start) - 3.0, 0.6)
     metrics, _ = compute_metrics(data, Settings(a=0.2, onset=float('inf')))
     assert metrics['odom_gaps'] == [[start, end]]
+
+
+def test_a_delay_then_a_slow_link_stop_the_robot_in_time_and_tracking_resumes_after(
+        tmp_path, lab_factory):
+    """
+    300 ms more each way for 5 s, later 256 kbit/s for 6 s: controlled stops, said.
+
+    The first within 0.5 s; at 256 kbit/s the loop does not fit (its odometry alone takes
+    about 350 kbit/s), the link's queue fills and every command comes late. Neither takes the
+    robot out of a 0.5 m corridor around the path; it drives on after each.
+    """
+    lab = lab_factory(link='relay')
+    checks = {}
+
+    def during(control) -> None:
+        control.wait_until(15.0)
+        control.note('delay')
+        control.lab.set_delay(0.3)
+        control.wait_until(16.0)
+        checks['targets_in_delay'] = _targets(control)
+        control.wait_until(20.0)
+        control.note('undelay')
+        control.lab.set_delay(0.0)
+        control.wait_until(27.0)
+        control.note('slow')
+        control.lab.set_rate('256kbit')
+        control.wait_until(33.0)
+        control.note('fast')
+        control.lab.clear_rate()
+        sample_truth(control, 45.0)
+
+    run = split_run(lab, tmp_path, environment(domain_id(83)), duration=50.0, during=during)
+    _check_run(run)
+    events, robot = run.events, run.robot_log
+    # The bridge stopped the robot on its own clock: the command acting grew older than
+    # the checked latency and a period once the delayed ones stopped coming in time.
+    stopped = robot.first('loop out of its checked envelope', after=events['delay'])
+    assert stopped is not None, robot.text()[-3000:]
+    assert within('two_hosts.delay.stopped_after_s', stopped - events['delay'], 0.5)
+    line = next(text for text in robot.text().splitlines()
+                if 'loop out of its checked envelope' in text)
+    assert 'command latency of 80 ms at a 20 ms period' in line, line  # the checked figures
+    assert checks['targets_in_delay'] == (0, 0)
+    # The PC's dynamic controller says why, and steps no more while the robot applies
+    # nothing.
+    pc = run.pc_log
+    for needle in ('dynamic_controller]: robot: loop out of its checked envelope',
+                   'dynamic_controller]: sending zero'):
+        assert pc.first(needle, after=events['delay']) is not None, pc.text()[-3000:]
+    # Back to driving a recovery time after the last late command came in.
+    back = robot.first('loop back within its checked envelope', after=events['undelay'])
+    assert back is not None, robot.text()[-3000:]
+    assert within('two_hosts.delay.back_after_s', back - events['undelay'],
+                  2 * 0.3 + RECOVER_TIME + 1.0), robot.text()[-3000:]
+    # The slow link: stopped, said why, and driving again once the link is fast again.
+    slow = robot.first('loop out of its checked envelope', after=events['slow'])
+    assert slow is not None and slow < events['fast'], robot.text()[-3000:]
+    assert robot.first('loop back within its checked envelope', after=events['fast']) \
+        is not None, robot.text()[-3000:]
+    # Never out of the corridor once converged, and tracking again by the end.
+    excursion = run.corridor(0.5, since=CONVERGED)
+    assert excursion is not None and within('two_hosts.delay.corridor_m', excursion, 0.5)
+    assert within('two_hosts.delay.late_rms_m', run.late_rms(window=5.0), 0.02)

@@ -186,6 +186,14 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
     *ODOM_QOS,
 ]
 
+#: The command latency of the dynamic controller's start-up gain/rate check, and the limit
+#: the bridge supervises the loop against (one figure: put it in the file's ``/**``).
+STABILITY_COMMAND_LATENCY = ParamSpec(
+    'stability_command_latency', 0.0, 'delay from cmd_vel to its action at the wheels that '
+    'the start-up gain/rate check includes in the sampled loop [s] (sim_plant: its '
+    'command_latency; hardware: link + firmware delay); arduino_bridge with supervise_loop '
+    'holds the loop to it', min_value=0.0, max_value=1.0, read_only=True)
+
 DYNAMIC_CONTROLLER: List[ParamSpec] = [
     CONTROL_PERIOD,
     EXECUTOR,
@@ -207,10 +215,7 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
     ParamSpec('stability_velocity_range', [0.75, 1.745], 'speeds |u| [m/s] and |w| [rad/s] '
               'over which the start-up gain/rate check evaluates the sampled loop', length=2,
               min_value=1e-3),
-    ParamSpec('stability_command_latency', 0.0, 'delay from cmd_vel to its action at the '
-              'wheels that the start-up gain/rate check includes in the sampled loop [s] '
-              '(sim_plant: its command_latency; hardware: link + firmware delay)',
-              min_value=0.0, max_value=1.0, read_only=True),
+    STABILITY_COMMAND_LATENCY,
     ParamSpec('stability_measurement', 'exact', 'velocity measurement the start-up gain/rate '
               'check assumes: exact (the true velocity at the instant) or encoder (the '
               'wheel-encoder difference over the last control period, i.e. its mean '
@@ -366,6 +371,19 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
     ParamSpec('joint_states_rate', 0.0, 'joint_states at most this often, on the odometry '
               'stamps [Hz]; 0 = with every odometry', min_value=0.0, max_value=1000.0,
               read_only=True),
+    ParamSpec('cmd_vel_applied_rate', 0.0, 'cmd_vel_applied (the echo of the commands sent to '
+              'the wheels) at most this often, on the stamps of the commands [Hz]; 0 = every '
+              "command. The dynamic controller's command_feedback needs one within its "
+              'input_timeout', min_value=0.0, max_value=1000.0, read_only=True),
+    ParamSpec('supervise_loop', False, 'hold the loop to stability_command_latency: a command '
+              'answering an odometry older than it, or none newer for one period more, '
+              'stops the robot (wheel targets zero, commands not applied nor echoed) until '
+              'commands come in time for supervision_recover_time (needs cmd_vel_stamped)',
+              read_only=True),
+    STABILITY_COMMAND_LATENCY,
+    ParamSpec('supervision_recover_time', 1.0, 'commands within stability_command_latency for '
+              'this long, without a break, end a supervision stop [s]', min_value=0.0,
+              max_value=60.0, read_only=True),
     ParamSpec('duration', 0.0, 'run length from start-up [s]; the bridge stops the robot and '
               'ends the run after it; 0 = run forever', min_value=0.0, read_only=True),
     *ODOM_QOS,

@@ -41,6 +41,11 @@ class AnswerLatency:
         self._counted_from: Optional[float] = None
         self._sent: 'OrderedDict[int, Tuple[float, float]]' = OrderedDict()
         self._pending = pending
+        # Answered stamps, for the publish time of a repeated answer.
+        self._answered: 'OrderedDict[int, Tuple[float, float]]' = OrderedDict()
+        #: Publish time of the odometry the last :meth:`answered_at` answers, a repeat too
+        #: (None when it answers none kept) [s].
+        self.last_published: Optional[float] = None
         self._latencies: Deque[float] = deque(maxlen=window)
         self.sent = 0
         self.answered = 0
@@ -69,12 +74,16 @@ class AnswerLatency:
             already, too old, or not one of ours: a zero command of a stopped controller)
         """
         key = int(round(stamp / _BUCKET))
-        found = next((k for k in (key, key - 1, key + 1) if k in self._sent
-                      and abs(self._sent[k][0] - stamp) <= TOLERANCE), None)
+        found = self._find(self._sent, key, stamp)
         if found is None:
+            again = self._find(self._answered, key, stamp)
+            self.last_published = None if again is None else self._answered[again][1]
             self.unknown += 1
             return None
-        sent = self._sent.pop(found)[1]
+        self._answered[found] = self._sent.pop(found)
+        while len(self._answered) > self._pending:
+            self._answered.popitem(last=False)
+        sent = self.last_published = self._answered[found][1]
         if self._counted_from is None:
             self._counted_from = time + self._warmup
         latency = time - sent
@@ -82,6 +91,12 @@ class AnswerLatency:
             self._latencies.append(latency)
             self.answered += 1
         return latency
+
+    @staticmethod
+    def _find(stamps: 'OrderedDict[int, Tuple[float, float]]', key: int,
+              stamp: float) -> Optional[int]:
+        return next((k for k in (key, key - 1, key + 1) if k in stamps
+                     and abs(stamps[k][0] - stamp) <= TOLERANCE), None)
 
     def _counts(self, published: float) -> bool:
         return self._counted_from is not None and published >= self._counted_from

@@ -321,6 +321,100 @@ class Switched(Trajectory):
         return self.after.sample(t) if t >= self.at else self.before.sample(t)
 
 
+class Held(Trajectory):
+    """
+    A reference at rest where another one was at an instant: the robot held in place.
+
+    :param at: the instant [s]
+    :param position: the position held [m]
+    """
+
+    def __init__(self, at: float, position: Vector2) -> None:
+        self.at = float(at)
+        self.position = (float(position[0]), float(position[1]))
+
+    @property
+    def duration(self) -> float:
+        """Return the instant: the reference does not change after it."""
+        return self.at
+
+    def sample(self, t: float) -> TrajectorySample:
+        """Return the held position at rest, at any time [s]."""
+        return TrajectorySample(float(t), self.position, (0.0, 0.0), (0.0, 0.0))
+
+
+class Shifted(Trajectory):
+    """
+    A trajectory later by ``shift``: its sample of ``t`` is the original's of ``t - shift``.
+
+    :param original: the trajectory
+    :param shift: the delay [s]
+    """
+
+    def __init__(self, original: Trajectory, shift: float) -> None:
+        self.original = original
+        self.shift = float(shift)
+
+    @property
+    def duration(self) -> float:
+        """Return the original's duration, later by the shift."""
+        return self.original.duration + self.shift
+
+    def sample(self, t: float) -> TrajectorySample:
+        """Evaluate the original at ``t - shift``, stamped ``t`` [s]."""
+        sample = self.original.sample(t - self.shift)
+        return TrajectorySample(float(t), sample.position, sample.velocity, sample.acceleration)
+
+
+class ReferenceHold:
+    """
+    Hold the running reference where it is while the robot is stopped, then resume it.
+
+    A robot stopped by its loop's supervision (runtime/supervision.py) stands on its path
+    while a time-based reference runs on: resumed, it would catch up across the path (a
+    chord of the circle, 0.8 m from it after 6 s of a 2 m circle). Held, the reference stops
+    where it is at the switch instant and, resumed, goes on from there, later by the time
+    held: the path is the same, position continuous; the speed steps from 0 to the
+    original's (the controllers' feedforward), as a robot stopped on its path resumes.
+    """
+
+    def __init__(self) -> None:
+        self._held: Optional[Tuple[Trajectory, float]] = None
+
+    @property
+    def holding(self) -> bool:
+        """Return whether the reference is held."""
+        return self._held is not None
+
+    def hold(self, running: Trajectory, at: float) -> Trajectory:
+        """
+        Return the reference held from ``at`` on (``running`` before it).
+
+        :param running: the running reference
+        :param at: the switch instant [s] (the farthest one sent: no sent point changes)
+        :returns: the new running reference; ``running`` itself when already held
+        """
+        if self._held is not None:
+            return running
+        self._held = (running, float(at))
+        return Switched(running, Held(at, running.sample(at).position), at)
+
+    def resume(self, running: Trajectory, at: float) -> Tuple[Trajectory, float]:
+        """
+        Return the reference resumed at ``at`` and the time it was held.
+
+        :param running: the running (held) reference
+        :param at: the switch instant [s]
+        :returns: (the new running reference, the shift [s]); ``(running, 0)`` when not held
+        """
+        if self._held is None:
+            return running, 0.0
+        original, held_at = self._held
+        self._held = None
+        shift = max(0.0, float(at) - held_at)
+        return Switched(running, Shifted(original, shift), at), shift
+
+
 def _effective(limit: float, value: float, margin: float) -> float:
     """Return a limit lowered by ``margin`` but never below the start's own value."""
     return max(limit * margin, value * START_ALLOWANCE)

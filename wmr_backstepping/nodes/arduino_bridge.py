@@ -34,7 +34,9 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
+from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.specs import ARDUINO_BRIDGE
 from wmr_backstepping.core.clock import StampMapper
 from wmr_backstepping.core.latency import AnswerLatency
@@ -47,8 +49,9 @@ from wmr_backstepping.messages.conversions import (
     command_velocities, fill_twist_stamped, from_seconds, joint_state, odometry_message,
     to_seconds)
 from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, link_qos, run_node, SteadyClock)
+    builds, declare_parameters, link_qos, run_node, SteadyClock, SUPERVISION_QOS)
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
+from wmr_backstepping.runtime.supervision import LoopSupervisor
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
 SAMPLE_BACKLOG = 1000
@@ -115,6 +118,12 @@ def pid_gains(values: Dict[str, Any]) -> Optional[PidGains]:
         result = PidGains(kp=gains[0], ki=gains[1], kd=gains[2], ko=gains[3])
     SerialLink('loop://', values['protocol']).set_pid(result)  # the link's own checks
     return result
+
+
+def _ms(seconds: Optional[float]) -> str:
+    """Return seconds as milliseconds for a diagnostic value ('' when not known)."""
+    return '' if seconds is None or not math.isfinite(seconds) else '{:.1f}'.format(
+        seconds * 1e3)
 
 
 def diagnostic_status(name: str, hardware_id: str, stats: LinkStats) -> DiagnosticStatus:
@@ -189,11 +198,24 @@ class ArduinoBridge(Node):
         self.odom_tf = OdomBroadcaster(self, values['enable_odom_tf'])
         self._tf_due = StampThrottle(values['odom_tf_rate'])
         self._joints_due = StampThrottle(values['joint_states_rate'])
+        self._echo_due = StampThrottle(values['cmd_vel_applied_rate'])
         # The I/O thread only appends and triggers; the executor does the rest.
         self._wake = self.create_guard_condition(self._drain)
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=self.steady.ros_clock)
         self.create_timer(0.05, self._watch, clock=self.steady.ros_clock)
+        # The loop held to the latency its gain/rate check accepted (runtime/supervision.py).
+        self.supervisor = None
+        if values['supervise_loop']:
+            if not stamped:
+                raise ConfigError('supervise_loop needs cmd_vel_stamped: true (a plain Twist '
+                                  'does not say which odometry it answers)')
+            self.supervisor = LoopSupervisor(values['stability_command_latency'],
+                                             1.0 / values['sample_rate'],
+                                             values['supervision_recover_time'])
+            # Each stop and return as a line, for the PC's dynamic controller to log.
+            self.supervision_pub = self.create_publisher(String, 'loop_supervision',
+                                                         SUPERVISION_QOS)
         self.link = make_link(values, self._on_sample, self._on_state, self.steady)
         gains = pid_gains(values)
         self._pid_status = ''
@@ -244,12 +266,20 @@ class ArduinoBridge(Node):
 
     def _on_cmd(self, msg) -> None:
         stamp = to_seconds(msg.header.stamp) if hasattr(msg, 'header') else None
+        arrival = self.steady.now()
         if stamp is not None:
-            self.latency.answered_at(stamp, self.steady.now())
+            self.latency.answered_at(stamp, arrival)
         linear, angular = command_velocities(msg)
         if not (math.isfinite(linear) and math.isfinite(angular)):
             self.get_logger().warning('ignoring a non-finite cmd_vel', throttle_duration_sec=5.0)
             return
+        if self.supervisor is not None:
+            apply = self.supervisor.answered(
+                self.latency.last_published, arrival, zero=linear == 0.0 and angular == 0.0)
+            self._supervise(arrival)
+            if not apply:
+                self._last_cmd = arrival  # it came: not the cmd_vel_timeout's stop
+                return
         left, right = self.kinematics.body_to_counts_per_s(linear, angular)
         if not (math.isfinite(left) and math.isfinite(right)):
             self.get_logger().warning(
@@ -271,13 +301,16 @@ class ArduinoBridge(Node):
                                       throttle_duration_sec=WARN_PERIOD)
             return
         self._last_cmd = self.steady.now()
-        if self.link.state == LinkState.OK:  # on its way to the wheels, not queued
+        within = self.supervisor is None or self.supervisor.within
+        if self.link.state == LinkState.OK and within:  # on its way to the wheels, not queued
             if stamp is None:  # a plain Twist: stamped on arrival
                 stamp = self.get_clock().now().nanoseconds * 1e-9
-            applied = self.kinematics.wheels_to_body(
-                left / self.kinematics.counts_per_rad, right / self.kinematics.counts_per_rad)
-            self.applied_pub.publish(fill_twist_stamped(
-                self._applied, stamp, self.params['base_frame_id'], *applied))
+            if self._echo_due.due(stamp):
+                applied = self.kinematics.wheels_to_body(
+                    left / self.kinematics.counts_per_rad,
+                    right / self.kinematics.counts_per_rad)
+                self.applied_pub.publish(fill_twist_stamped(
+                    self._applied, stamp, self.params['base_frame_id'], *applied))
         if not self._commanding:
             self._commanding = True
             self.get_logger().info('cmd_vel received: driving')
@@ -304,13 +337,32 @@ class ArduinoBridge(Node):
             self.params['pose_covariance_diagonal'], self.params['twist_covariance_diagonal'])
         self.odom_pub.publish(odom)
         seconds = to_seconds(stamp)
-        self.latency.published(seconds, self.steady.now())
+        published = self.steady.now()
+        self.latency.published(seconds, published)
+        if self.supervisor is not None:
+            self._supervise(published)
         if self._tf_due.due(seconds):
             self.odom_tf.send(odom)
         if self._joints_due.due(seconds):
             self.joint_pub.publish(joint_state(
                 stamp, [self.params['left_wheel_joint'], self.params['right_wheel_joint']],
                 [odo.left_position, odo.right_position], [odo.left_speed, odo.right_speed]))
+
+    def _supervise(self, now: float) -> None:
+        """Age the acting command; on leaving the envelope stop the wheels, and say so."""
+        change = self.supervisor.check(now)
+        if change is None:
+            return
+        line = change.describe()
+        self.supervision_pub.publish(String(data=line))
+        if change.within:
+            self.get_logger().info(line)
+            return
+        self.get_logger().warning(line)
+        try:
+            self.link.set_wheel_speeds(0.0, 0.0)
+        except ValueError:  # zero is always in range
+            pass
 
     def _watch(self) -> None:
         now = self.steady.now()
@@ -357,6 +409,19 @@ class ArduinoBridge(Node):
                            ('cmd_vel_latency_p99_ms', latency['p99'] * 1e3),
                            ('odom_answered_percent', latency['answered_fraction'] * 1e2)):
             status.values.append(KeyValue(key=key, value='{:.1f}'.format(value)))
+        if self.supervisor is not None:
+            supervisor = self.supervisor
+            status.values.extend([
+                KeyValue(key='loop_within_envelope', value=str(supervisor.within).lower()),
+                KeyValue(key='loop_age_ms', value=_ms(supervisor.age)),
+                KeyValue(key='loop_envelope_ms', value=_ms(supervisor.envelope)),
+                KeyValue(key='newest_cmd_vel_latency_ms', value=_ms(supervisor.newest)),
+                KeyValue(key='checked_latency_ms', value=_ms(supervisor.latency)),
+                KeyValue(key='late_cmd_vel_ignored', value=str(supervisor.late)),
+                KeyValue(key='loop_stops', value=str(supervisor.stops))])
+            if not supervisor.within and status.level == DiagnosticStatus.OK:
+                status.level = DiagnosticStatus.WARN
+                status.message += '; loop out of its checked envelope: stopped'
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)

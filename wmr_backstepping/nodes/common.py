@@ -25,7 +25,7 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
@@ -684,6 +684,12 @@ def link_qos(values: Dict[str, Any], topic: str) -> QoSProfile:
         else ReliabilityPolicy.BEST_EFFORT
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=values[topic + '_depth'],
                       reliability=reliability)
+
+
+#: ``loop_supervision`` (the bridge's stops and returns, runtime/supervision.py): the last
+#: line kept for a PC that comes later, every line delivered.
+SUPERVISION_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class SteadyClock:

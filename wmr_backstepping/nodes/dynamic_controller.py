@@ -22,6 +22,7 @@ from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from std_msgs.msg import String
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
@@ -30,7 +31,8 @@ from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.messages.conversions import (
     fill_twist, fill_twist_stamped, fill_wrench_stamped, to_seconds)
 from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node)
+    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node,
+    SUPERVISION_QOS)
 from wmr_backstepping.runtime.stages import Answer, NOT_YET_APPLIED, VelocityStage
 
 
@@ -67,6 +69,10 @@ class DynamicControllerNode(Node):
         if values['command_feedback']:
             self.create_subscription(TwistStamped, 'cmd_vel_applied', self._on_applied,
                                      link_qos(values, 'cmd_vel'))
+            # The robot's own account of why it stops applying them (arduino_bridge's
+            # supervision: the figures measured and checked).
+            self.create_subscription(String, 'loop_supervision', self._on_supervision,
+                                     SUPERVISION_QOS)
         stamped = values['cmd_vel_stamped']
         self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
                                              link_qos(values, 'cmd_vel'))
@@ -116,6 +122,12 @@ class DynamicControllerNode(Node):
 
     def _on_applied(self, msg: TwistStamped) -> None:
         self.stage.applied(to_seconds(msg.header.stamp))
+
+    def _on_supervision(self, msg: String) -> None:
+        if msg.data.startswith('loop out of'):
+            self.get_logger().warning('robot: {}'.format(msg.data))
+        else:
+            self.get_logger().info('robot: {}'.format(msg.data))
 
     def _publish(self, answers: Iterable[Answer]) -> None:
         for answer in answers:

@@ -17,7 +17,9 @@ Trigger services ``~/execute``, ``~/stop``, ``~/clear``. A new trajectory starts
 last instant already sent (the farthest preview point), from the running reference's
 position, velocity and acceleration there, so no point ever sent changes (lock-step keeps
 working) and h_d, h_d', h_d'' do not jump. ``execution_state`` (std_msgs/String) and
-``pending_waypoints`` (nav_msgs/Path) are latched.
+``pending_waypoints`` (nav_msgs/Path) are latched. A ``loop_supervision`` stop of the robot
+(arduino_bridge) holds the reference where it is until the robot drives again, then resumes
+it from there, later by the time held (``core/plan.ReferenceHold``).
 """
 
 import math
@@ -38,11 +40,12 @@ from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
 from wmr_backstepping.core.plan import (
     check_points, goal_trajectory, limits_from, plan_trajectory, PlanRefused,
-    stop_trajectory, Switched)
+    ReferenceHold, stop_trajectory, Switched)
 from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.conversions import (
     fill_reference, from_seconds, nanoseconds_to_seconds, path_message, reference_message)
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node
+from wmr_backstepping.nodes.common import (
+    builds, declare_parameters, run_node, SUPERVISION_QOS)
 from wmr_backstepping.runtime.reference import reference_points
 
 #: How often new reference subscribers are looked for before the first tick [s, wall].
@@ -91,9 +94,14 @@ class TrajectoryGenerator(Node):
         self.pending: List[tuple] = []  # clicked waypoints (x, y) [m]
         self.state = IDLE  # what the reference does (a refusal is reported on top)
         self._plan_end: Optional[float] = None  # reference time at which the plan ends [s]
+        self._held_plan_end: Optional[float] = None  # the plan's end when the hold began
         self.create_subscription(Path, 'plan', self._on_plan, 10)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
         self.create_subscription(PointStamped, 'clicked_point', self._on_point, 10)
+        # The robot's supervision stops (arduino_bridge): the reference waits for the robot.
+        self.hold = ReferenceHold()
+        self.create_subscription(String, 'loop_supervision', self._on_supervision,
+                                 SUPERVISION_QOS)
         self.create_service(Trigger, '~/execute', self._on_execute)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_service(Trigger, '~/clear', self._on_clear)
@@ -311,6 +319,22 @@ class TrajectoryGenerator(Node):
         response.success = True
         response.message = f'stopping: at rest {max(stop.duration - at, 0.0):.2f} s from now'
         return response
+
+    def _on_supervision(self, msg: String) -> None:
+        at = self.switch_time()
+        if msg.data.startswith('loop out of'):
+            if not self.hold.holding:
+                self.trajectory = self.hold.hold(self.trajectory, at)
+                self._held_plan_end = self._plan_end
+                self._plan_end = None
+                self.get_logger().info('robot stopped by its supervision: reference held at '
+                                       't = {:.2f} s'.format(at))
+        elif self.hold.holding:
+            self.trajectory, shift = self.hold.resume(self.trajectory, at)
+            end = self._held_plan_end
+            self._plan_end = None if end is None else end + shift
+            self.get_logger().info('robot driving again: reference resumed, {:.2f} s later'
+                                   .format(shift))
 
     def _on_clear(self, request: Trigger.Request,
                   response: Trigger.Response) -> Trigger.Response:

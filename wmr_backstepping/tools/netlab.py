@@ -384,19 +384,28 @@ class TwoHosts:
                     total += int(line.split()[0])
         return total
 
-    def set_rate(self, rate: str, burst: str = '32kbit', latency: str = '50ms') -> None:
+    def set_rate(self, rate: str, burst: str = '32kbit', latency: str = '500ms') -> None:
         """
         Limit the link's rate each way with a token bucket (``tbf``).
 
         :param rate: tc's rate, e.g. '1mbit'
         :param burst: bucket size
-        :param latency: longest a packet may wait in the bucket before it is dropped
+        :param latency: longest a packet may wait in the bucket before it is dropped: a
+            Wi-Fi link's queue holds about that much; a 50 ms queue at 1 Mbit/s drops most
+            of a DDS participant's discovery burst (tens of kB at once), and the PC's nodes
+            in one participant, whose burst is the largest, then never discover the robot
         """
         for host in (PC, ROBOT):
             self.ip(host, 'link', 'show', self.devices[host])  # fails clearly if gone
             _run(self.prefix(host) + ['tc', 'qdisc', 'replace', 'dev', self.devices[host],
                                       'root', 'tbf', 'rate', rate, 'burst', burst, 'latency',
                                       latency])
+
+    def clear_rate(self) -> None:
+        """End a :meth:`set_rate`: the link at its own speed again."""
+        for host in (PC, ROBOT):
+            _run(self.prefix(host) + ['tc', 'qdisc', 'del', 'dev', self.devices[host], 'root'],
+                 check=False)
 
     def set_delay(self, delay: float, jitter: float = 0.0) -> None:
         """

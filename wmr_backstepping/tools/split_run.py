@@ -30,7 +30,7 @@ import numpy as np
 
 from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.analysis.series import read_run, RunData
-from wmr_backstepping.core.metrics import gaps
+from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
 from wmr_backstepping.tools.launcher import stop_all
 from wmr_backstepping.tools.netlab import LabError, TwoHosts
 
@@ -41,6 +41,9 @@ SUMMARY = re.compile(r'latency p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms
                      r'(\d+) of (\d+) odom answered')
 #: Where hardware.yaml starts the robot (odometry starts at its initial pose) [m].
 START = (2.0, 3.0)
+#: hardware.yaml's circle from START has converged by this long into the run [s]: the
+#: corridor is held from here on.
+CONVERGED = 12.0
 
 
 class Output:
@@ -133,6 +136,48 @@ class SplitRun:
         _, t, error = self.errors()
         late = t >= t.max() - window
         return float(np.sqrt(np.mean(error[late] ** 2)))
+
+    def corridor(self, width: float = 0.5, since: float = 0.0,
+                 a: float = 0.2) -> Optional[float]:
+        """
+        Return how far the robot strayed from the reference's path once within its corridor.
+
+        :param width: the corridor's half-width [m]
+        :param since: held to it from this time of the bag on [s] (the paper's start, 1.6 m
+            off the circle, overshoots the corridor while it converges, the first 10 s)
+        :param a: the distance of the tracked point ahead of the axle [m] (as :meth:`errors`)
+        :returns: the largest distance of the tracked point (odometry) to the path from its
+            first sample within the corridor after ``since`` on [m]
+            (core/metrics.corridor_excursion), None when never within
+        """
+        data = self.data()
+        odom, reference = data.series['odom'], data.series['reference']
+        kept = odom['t'] >= since
+        odom = {key: odom[key][kept] for key in ('x', 'y', 'yaw')}
+        tracked = np.column_stack([odom['x'] + a * np.cos(odom['yaw']),
+                                   odom['y'] + a * np.sin(odom['yaw'])])
+        distance = path_distance(tracked, np.column_stack([reference['x'], reference['y']]))
+        return corridor_excursion(distance, width)
+
+    def stops(self) -> Tuple[int, float]:
+        """
+        Return the bridge's supervision stops: how many, and how long the robot stood [s].
+
+        Read from the robot's log: a stop lasts from its ``loop out of its checked
+        envelope`` line to the next ``loop back within`` line, or to the run's end.
+        """
+        lines = list(self.robot_log.lines)
+        end = self.robot_log.first('scenario complete')
+        end = end if end is not None else (lines[-1][0] if lines else 0.0)
+        count, stood, since = 0, 0.0, None
+        for at, line in lines:
+            if 'loop out of its checked envelope' in line and since is None:
+                count, since = count + 1, at
+            elif 'loop back within its checked envelope' in line and since is not None:
+                stood, since = stood + at - since, None
+        if since is not None:
+            stood += max(0.0, end - since)
+        return count, stood
 
     def loop(self) -> Dict[str, float]:
         """Return the bridge's loop figures: p50, p99, max [ms], answered, sent."""
@@ -354,6 +399,11 @@ def main(args: Optional[List[str]] = None) -> int:
             rates['robot_to_pc'], rates['pc_to_robot']))
     except ValueError:
         pass
+    stops, stood = run.stops()
+    excursion = run.corridor(since=CONVERGED)
+    farthest = 'never within' if excursion is None else '{:.3f} m'.format(excursion)
+    print('supervision stops: {} ({:.1f} s stood); farthest from the path once within 0.5 m '
+          'after {:g} s: {}'.format(stops, stood, CONVERGED, farthest))
     for start, end in gaps(run.data().series['odom']['t']):
         print('odom gap: {:.2f} s from t = {:.2f} s'.format(end - start, start))
     print('bag and logs: {}'.format(folder))
