@@ -1,7 +1,7 @@
 """
 What crosses the robot's link each way at 50 Hz, per layout of the PC's nodes.
 
-``sudo .venv/bin/python benchmarks/bench_bandwidth.py [--duration S] [--cases A,B]``: runs
+``sudo .venv/bin/python benchmarks/bench_bandwidth.py [--duration S] [--cases CASE ...]``: runs
 config/hardware.yaml's circle split across the two hosts of
 :mod:`wmr_backstepping.tools.netlab` (a clean veth link) and prints the link's traffic each
 way (the devices' byte counters, IP packets with their headers, from 10 s into the run to
@@ -67,12 +67,13 @@ def main() -> int:
     """Run the cases and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--duration', type=float, default=30.0, help='each run [s]')
-    parser.add_argument('--cases', default=','.join(CASES))
+    parser.add_argument('--cases', nargs='+', default=list(CASES), choices=list(CASES),
+                        metavar='CASE', help='cases to run (names as in CASES)')
     options = parser.parse_args()
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() * 7 + 91) % 100))
     print('{:<24} {:>16} {:>16} {:>8} {:>8}'.format(
         'case', 'robot->pc kbit/s', 'pc->robot kbit/s', 'p99 ms', 'RMS mm'))
-    for name in options.cases.split(','):
+    for name in options.cases:
         pc_options, robot_sets, viewer, multicast = CASES[name]
         with TwoHosts() as lab, tempfile.TemporaryDirectory(prefix='bench_bw_') as folder:
             pc_env = {}

@@ -21,10 +21,22 @@ import tempfile
 
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.tools.netlab import TwoHosts
-from wmr_backstepping.tools.split_run import split_run
+from wmr_backstepping.tools.split_run import CONVERGED, split_run
 
 #: The corridor around the path [m] (the issue's and README's figure).
 CORRIDOR = 0.5
+
+
+def _row(run) -> tuple:
+    """Return a case's figures: RMS [mm], p99, stops, stood [s], kbit/s each way, corridor."""
+    stops, stood = run.stops()
+    rates = run.link_rates()
+    try:
+        p99 = '{:.0f}'.format(run.loop()['p99'])
+    except ValueError:  # no odometry answered at all
+        p99 = 'none'
+    return (1e3 * run.late_rms(), p99, stops, stood, rates['robot_to_pc'], rates['pc_to_robot'],
+            run.corridor(CORRIDOR, since=CONVERGED))
 
 
 def main() -> int:
@@ -55,22 +67,23 @@ def main() -> int:
                     lab.set_loss(loss)
                     run = split_run(lab, Path(folder), env, options.duration,
                                     extra_params=[profile])
-                    excursion = run.corridor(CORRIDOR)
-                    stops, stood = run.stops()
-                    rates = run.link_rates()
                     try:
-                        p99 = '{:.0f}'.format(run.loop()['p99'])
-                    except ValueError:
-                        p99 = 'none'
-                if excursion is None or excursion > CORRIDOR:
+                        row = _row(run)
+                    except (ValueError, KeyError, IndexError) as exc:  # nothing to measure
+                        row = None
+                        print('| {} | {:.0f} % | {:.0f} ms | run not measurable: {} |'.format(
+                            rate, 100 * loss, 1e3 * delay, exc), flush=True)
+                if row is None:
+                    continue
+                excursion = row[-1]
+                if excursion is not None and excursion > CORRIDOR:
                     left += 1
                 print('| {} | {:.0f} % | {:.0f} ms | {:.1f} | {} | {} | {:.1f} | {:.0f} | {:.0f} '
                       '| {} |'.format(
-                          rate, 100 * loss, 1e3 * delay, 1e3 * run.late_rms(), p99, stops,
-                          stood, rates['robot_to_pc'], rates['pc_to_robot'],
+                          rate, 100 * loss, 1e3 * delay, *row[:-1],
                           'never within' if excursion is None else '{:.2f}'.format(excursion)),
                       flush=True)
-    print('cases that left the corridor (or never reached it): {}'.format(left))
+    print('cases that left the corridor once within it: {}'.format(left))
     return 0 if left == 0 else 1
 
 

@@ -135,3 +135,14 @@ def test_zero_and_open_loop_commands_are_applied_and_leave_nothing_to_age():
 def test_bad_figures_are_refused(arguments):
     with pytest.raises(ValueError, match='must be a finite number'):
         LoopSupervisor(*arguments)
+
+
+def test_late_commands_from_rest_stop_and_say_so_at_once():
+    # A link too slow from the start (256 kbit/s): no command ever comes in time to act.
+    supervisor = LoopSupervisor(L, T, recover_time=1.0)
+    assert not supervisor.answered(0.0, 0.6)
+    change = supervisor.check(0.6)
+    assert not change.within and change.age == pytest.approx(0.6)
+    assert 'commands come 600 ms after their odometry > 80 ms' in change.describe()
+    assert supervisor.stops == 1 and supervisor.late == 1
+

@@ -66,6 +66,10 @@ class Transition:
             return ('loop back within its checked envelope: commands came within {} of their '
                     'odometry for the recovery time, the newest after {} ({}): driving'.format(
                         _ms(self.latency), _ms(self.age), checked))
+        if self.age == self.newest:  # from rest: no command came in time to act at all
+            return ('loop out of its checked envelope: commands come {} after their odometry '
+                    '> {} ({}): controlled stop, wheel targets zero'.format(
+                        _ms(self.newest), _ms(self.latency), checked))
         return ('loop out of its checked envelope: the command acting answers an odometry {} '
                 'old > {}, the newest command came {} after its odometry ({}): controlled '
                 'stop, wheel targets zero'.format(
@@ -131,6 +135,8 @@ class LoopSupervisor:
                 return True
             if not timely:
                 self.late += 1
+                if self._acting is None:  # none came in time since the last rest: say so
+                    self._leave(self.newest)
                 return False
             self._acting = published
             return True
@@ -160,10 +166,14 @@ class LoopSupervisor:
         if self.within and self._acting is not None:
             self.age = now - self._acting
             if self.age > self.envelope + TOLERANCE:
-                self.within = False
-                self._acting = self._good_since = None
-                self.stops += 1
-                self._pending = Transition(False, self.age, self.newest, self.latency,
-                                           self.period)
+                self._leave(self.age)
         pending, self._pending = self._pending, None
         return pending
+
+    def _leave(self, age: float) -> None:
+        """Leave the envelope: a stop, said at the next :meth:`check`."""
+        self.within = False
+        self._acting = self._good_since = None
+        self.age = age
+        self.stops += 1
+        self._pending = Transition(False, age, self.newest, self.latency, self.period)
