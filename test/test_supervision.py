@@ -145,4 +145,3 @@ def test_late_commands_from_rest_stop_and_say_so_at_once():
     assert not change.within and change.age == pytest.approx(0.6)
     assert 'commands come 600 ms after their odometry > 80 ms' in change.describe()
     assert supervisor.stops == 1 and supervisor.late == 1
-
