@@ -81,7 +81,7 @@ def main() -> int:
                 print('| {} | {:.0f} % | {:.0f} ms | {:.1f} | {} | {} | {:.1f} | {:.0f} | {:.0f} '
                       '| {} |'.format(
                           rate, 100 * loss, 1e3 * delay, *row[:-1],
-                          'never within' if excursion is None else '{:.2f}'.format(excursion)),
+                          'never on it' if excursion is None else '{:.2f}'.format(excursion)),
                       flush=True)
     print('cases that left the corridor once within it: {}'.format(left))
     return 0 if left == 0 else 1

@@ -44,6 +44,8 @@ START = (2.0, 3.0)
 #: hardware.yaml's circle from START has converged by this long into the run [s]: the
 #: corridor is held from here on.
 CONVERGED = 12.0
+#: The tracked point this close to the path is on it [m]: the corridor holds from then on.
+ON_PATH = 0.1
 
 
 class Output:
@@ -142,13 +144,16 @@ class SplitRun:
         """
         Return how far the robot strayed from the reference's path once within its corridor.
 
+        The robot is held to the corridor once it is on its path: from its first sample
+        within :data:`ON_PATH` of it after ``since`` (the paper's start, 1.6 m off the
+        circle, overshoots the corridor while it converges, longer when the link stops it
+        meanwhile).
+
         :param width: the corridor's half-width [m]
-        :param since: held to it from this time of the bag on [s] (the paper's start, 1.6 m
-            off the circle, overshoots the corridor while it converges, the first 10 s)
+        :param since: from this time of the bag on [s]
         :param a: the distance of the tracked point ahead of the axle [m] (as :meth:`errors`)
-        :returns: the largest distance of the tracked point (odometry) to the path from its
-            first sample within the corridor after ``since`` on [m]
-            (core/metrics.corridor_excursion), None when never within
+        :returns: the largest distance of the tracked point (odometry) to the path from then
+            on [m] (core/metrics.corridor_excursion), None when never on the path
         """
         data = self.data()
         odom, reference = data.series['odom'], data.series['reference']
@@ -157,7 +162,7 @@ class SplitRun:
         tracked = np.column_stack([odom['x'] + a * np.cos(odom['yaw']),
                                    odom['y'] + a * np.sin(odom['yaw'])])
         distance = path_distance(tracked, np.column_stack([reference['x'], reference['y']]))
-        return corridor_excursion(distance, width)
+        return corridor_excursion(distance, min(width, ON_PATH))
 
     def stops(self) -> Tuple[int, float]:
         """
@@ -401,9 +406,9 @@ def main(args: Optional[List[str]] = None) -> int:
         pass
     stops, stood = run.stops()
     excursion = run.corridor(since=CONVERGED)
-    farthest = 'never within' if excursion is None else '{:.3f} m'.format(excursion)
-    print('supervision stops: {} ({:.1f} s stood); farthest from the path once within 0.5 m '
-          'after {:g} s: {}'.format(stops, stood, CONVERGED, farthest))
+    farthest = 'never on it' if excursion is None else '{:.3f} m'.format(excursion)
+    print('supervision stops: {} ({:.1f} s stood); farthest from the path once on it after '
+          '{:g} s: {}'.format(stops, stood, CONVERGED, farthest))
     for start, end in gaps(run.data().series['odom']['t']):
         print('odom gap: {:.2f} s from t = {:.2f} s'.format(end - start, start))
     print('bag and logs: {}'.format(folder))
