@@ -34,6 +34,7 @@ from wmr_backstepping.nodes.common import (
     builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node,
     SUPERVISION_QOS)
 from wmr_backstepping.runtime.stages import Answer, NOT_YET_APPLIED, VelocityStage
+from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
 
 
 def check_stability(values: Dict[str, Any]) -> float:
@@ -124,7 +125,7 @@ class DynamicControllerNode(Node):
         self.stage.applied(to_seconds(msg.header.stamp))
 
     def _on_supervision(self, msg: String) -> None:
-        if msg.data.startswith('loop out of'):
+        if msg.data.startswith(OUT_OF_ENVELOPE):
             self.get_logger().warning('robot: {}'.format(msg.data))
         else:
             self.get_logger().info('robot: {}'.format(msg.data))

@@ -47,6 +47,7 @@ from wmr_backstepping.messages.conversions import (
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, run_node, SUPERVISION_QOS)
 from wmr_backstepping.runtime.reference import reference_points
+from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
 
 #: How often new reference subscribers are looked for before the first tick [s, wall].
 GREET_PERIOD = 0.1
@@ -322,7 +323,7 @@ class TrajectoryGenerator(Node):
 
     def _on_supervision(self, msg: String) -> None:
         at = self.switch_time()
-        if msg.data.startswith('loop out of'):
+        if msg.data.startswith(OUT_OF_ENVELOPE):
             if not self.hold.holding:
                 self.trajectory = self.hold.hold(self.trajectory, at)
                 self._held_plan_end = self._plan_end

@@ -31,6 +31,9 @@ from typing import Optional
 #: at wall-clock magnitudes keep a quarter of a microsecond (core/latency.py).
 TOLERANCE = 1e-6
 
+#: How the line of a stop begins (``Transition.describe``): what its readers match.
+OUT_OF_ENVELOPE = 'loop out of its checked envelope'
+
 
 def _ms(seconds: Optional[float]) -> str:
     if seconds is None or math.isinf(seconds):
@@ -67,14 +70,13 @@ class Transition:
                     'odometry for the recovery time, the newest after {} ({}): driving'.format(
                         _ms(self.latency), _ms(self.age), checked))
         if self.age == self.newest:  # from rest: no command came in time to act at all
-            return ('loop out of its checked envelope: commands come {} after their odometry '
-                    '> {} ({}): controlled stop, wheel targets zero'.format(
-                        _ms(self.newest), _ms(self.latency), checked))
-        return ('loop out of its checked envelope: the command acting answers an odometry {} '
-                'old > {}, the newest command came {} after its odometry ({}): controlled '
-                'stop, wheel targets zero'.format(
-                    _ms(self.age), _ms(self.latency + self.period), _ms(self.newest),
-                    checked))
+            return ('{}: commands come {} after their odometry > {} ({}): controlled stop, '
+                    'wheel targets zero'.format(
+                        OUT_OF_ENVELOPE, _ms(self.newest), _ms(self.latency), checked))
+        return ('{}: the command acting answers an odometry {} old > {}, the newest command '
+                'came {} after its odometry ({}): controlled stop, wheel targets zero'.format(
+                    OUT_OF_ENVELOPE, _ms(self.age), _ms(self.latency + self.period),
+                    _ms(self.newest), checked))
 
 
 class LoopSupervisor:
