@@ -52,6 +52,13 @@ def started_pids(output: str) -> list:
     return [int(pid) for pid in re.findall(r'started \S+ \(pid (\d+)\)', output)]
 
 
+def stamped_lines(output: str, node: str) -> list:
+    """Return (stamp [s], line) of each of ``node``'s log lines in a launcher's output."""
+    pattern = re.compile(r'\[(\d+\.\d+)\] \[{}\]: '.format(re.escape(node)))
+    return [(float(match.group(1)), line) for line in output.splitlines()
+            for match in [pattern.search(line)] if match]
+
+
 def assert_gone(pids) -> None:
     """Fail if any of these processes is still alive (zombies count as gone)."""
     for pid in pids:

@@ -1,6 +1,9 @@
 """The arduino_bridge node against the emulated Arduino over a pty, on private domains."""
 
 import math
+import os
+from pathlib import Path
+import signal
 import subprocess
 import threading
 import time
@@ -10,7 +13,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from graph_helpers import (
     assert_gone, domain_id, environment, kill_tree, Observer, python_module, refused_start,
-    run_to_end, started_pids)
+    run_to_end, stamped_lines, started_pids)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -21,6 +24,7 @@ from tf2_msgs.msg import TFMessage
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
+from wmr_backstepping.runtime.supervision import stop_intervals
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'
@@ -184,6 +188,69 @@ def test_bad_parameters_give_one_error_line(argument, expected):
                                      domain_id(21))
 
 
+#: After a supervision stop ends, the robot is back on its path within this long [s]: the
+#: 0.14 m a stop of the PC's nodes for 0.6 s costs on the circle (the reference runs on
+#: until the trajectory generator hears of the stop) decay below 2 mm in 5 s.
+SETTLE = 5.0
+#: The PC's nodes, frozen in the swap run as a starved machine freezes them.
+PC_NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller')
+
+
+class _Freeze:
+    """
+    Stop a run's processes (SIGSTOP) for a while, as a CPU starved of them does, by a thread.
+
+    :param domain: the run's ROS_DOMAIN_ID (only its processes are touched)
+    :param names: what their command lines contain
+    :param after: how long after they have all started [s]
+    :param length: how long they stand frozen [s]
+    """
+
+    def __init__(self, domain: int, names, after: float, length: float) -> None:
+        self.domain, self.names, self.after, self.length = str(domain), names, after, length
+        #: Wall-clock times of the freeze and the thaw [s] (None until done).
+        self.frozen = self.thawed = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _pids(self) -> list:
+        pids = []
+        for entry in Path('/proc').iterdir():
+            try:
+                command = (entry / 'cmdline').read_bytes()
+                environ = (entry / 'environ').read_bytes().split(b'\0')
+            except (OSError, ValueError):
+                continue
+            if b'ROS_DOMAIN_ID=' + self.domain.encode() in environ and any(
+                    name.encode() in command for name in self.names):
+                pids.append(int(entry.name))
+        return pids
+
+    def _run(self) -> None:
+        pids = []
+        while len(pids) < len(self.names):
+            if self._stop.wait(0.1):
+                return
+            pids = self._pids()
+        if self._stop.wait(self.after):
+            return
+        self.frozen = time.time()
+        for pid in pids:
+            os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(self.length)
+        finally:
+            for pid in pids:
+                os.kill(pid, signal.SIGCONT)
+            self.thawed = time.time()
+
+    def close(self) -> None:
+        """Wait for the thread (thawing whatever it froze)."""
+        self._stop.set()
+        self._thread.join()
+
+
 def run_hardware_graph(port: str, domain: int, folder, timeout: float = 120.0):
     """
     Run ``wmr_launch hardware`` (config/hardware.yaml, 40 s) on ``port``, recording it.
@@ -243,12 +310,15 @@ class _TruthLog:
 
 
 def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
-    # The closed loop with sim_plant replaced by the bridge and the emulated Arduino.
+    # The closed loop with sim_plant replaced by the bridge and the emulated Arduino; 25 s
+    # into it the PC's nodes stand frozen for 0.6 s.
     emulator = EmulatedArduino(link_path=str(tmp_path / 'ttyEMU'), seed=2).start()
     truth = _TruthLog(emulator)
+    freeze = _Freeze(domain_id(22), PC_NODES, 25.0, 0.6)
     try:
         process, output, recording = run_hardware_graph(emulator.url, domain_id(22), tmp_path)
     finally:
+        freeze.close()
         truth.close()
         emulator.stop()
     assert process.returncode == 0, output[-3000:]
@@ -258,9 +328,21 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     assert_gone(pids)
     times, errors = recording.distance_error()
     assert times.max() - times.min() >= 35.0, output[-3000:]
+    # The loop is held to its envelope (hardware.yaml's supervise_loop): a CPU starved long
+    # enough for the acting command to age past it stops the robot, rightly, and the
+    # tracking is judged where the loop was within, from SETTLE after each stop's end.
+    stops = stop_intervals(stamped_lines(output, 'arduino_bridge'), times.max())
     late = times >= times.max() - 15.0
+    for since, to in stops:
+        late &= (times < since) | (times > to + SETTLE)
+    kept = times[late]
+    assert kept.size and kept.max() - kept.min() >= 5.0, (stops, output[-3000:])
+    # The freeze: the robot stopped while it lasted, said so, and drove again after it.
+    assert freeze.frozen is not None, output[-3000:]
+    assert any(freeze.frozen < since < freeze.thawed and to > freeze.thawed
+               for since, to in stops), (freeze.frozen, freeze.thawed, stops)
     rms = float(np.sqrt(np.mean(errors[late] ** 2)))
-    assert within('bridge.swap_late_rms_m', rms, 0.02), (rms, output[-3000:])
+    assert within('bridge.swap_late_rms_m', rms, 0.02), (rms, stops, output[-3000:])
     x, y, _ = emulator.pose()
     with recording.lock:
         stamp, last = sorted(recording.odom, key=lambda item: item[0])[-1]

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from wmr_backstepping.runtime.supervision import LoopSupervisor
+from wmr_backstepping.runtime.supervision import LoopSupervisor, stop_intervals
 
 L = 0.08   # [s] the checked command latency (config/hardware.yaml)
 T = 0.02   # [s] the period
@@ -145,3 +145,17 @@ def test_late_commands_from_rest_stop_and_say_so_at_once():
     assert not change.within and change.age == pytest.approx(0.6)
     assert 'commands come 600 ms after their odometry > 80 ms' in change.describe()
     assert supervisor.stops == 1 and supervisor.late == 1
+
+
+def test_the_stops_are_read_back_from_the_lines_the_supervisor_writes():
+    def delay(k):
+        return 0.304 if 5.0 <= k * T < 10.0 or k * T >= 15.0 else 0.004
+    supervisor = LoopSupervisor(L, T, recover_time=1.0)
+    _, transitions = run(supervisor, delay, 20.0)
+    (out_at, _), (back_at, _), (again_at, _) = transitions
+    lines = [(at, '[WARN] [arduino_bridge]: ' + change.describe()) for at, change in transitions]
+    # A second reader's echo of the first stop, and other lines, change nothing.
+    lines.insert(1, (out_at + 0.01, 'robot: ' + transitions[0][1].describe()))
+    lines.insert(0, (1.0, 'driving'))
+    assert stop_intervals(lines, 20.0) == [(out_at, back_at), (again_at, 20.0)]
+    assert stop_intervals(lines[:1], 20.0) == []

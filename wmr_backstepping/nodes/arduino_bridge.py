@@ -51,7 +51,7 @@ from wmr_backstepping.messages.conversions import (
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, link_qos, run_node, SteadyClock, SUPERVISION_QOS)
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
-from wmr_backstepping.runtime.supervision import LoopSupervisor
+from wmr_backstepping.runtime.supervision import LoopSupervisor, OUT_OF_ENVELOPE
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
 SAMPLE_BACKLOG = 1000
@@ -421,7 +421,7 @@ class ArduinoBridge(Node):
                 KeyValue(key='loop_stops', value=str(supervisor.stops))])
             if not supervisor.within and status.level == DiagnosticStatus.OK:
                 status.level = DiagnosticStatus.WARN
-                status.message += '; loop out of its checked envelope: stopped'
+                status.message += '; {}: stopped'.format(OUT_OF_ENVELOPE)
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)

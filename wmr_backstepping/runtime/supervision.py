@@ -25,14 +25,16 @@ it to catch up.
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Iterable, List, Optional, Tuple
 
 #: Ages within this much of a limit are within it [s]: stamps travel as float seconds, which
 #: at wall-clock magnitudes keep a quarter of a microsecond (core/latency.py).
 TOLERANCE = 1e-6
 
-#: How the line of a stop begins (``Transition.describe``): what its readers match.
+#: How the lines of a stop and of a return begin (``Transition.describe``): what their
+#: readers match.
 OUT_OF_ENVELOPE = 'loop out of its checked envelope'
+BACK_WITHIN = 'loop back within its checked envelope'
 
 
 def _ms(seconds: Optional[float]) -> str:
@@ -66,9 +68,9 @@ class Transition:
         checked = 'the gain/rate check accepted a command latency of {} at a {} period'.format(
             _ms(self.latency), _ms(self.period))
         if self.within:
-            return ('loop back within its checked envelope: commands came within {} of their '
+            return ('{}: commands came within {} of their '
                     'odometry for the recovery time, the newest after {} ({}): driving'.format(
-                        _ms(self.latency), _ms(self.age), checked))
+                        BACK_WITHIN, _ms(self.latency), _ms(self.age), checked))
         if self.age == self.newest:  # from rest: no command came in time to act at all
             return ('{}: commands come {} after their odometry > {} ({}): controlled stop, '
                     'wheel targets zero'.format(
@@ -179,3 +181,27 @@ class LoopSupervisor:
         self.age = age
         self.stops += 1
         self._pending = Transition(False, age, self.newest, self.latency, self.period)
+
+
+def stop_intervals(lines: Iterable[Tuple[float, str]],
+                   end: float) -> List[Tuple[float, float]]:
+    """
+    Return the supervision's stops said in a log: (from, to) of each [s].
+
+    A stop lasts from its :data:`OUT_OF_ENVELOPE` line to the next :data:`BACK_WITHIN`
+    line, or to ``end``; lines repeating a stop already open (a second reader's echo) add
+    nothing.
+
+    :param lines: (time, text) of each line, in time order, all from one supervisor
+    :param end: the end of the run, on the lines' clock [s]
+    """
+    intervals, since = [], None
+    for at, line in lines:
+        if OUT_OF_ENVELOPE in line and since is None:
+            since = at
+        elif BACK_WITHIN in line and since is not None:
+            intervals.append((since, at))
+            since = None
+    if since is not None:
+        intervals.append((since, max(since, end)))
+    return intervals

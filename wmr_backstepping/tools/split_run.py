@@ -31,6 +31,7 @@ import numpy as np
 from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.analysis.series import read_run, RunData
 from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
+from wmr_backstepping.runtime.supervision import stop_intervals
 from wmr_backstepping.tools.launcher import stop_all
 from wmr_backstepping.tools.netlab import LabError, TwoHosts
 
@@ -174,15 +175,8 @@ class SplitRun:
         lines = list(self.robot_log.lines)
         end = self.robot_log.first('scenario complete')
         end = end if end is not None else (lines[-1][0] if lines else 0.0)
-        count, stood, since = 0, 0.0, None
-        for at, line in lines:
-            if 'loop out of its checked envelope' in line and since is None:
-                count, since = count + 1, at
-            elif 'loop back within its checked envelope' in line and since is not None:
-                stood, since = stood + at - since, None
-        if since is not None:
-            stood += max(0.0, end - since)
-        return count, stood
+        intervals = stop_intervals(lines, end)
+        return len(intervals), sum(to - since for since, to in intervals)
 
     def loop(self) -> Dict[str, float]:
         """Return the bridge's loop figures: p50, p99, max [ms], answered, sent."""
