@@ -512,7 +512,12 @@ def test_excite_launch_records_a_bag_that_ros2_run_identify_turns_into_theta(tmp
     # The bring-up recipe on the simulated robot: excite and record, then identify.
     env = cli_environment(69, tmp_path)
     document = yaml.safe_load((ROOT / 'config' / 'excite_sim.yaml').read_text())
-    document['/**/excitation']['ros__parameters']['duration'] = 30.0
+    # What identification needs and no more (the launch route is under test here; the fit
+    # through the graph is test_identification_graph's): 22 s of the shipped excitation
+    # (identification takes 20 s at least), at 50 Hz, a robot's rate.
+    document['/**/excitation']['ros__parameters']['duration'] = 22.0
+    document['/**']['ros__parameters']['control_period'] = 0.02
+    document['/**/sim_plant']['ros__parameters']['clock_period'] = 0.02
     params = tmp_path / 'excite.yaml'
     params.write_text(yaml.safe_dump(document))
     bag = tmp_path / 'excite_bag'

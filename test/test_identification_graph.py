@@ -27,8 +27,9 @@ from wmr_backstepping.core.model import DynamicParameters, PRESETS
 from wmr_backstepping.runtime.simulator import simulate
 from wmr_backstepping.tools import identify as identify_tool
 
-#: Excitation length of the graph runs [s] (the last 30 % validates).
-DURATION = 30.0
+#: Excitation length of the graph runs [s] (the last 30 % validates): identification takes
+#: 20 s at least, and the dominant parameters come within 1 % of the truth from 22 s.
+DURATION = 22.0
 #: The preset of the graph run (``--set sim_plant:robot:=``).
 PRESET = 'pioneer3dx'
 #: th1, th2, th4, th6: the dominant parameters (th3 and th5 are a hundred times smaller).

@@ -34,6 +34,9 @@ CMD_VEL_TIMEOUT = 0.5
 #: The bridge's supervision_recover_time in hardware.yaml: timely commands for this long end
 #: a supervision stop [s].
 RECOVER_TIME = 1.0
+#: Length of a tracking run [s]: converged by CONVERGED, then the 15 s the RMS is taken
+#: over, and a few seconds for the robot's start.
+RUN = 30.0
 
 
 @pytest.fixture
@@ -157,7 +160,7 @@ LINKS = [
 @pytest.mark.parametrize('rate,loss', LINKS)
 def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate, loss):
     """
-    config/hardware.yaml's circle, 40 s real time, over 1 Mbit/s or with 20 % loss each way.
+    config/hardware.yaml's circle, RUN s real time, over 1 Mbit/s or with 20 % loss each way.
 
     At 1 Mbit/s it tracks (RMS of the last 15 s below 2 cm) on a lean link; at 20 % loss the
     supervision stops the robot whenever the commands stop coming in time (5 periods in a
@@ -169,11 +172,11 @@ def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate
     if rate:
         lab.set_rate(rate)
     lab.set_loss(loss)
-    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=40.0,
-                    during=truth_at(30.0))
+    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=RUN,
+                    during=truth_at(RUN - 8.0))
     _check_run(run)
     _, t, _ = run.errors()
-    assert t.max() - t.min() >= 30.0
+    assert t.max() - t.min() >= RUN - 5.0
     excursion = run.corridor(0.5, since=CONVERGED)
     assert excursion is not None and within(case + '.corridor_m', excursion, 0.5), excursion
     loop = run.loop()
@@ -224,8 +227,8 @@ def test_the_real_firmware_tracks_across_two_hosts_under_loss(
             truth = mcu.truth()
             return truth['x'], truth['y']
 
-        run = split_run(lab, tmp_path, environment(domain_id(81)), duration=40.0,
-                        port=mcu.url, during=truth_at(30.0, position))
+        run = split_run(lab, tmp_path, environment(domain_id(81)), duration=RUN,
+                        port=mcu.url, during=truth_at(RUN - 8.0, position))
         kept = mcu.truth()
     # The MCU's clock kept real time (it catches up when the host holds it up briefly).
     assert kept['lag_lost'] == 0.0, kept
@@ -241,8 +244,8 @@ def test_wifi_profile_keeps_the_loop_short_under_loss(tmp_path, lab_factory):
     lab = lab_factory()
     lab.set_loss(0.05)
     profile = str(find_config('wifi_qos.yaml'))
-    run = split_run(lab, tmp_path, environment(domain_id(79)), duration=40.0,
-                    extra_params=[profile], during=truth_at(30.0))
+    run = split_run(lab, tmp_path, environment(domain_id(79)), duration=RUN,
+                    extra_params=[profile], during=truth_at(RUN - 8.0))
     _check_run(run)
     assert within('two_hosts.wifi.late_rms_m', run.late_rms(), 0.02)
     loop = run.loop()
