@@ -54,7 +54,8 @@ TIERS = {
     # with catkin_pkg and a colcon build into a scratch workspace (only what the venv
     # installs, no rclpy context, no DDS).
     'package': ('test_flake8', 'test_pep257', 'test_package'),
-    'node': ('test_sim_plant', 'test_trajectory_generator', 'test_excitation'),
+    'node': ('test_sim_plant', 'test_trajectory_generator', 'test_excitation',
+             'test_rcl_parameters'),
     'graph': ('test_analysis', 'test_lock_step', 'test_nodes', 'test_multi_robot',
               'test_identification_graph'),
     'firmware': ('test_firmware',),

@@ -5,7 +5,9 @@ import pytest
 from wmr_backstepping.config.parameters import (
     check_names, ConfigError, node_parameters, own_parameter_names, ParamSpec,
     ros_argument_sources, section_matches, widen)
-from wmr_backstepping.config.scenario import read_parameter_file
+from wmr_backstepping.config.resources import find_config
+from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.runtime.simulator import check_scenario
 from wmr_backstepping.tools.launcher import check_graph, child_environment, GRAPHS
 
 
@@ -97,3 +99,29 @@ def test_launcher_overrides_are_checked_where_the_nodes_will_see_them():
     document['kinematic_controller'] = {'ros__parameters': {'a': 0.3}}
     with pytest.raises(ConfigError, match=r'kinematic_controller: unknown .*kx_typo'):
         check_graph(document, {'kinematic_controller': {'kx_typo': 1.0}}, GRAPHS['sim'])
+
+
+def test_one_segment_wildcards_configure_root_nodes_as_rcl_does():
+    # The file #22 saw: a last '/*' section (one segment: every node at the root) that the
+    # nodes applied and the pure simulator did not.
+    document = {'/**': {'ros__parameters': {'control_period': 0.005}},
+                '/**/dynamic_controller': {'ros__parameters': {'k1': [20.0, 10.0]}},
+                '/*/dynamic_controller': {'ros__parameters': {'k1': [1.0, 1.0]}},
+                '/*': {'ros__parameters': {'control_period': 0.01}}}
+    assert node_parameters(document, 'dynamic_controller') == {
+        'control_period': 0.01, 'k1': [20.0, 10.0]}  # '/*/name' is one namespace deep
+    assert node_parameters(document, 'dynamic_controller', wildcards=False) == {
+        'k1': [20.0, 10.0]}
+
+
+def test_the_simulator_runs_a_file_as_the_nodes_do_one_segment_wildcards_included(tmp_path):
+    # config/paper_circle.yaml with a last '/*' section: the nodes run at 10 ms, where the
+    # dynamic controller refuses the paper's gains; so does the simulator now (it ran them
+    # at 5 ms).
+    path = tmp_path / 'paper_circle_10ms.yaml'
+    path.write_text(find_config('paper_circle.yaml').read_text()
+                    + '\n/*:\n  ros__parameters:\n    control_period: 0.01\n')
+    scenario = load_scenario(path)
+    assert scenario.control_period == 0.01
+    with pytest.raises(ValueError, match='diverge at control_period 0.01 s'):
+        check_scenario(scenario)

@@ -206,22 +206,24 @@ def node_parameters(document: Mapping[str, Any], node_name: str,
     """
     Extract one node's parameters from a ROS 2 parameter file document.
 
-    Every section whose key matches the node (``/**``, ``/**/name``, ``name``, ``/name``)
+    The node is at the root (``/node_name``). Every section whose key matches it with rcl's
+    wildcards (:func:`section_matches`: ``/**``, ``/*``, ``/**/name``, ``name``, ``/name``)
     applies in the order of the file, a later one overriding an earlier one, as rcl does.
 
     :param document: the parsed YAML
     :param node_name: node name, without namespace
-    :param wildcards: include the wildcard sections (else only the node's own)
+    :param wildcards: include the sections for every node (``/**``, ``/*``); else only
+        those naming the node
     :returns: parameter name -> value
     :raises ConfigError: the document is not a ROS 2 parameter file
     """
     if not isinstance(document, Mapping):
         raise ConfigError('a parameter file must map node names to ros__parameters')
     merged: Dict[str, Any] = {}
-    own = (node_name, '/' + node_name, '/**/' + node_name)
-    keys = (('/**', '**') if wildcards else ()) + own
     for key, section in document.items():
-        if key not in keys:
+        if not section_matches(str(key), '/' + node_name):
+            continue
+        if not wildcards and str(key).rstrip('/').rsplit('/', 1)[-1] != node_name:
             continue
         if not isinstance(section, Mapping) or 'ros__parameters' not in section:
             raise ConfigError('section {!r} has no ros__parameters'.format(key))
