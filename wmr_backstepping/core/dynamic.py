@@ -32,6 +32,13 @@ Vector2 = Tuple[float, float]
 
 #: Controller modes: the proposed one first, then the baselines.
 MODES = ('backstepping', 'inverse_dynamics', 'adaptive_inverse_dynamics', 'kinematic')
+#: Human names of the modes, for tables and legends.
+MODE_NAMES = {
+    'backstepping': 'backstepping + force estimator (proposed)',
+    'inverse_dynamics': 'inverse dynamics, no estimator',
+    'adaptive_inverse_dynamics': 'inverse dynamics + one-step estimator',
+    'kinematic': 'kinematic loop only',
+}
 #: A ``dt`` within this share of a whole number of sub-steps takes that many (rounding).
 SUB_STEP_TOLERANCE = 1e-6
 

@@ -43,7 +43,8 @@ from wmr_backstepping.core.plan import (
     ReferenceHold, stop_trajectory, Switched)
 from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.conversions import (
-    fill_reference, from_seconds, nanoseconds_to_seconds, path_message, reference_message)
+    fill_reference, from_seconds, nanoseconds_to_seconds, path_message, quaternion_to_yaw,
+    reference_message)
 from wmr_backstepping.nodes.common import (
     builds, declare_parameters, run_node, SUPERVISION_QOS)
 from wmr_backstepping.runtime.reference import reference_points
@@ -68,7 +69,7 @@ def _yaw(pose) -> Optional[float]:
     q = pose.orientation
     if q.x == 0.0 and q.y == 0.0 and q.z == 0.0 and q.w == 0.0:
         return None
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return quaternion_to_yaw(q)
 
 
 def _stamp_seconds(stamp) -> float:

@@ -46,7 +46,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.specs import WEB_PLANNER
 from wmr_backstepping.core.clock import Clock, TokenBucket
-from wmr_backstepping.messages.conversions import from_seconds, to_seconds
+from wmr_backstepping.messages.conversions import from_seconds, quaternion_to_yaw, to_seconds
 from wmr_backstepping.nodes.common import (
     declare_parameters, link_qos, node_seconds, run_node, SteadyClock)
 from yarl import URL
@@ -611,9 +611,8 @@ class WebPlanner(Node):
     # -- ROS inputs: copy and return ----------------------------------------------------
 
     def _on_odom(self, msg: Odometry) -> None:
-        q = msg.pose.pose.orientation
-        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-        odom = {'x': msg.pose.pose.position.x, 'y': msg.pose.pose.position.y, 'yaw': yaw,
+        odom = {'x': msg.pose.pose.position.x, 'y': msg.pose.pose.position.y,
+                'yaw': quaternion_to_yaw(msg.pose.pose.orientation),
                 'u': msg.twist.twist.linear.x, 'w': msg.twist.twist.angular.z,
                 'stamp': to_seconds(msg.header.stamp), 'received_wall': time.time()}
         with self.live.lock:

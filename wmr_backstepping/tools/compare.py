@@ -29,18 +29,10 @@ from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figu
 from wmr_backstepping.analysis.report import format_value, json_ready
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
-from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.dynamic import MODE_NAMES, MODES
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.runtime.plant import PlantDiverged
 from wmr_backstepping.runtime.simulator import simulate
-
-#: Human names of the modes, for tables and legends.
-MODE_NAMES = {
-    'backstepping': 'backstepping + force estimator (proposed)',
-    'inverse_dynamics': 'inverse dynamics, no estimator',
-    'adaptive_inverse_dynamics': 'inverse dynamics + one-step estimator',
-    'kinematic': 'kinematic loop only',
-}
 
 #: Table columns: metric key, header.
 COLUMNS = (

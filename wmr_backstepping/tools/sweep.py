@@ -46,7 +46,7 @@ from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figu
 from wmr_backstepping.analysis.report import format_value, json_ready
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
-from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.dynamic import MODE_NAMES, MODES
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.model import DynamicParameters
 from wmr_backstepping.runtime.plant import PlantDiverged
@@ -422,17 +422,6 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
                        draws, outcomes, jobs, elapsed)
 
 
-def mode_name(mode: str) -> str:
-    """
-    Return the human name of a mode.
-
-    :param mode: controller mode
-    :returns: the name used in tables and legends
-    """
-    from wmr_backstepping.tools.compare import MODE_NAMES
-    return MODE_NAMES.get(mode, mode)
-
-
 def table(result: SweepResult) -> str:
     """
     Format the statistics per mode as a Markdown table.
@@ -444,7 +433,7 @@ def table(result: SweepResult) -> str:
              '| worst [m] |', '|---|---|---|---|---|---|---|']
     for mode, s in result.statistics().items():
         lines.append('| {} | {} | {} | {} | {} | {} | {} |'.format(
-            mode_name(mode), s.runs, s.diverged, s.refused, format_value(s.median),
+            MODE_NAMES.get(mode, mode), s.runs, s.diverged, s.refused, format_value(s.median),
             format_value(s.p90), format_value(s.worst)))
     return '\n'.join(lines)
 
@@ -482,7 +471,7 @@ def claim_text(result: SweepResult) -> str:
             '(lowest: {} m, {}): the claim **{}**.'.format(
                 format_value(claim['proposed_p90']),
                 'is below' if claim['holds'] else 'is not below',
-                format_value(claim['baseline_medians'][lowest]), mode_name(lowest),
+                format_value(claim['baseline_medians'][lowest]), MODE_NAMES.get(lowest, lowest),
                 'holds' if claim['holds'] else 'fails'))
 
 
@@ -551,7 +540,7 @@ def plot(result: SweepResult, path: Path) -> None:
         if failures:
             axis.annotate(', '.join(failures), (position, top), textcoords='offset points',
                           xytext=(0, 6), ha='center', fontsize=8, color='tab:red')
-        labels.append(textwrap.fill(mode_name(mode), 18))
+        labels.append(textwrap.fill(MODE_NAMES.get(mode, mode), 18))
     claim = result.claim()
     if claim is not None and math.isfinite(claim['proposed_p90']):
         axis.axhline(claim['proposed_p90'], color='tab:blue', linestyle='--', linewidth=1.0,
