@@ -33,10 +33,15 @@ suite's) delays a loop by less than a period. The rest of the real-time tier run
 default priority and every other tier at nice NICE_SIM_TIME: a lock-step or sim-time test
 is slowed by a busy machine, not changed. Where real-time scheduling is not permitted (no
 root, no CAP_SYS_NICE) the lane runs at the default priority and its loops see the load.
+Each worker leads a session of its own, as the processes the tests start do: under the
+kernel's autogroups the CPU is shared first between sessions, and the workers' own
+computations (the pure simulator, the identification, lint) would otherwise share one
+session's part among the three of them and everything else they run in it.
 """
 
 import json
 import os
+from pathlib import Path
 import resource
 import signal
 import time
@@ -132,17 +137,51 @@ _use_the_test_profile()
 
 def pytest_configure(config):
     """
-    Give SIGINT a handler when the run inherited it ignored.
+    Give SIGINT a handler when the run inherited it ignored; make a worker a session leader.
 
     A shell's ``&`` without job control starts the run with SIGINT ignored, and an ignored
     signal is passed on to every process the tests start: ``ros2 launch`` then never hears
     the Ctrl-C the tests send it. A handler, unlike an ignore, is reset to the default in
     each started program.
 
-    :param config: the pytest configuration (unused)
+    :param config: the pytest configuration (a worker's has ``workerinput``)
     """
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if hasattr(config, 'workerinput'):  # a pytest-xdist worker: a session of its own
+        try:
+            os.setsid()
+        except OSError:
+            pass  # a process group leader already: its session stays
+    elif getattr(config.option, 'numprocesses', None):
+        _forward_interrupts()
+
+
+def _forward_interrupts() -> None:
+    """
+    Pass a Ctrl-C of the run on to its workers, which are out of the terminal's group.
+
+    The run's own handler runs after (pytest's KeyboardInterrupt).
+    """
+    previous = signal.getsignal(signal.SIGINT)
+
+    def forward(signum, frame) -> None:
+        for entry in Path('/proc').iterdir():
+            try:
+                fields = (entry / 'stat').read_text().rsplit(')', 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[1]) == os.getpid():  # the parent: this run; a worker leads its group
+                try:
+                    os.killpg(int(entry.name), signal.SIGINT)
+                except OSError:
+                    pass
+        if callable(previous):
+            previous(signum, frame)
+        else:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, forward)
 
 
 def _set_priority(nice: int, loop: bool = False) -> None:
