@@ -383,22 +383,27 @@ def _fake_robot_state_publisher(prefix: Path) -> None:
     executable = prefix / 'lib' / package / package
     executable.parent.mkdir(parents=True)
     executable.write_text('#!{}\n'.format(sys.executable) + textwrap.dedent("""\
+        import signal
+
         import rclpy
-        from rclpy.executors import ExternalShutdownException
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
 
-        # Python's own SIGINT handler, not rclpy's: rclpy's shuts the context down from its
-        # signal thread, racing try_shutdown below (RCLError, exit 1).
-        # The timer wakes the executor, so that the KeyboardInterrupt is raised in spin.
+        # A flag, not an exception: a KeyboardInterrupt raised while the executor is inside
+        # a C++ call (taking /clock) comes out as a RuntimeError (exit 1); rclpy's own
+        # handler shuts the context down from its signal thread, racing try_shutdown below.
+        stop = []
+        for number in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(number, lambda *_: stop.append(True))
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = Node('robot_state_publisher',
                     automatically_declare_parameters_from_overrides=True)
-        node.create_timer(0.1, lambda: None)
-        try:
-            rclpy.spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop:
+            executor.spin_once(timeout_sec=0.1)
+        node.destroy_node()
         rclpy.try_shutdown()
         """))
     executable.chmod(0o755)
