@@ -15,6 +15,7 @@ import random
 import numpy as np
 import pytest
 
+from wmr_backstepping.analysis.series import RunData
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
@@ -275,6 +276,32 @@ def test_the_corridor_holds_from_the_first_sample_within():
     assert corridor_excursion(distance, 0.5) == pytest.approx(0.4)
     assert corridor_excursion(np.append(distance, 0.7), 0.5) == pytest.approx(0.7)  # left
     assert corridor_excursion(np.array([1.0, 0.9]), 0.5) is None  # never within
+
+
+def test_a_run_is_held_to_the_corridor_once_it_tracks_its_reference_not_once_it_crosses():
+    # The reference goes round a 1 m circle. The robot stands on the path, far behind its
+    # reference (crossing the path as a converging robot does), overshoots 0.7 m off it,
+    # then tracks its reference 5 cm outside the circle.
+    t = np.arange(0.0, 20.0, 0.02)
+    angle = 0.5 * t
+    zeros = np.zeros_like(t)
+    reference = {'t': t, 'x': np.cos(angle), 'y': np.sin(angle), 'vx': zeros, 'vy': zeros,
+                 'ax': zeros, 'ay': zeros}
+    radius = np.where(t < 2.0, 1.0, np.where(t < 4.0, 1.7, 1.05))
+    held = np.where(t < 4.0, math.pi, angle)
+    odom = {'t': t, 'x': radius * np.cos(held), 'y': radius * np.sin(held), 'yaw': zeros}
+    run = SplitRun(0, 0, _log(), _log(), Path('bag'), (), 0.0,
+                   _data=RunData(series={'odom': odom, 'reference': reference}))
+    assert run.corridor(0.5, a=0.0) == pytest.approx(0.05, abs=1e-3)
+    # From the first sample on the path, as before, the overshoot would count.
+    distance = path_distance(np.column_stack([odom['x'], odom['y']]),
+                             np.column_stack([reference['x'], reference['y']]))
+    assert corridor_excursion(distance, 0.1) == pytest.approx(0.7, abs=1e-3)
+    # Never that close to its reference: never held.
+    far = dict(odom, x=odom['x'] * 2.0, y=odom['y'] * 2.0)
+    assert SplitRun(0, 0, _log(), _log(), Path('bag'), (), 0.0,
+                    _data=RunData(series={'odom': far, 'reference': reference})).corridor(
+        0.5, a=0.0) is None
 
 
 def _log(*lines):

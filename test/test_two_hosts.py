@@ -152,15 +152,18 @@ def truth_at(at: float, read=None):
 
 
 LINKS = [
-    pytest.param('1mbit', 0.0, id='1-mbit'),
-    pytest.param(None, 0.2, id='loss-20-percent'),
+    pytest.param('1mbit', 0.0, RUN, id='1-mbit'),
+    # Stopped now and then from the start, the robot converges later: 40 s leave it 15 s
+    # on its path.
+    pytest.param(None, 0.2, 40.0, id='loss-20-percent'),
 ]
 
 
-@pytest.mark.parametrize('rate,loss', LINKS)
-def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate, loss):
+@pytest.mark.parametrize('rate,loss,duration', LINKS)
+def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate, loss,
+                                            duration):
     """
-    config/hardware.yaml's circle, RUN s real time, over 1 Mbit/s or with 20 % loss each way.
+    config/hardware.yaml's circle in real time, over 1 Mbit/s or with 20 % loss each way.
 
     At 1 Mbit/s it tracks (RMS of the last 15 s below 2 cm) on a lean link; at 20 % loss the
     supervision stops the robot whenever the commands stop coming in time (5 periods in a
@@ -172,11 +175,11 @@ def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate
     if rate:
         lab.set_rate(rate)
     lab.set_loss(loss)
-    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=RUN,
-                    during=truth_at(RUN - 8.0))
+    run = split_run(lab, tmp_path, environment(domain_id(78)), duration=duration,
+                    during=truth_at(duration - 8.0))
     _check_run(run)
     _, t, _ = run.errors()
-    assert t.max() - t.min() >= RUN - 5.0
+    assert t.max() - t.min() >= duration - 5.0
     excursion = run.corridor(0.5, since=CONVERGED)
     assert excursion is not None and within(case + '.corridor_m', excursion, 0.5), excursion
     loop = run.loop()

@@ -45,7 +45,8 @@ START = (2.0, 3.0)
 #: hardware.yaml's circle from START has converged by this long into the run [s]: the
 #: corridor is held from here on.
 CONVERGED = 12.0
-#: The tracked point this close to the path is on it [m]: the corridor holds from then on.
+#: The tracked point this close to its reference tracks it [m]: the corridor holds from then
+#: on.
 ON_PATH = 0.1
 
 
@@ -143,27 +144,29 @@ class SplitRun:
     def corridor(self, width: float = 0.5, since: float = 0.0,
                  a: float = 0.2) -> Optional[float]:
         """
-        Return how far the robot strayed from the reference's path once within its corridor.
+        Return how far the robot strayed from the reference's path once it tracked it.
 
-        The robot is held to the corridor once it is on its path: from its first sample
-        within :data:`ON_PATH` of it after ``since`` (the paper's start, 1.6 m off the
-        circle, overshoots the corridor while it converges, longer when the link stops it
-        meanwhile).
+        The robot is held to the corridor once it is on its reference: from its first
+        sample after ``since`` whose tracking error is within :data:`ON_PATH`. Crossing the
+        path is not enough: the paper's start, 1.6 m off the circle, crosses it and
+        overshoots while it converges, longer when the link stops it meanwhile.
 
         :param width: the corridor's half-width [m]
         :param since: from this time of the bag on [s]
         :param a: the distance of the tracked point ahead of the axle [m] (as :meth:`errors`)
         :returns: the largest distance of the tracked point (odometry) to the path from then
-            on [m] (core/metrics.corridor_excursion), None when never on the path
+            on [m], None when it never tracked its reference that closely
         """
-        data = self.data()
+        data, t, error = self.errors(a)
+        on = np.nonzero((t >= since) & (error <= min(width, ON_PATH)))[0]
+        if len(on) == 0:
+            return None
         odom, reference = data.series['odom'], data.series['reference']
-        kept = odom['t'] >= since
-        odom = {key: odom[key][kept] for key in ('x', 'y', 'yaw')}
-        tracked = np.column_stack([odom['x'] + a * np.cos(odom['yaw']),
-                                   odom['y'] + a * np.sin(odom['yaw'])])
+        kept = odom['t'] >= t[on[0]]
+        tracked = np.column_stack([odom['x'][kept] + a * np.cos(odom['yaw'][kept]),
+                                   odom['y'][kept] + a * np.sin(odom['yaw'][kept])])
         distance = path_distance(tracked, np.column_stack([reference['x'], reference['y']]))
-        return corridor_excursion(distance, min(width, ON_PATH))
+        return corridor_excursion(distance, width)  # its first sample is within ON_PATH
 
     def stops(self) -> Tuple[int, float]:
         """
