@@ -24,7 +24,7 @@ from tf2_msgs.msg import TFMessage
 
 from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
-from wmr_backstepping.runtime.supervision import stop_intervals
+from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE, stop_intervals
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'
@@ -337,10 +337,17 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
         late &= (times < since) | (times > to + SETTLE)
     kept = times[late]
     assert kept.size and kept.max() - kept.min() >= 5.0, (stops, output[-3000:])
-    # The freeze: the robot stopped while it lasted, said so, and drove again after it.
+    # The freeze: the robot stopped while it lasted, said so, and drove again after it. A
+    # stop comes once the command acting ages past L + T; where none was acting (the last
+    # one applied was a zero, which leaves nothing to age), the first late command after
+    # the thaw makes it, from rest.
     assert freeze.frozen is not None, output[-3000:]
+    said = {at: line for at, line in stamped_lines(output, 'arduino_bridge')
+            if OUT_OF_ENVELOPE in line}
     assert any(freeze.frozen < since < freeze.thawed and to > freeze.thawed
-               for since, to in stops), (freeze.frozen, freeze.thawed, stops)
+               or freeze.thawed <= since < freeze.thawed + 0.2 and to > since
+               and 'the command acting answers' not in said[since]
+               for since, to in stops), (freeze.frozen, freeze.thawed, stops, said)
     rms = float(np.sqrt(np.mean(errors[late] ** 2)))
     assert within('bridge.swap_late_rms_m', rms, 0.02), (rms, stops, output[-3000:])
     x, y, _ = emulator.pose()
