@@ -331,7 +331,8 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     # The loop is held to its envelope (hardware.yaml's supervise_loop): a CPU starved long
     # enough for the acting command to age past it stops the robot, rightly, and the
     # tracking is judged where the loop was within, from SETTLE after each stop's end.
-    stops = stop_intervals(stamped_lines(output, 'arduino_bridge'), times.max())
+    bridge_lines = stamped_lines(output, 'arduino_bridge')
+    stops = stop_intervals(bridge_lines, times.max())
     late = times >= times.max() - 15.0
     for since, to in stops:
         late &= (times < since) | (times > to + SETTLE)
@@ -342,8 +343,7 @@ def test_the_swap_tracks_the_paper_circle_in_real_time(tmp_path):
     # one applied was a zero, which leaves nothing to age), the first late command after
     # the thaw makes it, from rest.
     assert freeze.frozen is not None, output[-3000:]
-    said = {at: line for at, line in stamped_lines(output, 'arduino_bridge')
-            if OUT_OF_ENVELOPE in line}
+    said = {at: line for at, line in bridge_lines if OUT_OF_ENVELOPE in line}
     assert any(freeze.frozen < since < freeze.thawed and to > freeze.thawed
                or freeze.thawed <= since < freeze.thawed + 0.2 and to > since
                and 'the command acting answers' not in said[since]
