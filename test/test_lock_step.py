@@ -96,10 +96,10 @@ def run_graph(params_file: str, duration: float, offset: int):
 
 
 def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
-    name, duration = 'sensors_circle.yaml', 30.0
+    name = 'sensors_circle.yaml'
     params = SCENARIOS / name if (SCENARIOS / name).exists() else find_config(name)
     scenario = load_scenario(params)
-    scenario.duration = duration
+    duration = scenario.duration
     expected = simulate(scenario)
     with cpu_hog():
         rows, output = run_graph(str(params), duration, offset=20 + len(name))

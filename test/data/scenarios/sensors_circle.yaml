@@ -2,7 +2,8 @@
 # determinism test: 2400-pulse encoders read at the control rate, velocity noise from a
 # seeded generator, 10 ms command latency and actuator limits. The paper's gains are for an
 # exact model and ring here, so the velocity loop has moderate gains (issue-tracker note:
-# k1 [20, 10], k2 [10, 5], gamma [1, 1]). 30 s, the disturbance at 20 s.
+# k1 [20, 10], k2 [10, 5], gamma [1, 1]). 12 s, the disturbance at 8 s: the graph's
+# every kind of instant (the start, the converging, the step) in as few as the test needs.
 /**:
   ros__parameters:
     control_period: 0.005
@@ -38,10 +39,10 @@
     initial_x: 2.0
     initial_y: 3.0
     disturbance: step
-    disturbance_start: 20.0
+    disturbance_start: 8.0
     disturbance_force: -0.5
     disturbance_torque: 0.02
-    duration: 30.0
+    duration: 12.0
     clock_period: 0.02
     encoder_ticks: 2400
     velocity_noise: [0.005, 0.01]
