@@ -369,7 +369,7 @@ def test_the_robot_is_identified_through_the_bridge_in_real_time(tmp_path):
     try:
         launch_excitation(
             python_module('wmr_backstepping.tools.launcher', 'excite-hardware', '--record',
-                          str(bag), '--duration', '40',
+                          str(bag), '--duration', '25',
                           '--set', 'arduino_bridge:port:=' + emulator.url),
             domain_id(75), tmp_path, 180.0)
     finally:
