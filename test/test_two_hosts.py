@@ -265,26 +265,117 @@ def _targets(control) -> tuple:
     return int(left), int(right)
 
 
-def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
-    """Cut 3 s: wheels to zero in cmd_vel_timeout, stale reported, back within 1 s."""
-    lab = lab_factory()
+#: When the shared impaired run changes its link [s after the robot's start]: converged
+#: first, each impairment then given the seconds the supervision takes to come back within
+#: before the next, and the last followed by the robot's catching up with its reference.
+DELAY_FROM, DELAY_TO = 15.0, 20.0
+SLOW_FROM, SLOW_TO = 25.0, 31.0
+CUT_FROM, CUT_TO = 37.0, 40.0
+IMPAIRED_RUN = 54.0
+
+
+@pytest.fixture(scope='module')
+def impaired_run(tmp_path_factory):
+    """
+    One run through the relay: 300 ms more each way, then 256 kbit/s, then a 3 s cut.
+
+    The tests below judge one impairment each, from the events noted around it: each
+    starts from a loop within its envelope, so the three share the run and its start-up.
+    """
+    try:
+        lab = TwoHosts(link='relay').up()
+    except LabError as exc:
+        pytest.fail('cannot build the two hosts: {}'.format(exc), pytrace=False)
     checks = {}
 
     def during(control) -> None:
-        control.wait_until(15.0)
+        control.wait_until(DELAY_FROM)
+        control.note('delay')
+        control.lab.set_delay(0.3)
+        control.wait_until(DELAY_FROM + 1.0)
+        checks['targets_in_delay'] = _targets(control)
+        control.wait_until(DELAY_TO)
+        control.note('undelay')
+        control.lab.set_delay(0.0)
+        control.wait_until(SLOW_FROM)
+        control.note('slow')
+        control.lab.set_rate('256kbit')
+        control.wait_until(SLOW_TO)
+        control.note('fast')
+        control.lab.clear_rate()
+        control.wait_until(CUT_FROM)
         control.note('cut')  # before: the link goes during the call
         control.lab.cut()
-        control.wait_until(15.0 + CMD_VEL_TIMEOUT + 0.3)
+        control.wait_until(CUT_FROM + CMD_VEL_TIMEOUT + 0.3)
         checks['targets_in_cut'] = _targets(control)
-        control.wait_until(18.0)
+        control.wait_until(CUT_TO)
         control.note('restore')  # before: the link is back during the call, which
         control.lab.restore()    # answers later (a resumption was seen before the note)
-        control.wait_until(18.0 + 1.0 + RECOVER_TIME)
+        control.wait_until(CUT_TO + 1.0 + RECOVER_TIME)
         checks['targets_after'] = _targets(control)
-        sample_truth(control, 35.0)
+        sample_truth(control, IMPAIRED_RUN - 6.0)
 
-    run = split_run(lab, tmp_path, environment(domain_id(80)), duration=40.0, during=during)
+    try:
+        run = split_run(lab, tmp_path_factory.mktemp('impaired'), environment(domain_id(80)),
+                        duration=IMPAIRED_RUN, during=during)
+    finally:
+        lab.down()
+    return run, checks
+
+
+def test_the_impaired_run_stays_in_the_corridor_and_tracks_again(impaired_run):
+    """Neither impairment takes the robot out of a 0.5 m corridor; tracking by the end."""
+    run, _ = impaired_run
     _check_run(run)
+    excursion = run.corridor(0.5, since=CONVERGED)
+    assert excursion is not None and within('two_hosts.delay.corridor_m', excursion, 0.5)
+    assert within('two_hosts.delay.late_rms_m', run.late_rms(window=5.0), 0.02)
+
+
+def test_a_delay_stops_the_robot_in_time_and_it_drives_on_after(impaired_run):
+    """300 ms more each way for 5 s: a controlled stop within 0.5 s, said, then driving."""
+    run, checks = impaired_run
+    events, robot = run.events, run.robot_log
+    # The bridge stopped the robot on its own clock: the command acting grew older than
+    # the checked latency and a period once the delayed ones stopped coming in time.
+    stopped = robot.first('loop out of its checked envelope', after=events['delay'])
+    assert stopped is not None, robot.text()[-3000:]
+    assert within('two_hosts.delay.stopped_after_s', stopped - events['delay'], 0.5)
+    line = next(text for text in robot.text().splitlines()
+                if 'loop out of its checked envelope' in text)
+    assert 'command latency of 80 ms at a 20 ms period' in line, line  # the checked figures
+    assert checks['targets_in_delay'] == (0, 0)
+    # The PC's dynamic controller says why, and steps no more while the robot applies
+    # nothing.
+    pc = run.pc_log
+    for needle in ('dynamic_controller]: robot: loop out of its checked envelope',
+                   'dynamic_controller]: sending zero'):
+        assert pc.first(needle, after=events['delay']) is not None, pc.text()[-3000:]
+    # Back to driving a recovery time after the last late command came in.
+    back = robot.first('loop back within its checked envelope', after=events['undelay'])
+    assert back is not None, robot.text()[-3000:]
+    assert within('two_hosts.delay.back_after_s', back - events['undelay'],
+                  2 * 0.3 + RECOVER_TIME + 1.0), robot.text()[-3000:]
+
+
+def test_a_slow_link_stops_the_robot_and_it_drives_on_after(impaired_run):
+    """
+    256 kbit/s for 6 s: the loop does not fit, the robot stops, said, and drives on after.
+
+    Its odometry alone takes about 350 kbit/s: the link's queue fills and every command
+    comes late.
+    """
+    run, _ = impaired_run
+    events, robot = run.events, run.robot_log
+    slow = robot.first('loop out of its checked envelope', after=events['slow'])
+    assert slow is not None and slow < events['fast'], robot.text()[-3000:]
+    back = robot.first('loop back within its checked envelope', after=events['fast'])
+    assert back is not None and back < events['cut'], robot.text()[-3000:]
+
+
+def test_a_link_cut_stops_the_robot_and_tracking_resumes(impaired_run):
+    """Cut 3 s: wheels to zero in cmd_vel_timeout, stale reported, back within 1 s."""
+    run, checks = impaired_run
     events = run.events
     robot, pc = run.robot_log, run.pc_log
     # The bridge stopped the robot on its own: its supervision once the acting command
@@ -319,80 +410,16 @@ def test_a_link_cut_stops_the_robot_and_tracking_resumes(tmp_path, lab_factory):
                   back_again[20] - back - 0.4, 0.6)
     after = (odom['t'] > back) & (odom['t'] < back + 1.0 + RECOVER_TIME)
     assert np.max(np.abs(odom['u'][after])) > 0.1  # and the robot moves once recovered
-    # It caught the reference up again.
-    assert within('two_hosts.cut.late_rms_m', run.late_rms(window=5.0), 0.02)
-    # The PC's recorder kept recording; its bag shows one gap, where the link was cut.
-    holes = gaps(odom['t'])
+    # The PC's recorder kept recording; its bag shows one gap from the cut on, where the
+    # link was cut (the slow link before may have left gaps of its own).
+    cut_at = events['cut_wall'] - data.origin
+    holes = [hole for hole in gaps(odom['t']) if hole[1] > cut_at]
     assert len(holes) == 1, holes
     start, end = holes[0]
-    assert within('two_hosts.cut.gap_start_s', abs(start - (events['cut_wall'] - data.origin)),
-                  0.3)
+    assert within('two_hosts.cut.gap_start_s', abs(start - cut_at), 0.3)
     assert within('two_hosts.cut.gap_end_s', abs(end - back), 0.5)
     # The cut's 3 s, give or take the odometry period and the stamps' delivery.
     assert within('two_hosts.cut.gap_shorter_s', 3.0 - (end - start), 0.4)
     assert within('two_hosts.cut.gap_longer_s', (end - start) - 3.0, 0.6)
     metrics, _ = compute_metrics(data, Settings(a=0.2, onset=float('inf')))
-    assert metrics['odom_gaps'] == [[start, end]]
-
-
-def test_a_delay_then_a_slow_link_stop_the_robot_in_time_and_tracking_resumes_after(
-        tmp_path, lab_factory):
-    """
-    300 ms more each way for 5 s, later 256 kbit/s for 6 s: controlled stops, said.
-
-    The first within 0.5 s; at 256 kbit/s the loop does not fit (its odometry alone takes
-    about 350 kbit/s), the link's queue fills and every command comes late. Neither takes the
-    robot out of a 0.5 m corridor around the path; it drives on after each.
-    """
-    lab = lab_factory(link='relay')
-    checks = {}
-
-    def during(control) -> None:
-        control.wait_until(15.0)
-        control.note('delay')
-        control.lab.set_delay(0.3)
-        control.wait_until(16.0)
-        checks['targets_in_delay'] = _targets(control)
-        control.wait_until(20.0)
-        control.note('undelay')
-        control.lab.set_delay(0.0)
-        control.wait_until(27.0)
-        control.note('slow')
-        control.lab.set_rate('256kbit')
-        control.wait_until(33.0)
-        control.note('fast')
-        control.lab.clear_rate()
-        sample_truth(control, 45.0)
-
-    run = split_run(lab, tmp_path, environment(domain_id(83)), duration=50.0, during=during)
-    _check_run(run)
-    events, robot = run.events, run.robot_log
-    # The bridge stopped the robot on its own clock: the command acting grew older than
-    # the checked latency and a period once the delayed ones stopped coming in time.
-    stopped = robot.first('loop out of its checked envelope', after=events['delay'])
-    assert stopped is not None, robot.text()[-3000:]
-    assert within('two_hosts.delay.stopped_after_s', stopped - events['delay'], 0.5)
-    line = next(text for text in robot.text().splitlines()
-                if 'loop out of its checked envelope' in text)
-    assert 'command latency of 80 ms at a 20 ms period' in line, line  # the checked figures
-    assert checks['targets_in_delay'] == (0, 0)
-    # The PC's dynamic controller says why, and steps no more while the robot applies
-    # nothing.
-    pc = run.pc_log
-    for needle in ('dynamic_controller]: robot: loop out of its checked envelope',
-                   'dynamic_controller]: sending zero'):
-        assert pc.first(needle, after=events['delay']) is not None, pc.text()[-3000:]
-    # Back to driving a recovery time after the last late command came in.
-    back = robot.first('loop back within its checked envelope', after=events['undelay'])
-    assert back is not None, robot.text()[-3000:]
-    assert within('two_hosts.delay.back_after_s', back - events['undelay'],
-                  2 * 0.3 + RECOVER_TIME + 1.0), robot.text()[-3000:]
-    # The slow link: stopped, said why, and driving again once the link is fast again.
-    slow = robot.first('loop out of its checked envelope', after=events['slow'])
-    assert slow is not None and slow < events['fast'], robot.text()[-3000:]
-    assert robot.first('loop back within its checked envelope', after=events['fast']) \
-        is not None, robot.text()[-3000:]
-    # Never out of the corridor once converged, and tracking again by the end.
-    excursion = run.corridor(0.5, since=CONVERGED)
-    assert excursion is not None and within('two_hosts.delay.corridor_m', excursion, 0.5)
-    assert within('two_hosts.delay.late_rms_m', run.late_rms(window=5.0), 0.02)
+    assert [start, end] in metrics['odom_gaps']
