@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.runtime.supervision import LoopSupervisor, stop_intervals
 
 L = 0.08   # [s] the checked command latency (config/hardware.yaml)
@@ -159,3 +160,23 @@ def test_the_stops_are_read_back_from_the_lines_the_supervisor_writes():
     lines.insert(0, (1.0, 'driving'))
     assert stop_intervals(lines, 20.0) == [(out_at, back_at), (again_at, 20.0)]
     assert stop_intervals(lines[:1], 20.0) == []
+
+
+def test_a_command_older_than_every_kept_odometry_is_late_not_open_loop():
+    """The bridge's composition: AnswerLatency finds the odometry, the supervisor judges."""
+    latency, supervisor = AnswerLatency(warmup=0.0), LoopSupervisor(L, T, recover_time=1.0)
+    wall = 1.797e9  # odometry stamps: the robot's wall clock [s]
+    for k in range(600):  # 12 s at 50 Hz: the last 500 stamps kept
+        latency.published(wall + k * T, k * T)
+    now = 600 * T
+    latency.answered_at(wall + 599 * T, now)
+    assert supervisor.answered(latency.last_published, now)  # timely: acting
+    # One answering the odometry of t = 1 s, 11 s old and no longer kept (a reliable
+    # writer's last sample delivered after a long cut): late, never applied open loop.
+    assert latency.answered_at(wall + 50 * T, now + 0.001) is None
+    assert latency.last_published is not None and now - latency.last_published > 9.9
+    assert not supervisor.answered(latency.last_published, now + 0.001)
+    # A stamp from before every odometry (a hand-published TwistStamped's zero stamp) is
+    # nobody's answer: open loop, as a command without a stamp.
+    latency.answered_at(0.0, now + 0.002)
+    assert latency.last_published is None

@@ -41,10 +41,12 @@ class AnswerLatency:
         self._counted_from: Optional[float] = None
         self._sent: 'OrderedDict[int, Tuple[float, float]]' = OrderedDict()
         self._pending = pending
+        self._first_stamp: Optional[float] = None
         # Answered stamps, for the publish time of a repeated answer.
         self._answered: 'OrderedDict[int, Tuple[float, float]]' = OrderedDict()
-        #: Publish time of the odometry the last :meth:`answered_at` answers, a repeat too
-        #: (None when it answers none kept) [s].
+        #: Publish time of the odometry the last :meth:`answered_at` answers, a repeat too;
+        #: for a stamp older than every one kept, the oldest kept's (it was published before:
+        #: a bound on its age); None for a stamp of no odometry [s].
         self.last_published: Optional[float] = None
         self._latencies: Deque[float] = deque(maxlen=window)
         self.sent = 0
@@ -59,6 +61,8 @@ class AnswerLatency:
         :param time: when it was published [s] (a monotonic clock)
         """
         self._sent[int(round(stamp / _BUCKET))] = (stamp, time)
+        if self._first_stamp is None:
+            self._first_stamp = stamp
         if self._counts(time):
             self.sent += 1
         while len(self._sent) > self._pending:
@@ -77,7 +81,8 @@ class AnswerLatency:
         found = self._find(self._sent, key, stamp)
         if found is None:
             again = self._find(self._answered, key, stamp)
-            self.last_published = None if again is None else self._answered[again][1]
+            self.last_published = (self._older_than_kept(stamp) if again is None
+                                   else self._answered[again][1])
             self.unknown += 1
             return None
         self._answered[found] = self._sent.pop(found)
@@ -91,6 +96,22 @@ class AnswerLatency:
             self._latencies.append(latency)
             self.answered += 1
         return latency
+
+    def _older_than_kept(self, stamp: float) -> Optional[float]:
+        """
+        Return the oldest kept publish time when ``stamp`` is an odometry's older than those.
+
+        An answer to an odometry that fell out of the windows is as old as they are at least:
+        late, not a command of no odometry (open loop). A stamp from before the first
+        odometry is nobody's answer: None.
+        """
+        if self._first_stamp is None or stamp < self._first_stamp - TOLERANCE:
+            return None
+        oldest = [next(iter(kept.values())) for kept in (self._sent, self._answered) if kept]
+        if not oldest:
+            return None
+        stamp_kept, published = min(oldest)
+        return published if stamp < stamp_kept - TOLERANCE else None
 
     @staticmethod
     def _find(stamps: 'OrderedDict[int, Tuple[float, float]]', key: int,
