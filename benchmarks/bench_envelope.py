@@ -23,7 +23,7 @@ from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.tools.netlab import TwoHosts
 from wmr_backstepping.tools.split_run import CONVERGED, split_run
 
-#: The corridor around the path [m] (the issue's and README's figure).
+#: The corridor around the path [m] (the issue's and the manual's figure).
 CORRIDOR = 0.5
 
 

@@ -7,7 +7,7 @@
 # not the Pioneer's dynamics: its model is a 'custom' theta of ~0.1 s first-order velocity
 # lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
 # Its excitation section drives the robot open-loop for identification instead
-# (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): README, "Bring up a robot".
+# (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): docs/manual.md, "Bring up a robot".
 # QoS of odom and cmd_vel, on every node of them: best effort, depth 1. A control loop
 # wants the newest sample only: a repair would come after the next one, and over a link
 # every reliable reader acknowledges every sample (the PC's three readers of odom: 180
@@ -87,7 +87,7 @@
     initial_yaw: 0.0
     duration: 0.0                # run until stopped
     odom_tf_rate: 10.0           # [Hz] /tf and joint_states for a viewer; the loop takes
-    joint_states_rate: 10.0      # odom at sample_rate (a thin link: README, Robot and PC)
+    joint_states_rate: 10.0      # odom at sample_rate (a thin link: docs/manual.md, "Robot and PC")
     cmd_vel_applied_rate: 10.0   # [Hz] the echo command_feedback needs within 0.2 s
     odom_reliability: best_effort
     odom_depth: 1

@@ -52,7 +52,7 @@
     # encoders, noise and latency), then `identify BAG`. The plant is pioneer3dx_laser
     # [0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768]: th1, th2, th4, th6 within
     # 0.3 %; th3 and th5, a hundred times smaller, are what the noise leaves of them.
-    # (compare --sweep draws models +-20 % off instead: README, "Robustness".)
+    # (compare --sweep draws models +-20 % off instead: docs/manual.md, "Realistic conditions and robustness".)
     robot: custom
     theta: [0.259737796, 0.250259217, 0.000179072215, 0.996636925, -0.00415885702, 1.07880028]
     mass: 1.5

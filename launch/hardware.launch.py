@@ -6,7 +6,7 @@ Start the closed loop on the robot: trajectory, both controllers and the Arduino
 [bag:=DIR]``.
 
 ``host:=robot`` on the robot's computer and ``host:=pc`` on a PC split the graph across two
-hosts (README, "Robot and PC"): the bridge on the robot, the rest on the PC; the PC's part
+hosts (docs/manual.md, "Robot and PC"): the bridge on the robot, the rest on the PC; the PC's part
 runs until Ctrl-C. ``extra_params_file:=wifi_qos.yaml`` applies the QoS profile for a
 lossy Wi-Fi link on both.
 
@@ -46,7 +46,7 @@ OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'port': ('arduino_bridge', 
 def _actions(context) -> list:
     # host:=robot on the robot's computer (the bridge), host:=pc on the PC (the rest).
     # The PC's nodes in one process: one participant, so the robot's topics cross the link
-    # once (README, "Robot and PC").
+    # once (docs/manual.md, "Robot and PC").
     host = LaunchConfiguration('host').perform(context)
     return graph_actions(context, host_nodes(NODES, host), 'arduino_bridge', OVERRIDES,
                          group=host == 'pc')

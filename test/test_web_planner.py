@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.messages.conversions import odometry_state
 
-#: Set to a path to keep the screenshot taken during the run (the README's
+#: Set to a path to keep the screenshot taken during the run (the manual's
 #: docs/figures/web_planner.png was made so); else it goes to the test's folder.
 SCREENSHOT_ENV = 'WMR_PLANNER_SCREENSHOT'
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

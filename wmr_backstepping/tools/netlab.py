@@ -1,7 +1,7 @@
 """
 Two hosts on one machine: the robot and the PC as network namespaces joined by one link.
 
-For the tests and the link benchmark of the split graph (README, "Robot and PC"). Needs
+For the tests and the link benchmark of the split graph (docs/manual.md, "Robot and PC"). Needs
 root, iproute2 and iptables (Linux only; nothing here imports ROS). :class:`TwoHosts`
 builds the namespaces ``<tag>pc`` and ``<tag>rb`` (a tag unique to the process and the
 instance), joins them by a veth pair or, for delay, jitter and reordering, by a pair of
