@@ -13,19 +13,15 @@ given. A node that exits non-zero (a refused parameter, an excitation beyond the
 limits) stops every node and makes ``ros2 launch`` exit non-zero.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
-from wmr_backstepping.launch_graph import graph_actions, graph_arguments
+from wmr_backstepping.config.graphs import GRAPHS
+from wmr_backstepping.launch_graph import default_params_file, graph_actions, graph_arguments
 
-PACKAGE = 'wmr_backstepping'
-#: target -> (the robot's node, the default parameter file)
-TARGETS = {'sim': ('sim_plant', 'excite_sim.yaml'),
-           'hardware': ('arduino_bridge', 'hardware.yaml')}
+#: target -> its graph
+TARGETS = {'sim': GRAPHS['excite'], 'hardware': GRAPHS['excite-hardware']}
 #: launch argument -> (node, parameter) it overrides when given (not empty).
 OVERRIDES = {'port': ('arduino_bridge', 'port'), 'bag': ('recorder', 'output')}
 
@@ -35,11 +31,10 @@ def _actions(context) -> list:
     if target not in TARGETS:
         raise RuntimeError('target must be one of {} (got {!r})'.format(
             ', '.join(sorted(TARGETS)), target))
-    robot, default_file = TARGETS[target]
+    graph = TARGETS[target]
     if not LaunchConfiguration('params_file').perform(context):
-        context.launch_configurations['params_file'] = os.path.join(
-            get_package_share_directory(PACKAGE), 'config', default_file)
-    return graph_actions(context, (robot, 'excitation'), 'excitation', OVERRIDES)
+        context.launch_configurations['params_file'] = default_params_file(graph)
+    return graph_actions(context, graph, OVERRIDES)
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -24,20 +24,15 @@ starts. When the launch's output is not a terminal (a pipe, a log file), the nod
 without colour codes unless ``RCUTILS_COLORIZED_OUTPUT`` is set.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
+from wmr_backstepping.config.graphs import GRAPHS, HOSTS
 from wmr_backstepping.launch_graph import (
-    graph_actions, parameter_file_argument, shared_arguments)
-from wmr_backstepping.tools.launcher import host_nodes, HOSTS
+    default_params_file, graph_actions, parameter_file_argument, shared_arguments)
 
-PACKAGE = 'wmr_backstepping'
-NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller',
-         'arduino_bridge')
+GRAPH = GRAPHS['hardware']
 #: launch argument -> (node, parameter) it overrides when given (not empty).
 OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'port': ('arduino_bridge', 'port'),
              'bag': ('recorder', 'output')}
@@ -48,16 +43,14 @@ def _actions(context) -> list:
     # The PC's nodes in one process: one participant, so the robot's topics cross the link
     # once (docs/manual.md, "Robot and PC").
     host = LaunchConfiguration('host').perform(context)
-    return graph_actions(context, host_nodes(NODES, host), 'arduino_bridge', OVERRIDES,
+    return graph_actions(context, GRAPH, OVERRIDES, nodes=GRAPH.on_host(host),
                          group=host == 'pc')
 
 
 def generate_launch_description() -> LaunchDescription:
     """Build the launch description."""
-    default_params = os.path.join(get_package_share_directory(PACKAGE), 'config',
-                                  'hardware.yaml')
     return LaunchDescription([
-        *parameter_file_argument(default_params),
+        *parameter_file_argument(default_params_file(GRAPH)),
         DeclareLaunchArgument('port', default_value='',
                               description='serial device, socket://host:port or loop:// of '
                               "the robot; empty: the parameter file's (/dev/ttyACM0 in "

@@ -11,32 +11,26 @@ URL of its page (``http://127.0.0.1:8080/`` by default). Plans come from the pag
 Ctrl-C (the plant's ``duration`` is 0).
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import OpaqueFunction
 
+from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.launch_graph import (
-    graph_actions, parameter_file_argument, shared_arguments)
+    default_params_file, graph_actions, parameter_file_argument, shared_arguments)
 
-PACKAGE = 'wmr_backstepping'
-NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'web_planner',
-         'sim_plant')
+GRAPH = GRAPHS['planner']
 #: launch argument -> (node, parameter) it overrides when given (not empty).
 OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output')}
 
 
 def _actions(context) -> list:
-    return graph_actions(context, NODES, 'sim_plant', OVERRIDES)
+    return graph_actions(context, GRAPH, OVERRIDES)
 
 
 def generate_launch_description() -> LaunchDescription:
     """Build the launch description."""
-    default_params = os.path.join(get_package_share_directory(PACKAGE), 'config',
-                                  'planner.yaml')
     return LaunchDescription([
-        *parameter_file_argument(default_params),
+        *parameter_file_argument(default_params_file(GRAPH)),
         *shared_arguments(),
         OpaqueFunction(function=_actions),
     ])

@@ -19,32 +19,26 @@ starts. When the launch's output is not a terminal (a pipe, a log file), the nod
 without colour codes unless ``RCUTILS_COLORIZED_OUTPUT`` is set.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
+from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.launch_graph import (
-    graph_actions, parameter_file_argument, shared_arguments)
+    default_params_file, graph_actions, parameter_file_argument, shared_arguments)
 
-PACKAGE = 'wmr_backstepping'
-NODES = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant')
+GRAPH = GRAPHS['sim']
 #: launch argument -> (node, parameter) it overrides when given (not empty).
 OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output')}
 
 
 def _actions(context) -> list:
-    return graph_actions(context, NODES, 'sim_plant', OVERRIDES, robot_description=True,
-                         robots=True)
+    return graph_actions(context, GRAPH, OVERRIDES)
 
 
 def generate_launch_description() -> LaunchDescription:
     """Build the launch description."""
-    default_params = os.path.join(get_package_share_directory(PACKAGE), 'config',
-                                  'paper_circle.yaml')
     return LaunchDescription([
-        *parameter_file_argument(default_params),
+        *parameter_file_argument(default_params_file(GRAPH)),
         *shared_arguments(),
         DeclareLaunchArgument('robots', default_value='1',
                               description='robots to simulate: one plant for all under one '

@@ -2,13 +2,14 @@
 
 import pytest
 
+from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.parameters import (
     check_names, ConfigError, node_parameters, own_parameter_names, ParamSpec,
     ros_argument_sources, section_matches, widen)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.runtime.simulator import check_scenario
-from wmr_backstepping.tools.launcher import check_graph, child_environment, GRAPHS
+from wmr_backstepping.tools.launcher import check_graph, child_environment
 
 
 @pytest.mark.parametrize('key,name,expected', [
@@ -92,13 +93,13 @@ def test_node_logs_are_coloured_on_a_terminal_only():
 
 def test_launcher_overrides_are_checked_where_the_nodes_will_see_them():
     document = read_parameter_file('paper_circle.yaml')
-    check_graph(document, {'sim_plant': {'duration': 3}}, GRAPHS['sim'])
+    check_graph(document, {'sim_plant': {'duration': 3}}, GRAPHS['sim'].nodes)
     with pytest.raises(ConfigError, match=r"sim_plant: parameter 'duration' must be >= 0"):
-        check_graph(document, {'sim_plant': {'duration': -3.0}}, GRAPHS['sim'])
+        check_graph(document, {'sim_plant': {'duration': -3.0}}, GRAPHS['sim'].nodes)
     # a plain node key in the file: --set merges into it, as rcl merges a second file
     document['kinematic_controller'] = {'ros__parameters': {'a': 0.3}}
     with pytest.raises(ConfigError, match=r'kinematic_controller: unknown .*kx_typo'):
-        check_graph(document, {'kinematic_controller': {'kx_typo': 1.0}}, GRAPHS['sim'])
+        check_graph(document, {'kinematic_controller': {'kx_typo': 1.0}}, GRAPHS['sim'].nodes)
 
 
 def test_one_segment_wildcards_configure_root_nodes_as_rcl_does():

@@ -26,11 +26,12 @@ from mcap.reader import make_reader
 import pytest
 from rosbags.highlevel import AnyReader
 
+from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.nodes.common import DESTROY_LIMIT
 from wmr_backstepping.tools import launcher
 from wmr_backstepping.tools.launcher import (
-    blocked_start, GRAPHS, node_command, recorder_command)
+    blocked_start, node_command, recorder_command)
 import yaml
 
 #: Every executable that runs a node, each with the arguments it needs to start here. The
@@ -345,7 +346,7 @@ def test_ctrl_c_on_the_recorded_graph_in_one_process_group(tmp_path):
     domain = domain_id(90)
     params = [str(find_config('paper_circle.yaml'))]
     bag = tmp_path / 'bag'
-    commands = {name: node_command(name, params) for name in GRAPHS['sim']}
+    commands = {name: node_command(name, params) for name in GRAPHS['sim'].nodes}
     recorder = recorder_command(params, bag)
     commands[recorder[0]] = recorder[1:]
     processes, logs = {}, {}

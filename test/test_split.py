@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from wmr_backstepping.analysis.series import RunData
+from wmr_backstepping.config.graphs import GRAPHS, host_nodes
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
@@ -24,7 +25,7 @@ from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
 from wmr_backstepping.core.throttle import StampThrottle
 from wmr_backstepping.tools.launcher import (
-    GRAPHS, group_command, host_nodes, main, merge_documents, node_command)
+    group_command, main, merge_documents, node_command)
 from wmr_backstepping.tools.split_run import Output, SplitRun
 
 WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter microsecond
@@ -103,14 +104,14 @@ def test_gaps_find_where_a_periodic_signal_stopped():
 
 
 def test_hosts_split_a_hardware_graph_in_two():
-    names = GRAPHS['hardware']
+    names = list(GRAPHS['hardware'].nodes)
     robot, pc = host_nodes(names, 'robot'), host_nodes(names, 'pc')
     assert robot == ['arduino_bridge']
     assert sorted(robot + pc) == sorted(names) and not set(robot) & set(pc)
     assert host_nodes(names, 'all') == names
-    assert host_nodes(GRAPHS['excite-hardware'], 'pc') == ['excitation']
+    assert GRAPHS['excite-hardware'].on_host('pc') == ['excitation']
     with pytest.raises(ConfigError, match='only a graph with a robot bridge'):
-        host_nodes(GRAPHS['sim'], 'robot')
+        GRAPHS['sim'].on_host('robot')
 
 
 @pytest.mark.parametrize('argv,expected', [

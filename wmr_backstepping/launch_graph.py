@@ -1,7 +1,8 @@
 """
-What both launch files share: nodes built from the evaluated arguments, exits that end them.
+What the launch files share: nodes built from the evaluated arguments, exits that end them.
 
-Imported only by ``launch/*.launch.py`` (it needs ``launch`` and ``launch_ros``). Given
+Imported only by ``launch/*.launch.py`` (it needs ``launch`` and ``launch_ros``); the
+graphs themselves (nodes, default files, what each offers) are ``config/graphs.py``'s. Given
 arguments override the parameter file in a section keyed by the node's full name, a node
 that fails ends the launch with a non-zero status, and a missing ``params_file`` is refused
 before any node starts.
@@ -12,7 +13,7 @@ import signal
 import sys
 import tempfile
 import threading
-from typing import Dict, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
@@ -21,6 +22,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from wmr_backstepping.config.graphs import Graph
 import yaml
 
 PACKAGE = 'wmr_backstepping'
@@ -181,26 +183,32 @@ def _group_overrides(context, names: Sequence[str], namespace: str,
     return [path]
 
 
-def graph_actions(context, nodes: Sequence[str], ends_run: str,
-                  overrides: Dict[str, Tuple[str, str]], robot_description: bool = False,
-                  robots: bool = False, group: bool = False) -> list:
+def default_params_file(graph: Graph) -> str:
+    """Return the installed path of a graph's default parameter file."""
+    return os.path.join(get_package_share_directory(PACKAGE), 'config', graph.default_file)
+
+
+def graph_actions(context, graph: Graph, overrides: Dict[str, Tuple[str, str]],
+                  nodes: Optional[Sequence[str]] = None, group: bool = False) -> list:
     """
     Build the nodes and their exit handlers from the evaluated launch arguments.
 
     The launch arguments it reads: ``params_file``, ``namespace``, ``record``, those of
-    ``overrides`` and, when offered, ``robot_description`` and ``robots``.
+    ``overrides`` and, where the graph offers them, ``robot_description`` (starts
+    ``robot_state_publisher`` with ``urdf/wmr.urdf``) and ``robots`` (N robots under one
+    plant, each robot's other nodes in the namespace ``robotK``).
 
     :param context: the launch context (of an ``OpaqueFunction``)
-    :param nodes: the package's executables to start, one node each
-    :param ends_run: the node whose clean exit ends the launch (the plant or the bridge)
+    :param graph: the graph (``config/graphs.py``); its last node's clean exit ends the
+        launch
     :param overrides: launch argument -> (node, parameter) it sets when given (not empty)
-    :param robot_description: offer ``robot_state_publisher`` with ``urdf/wmr.urdf``
-    :param robots: offer the ``robots`` argument: N robots under one plant, each robot's
-        other nodes in the namespace ``robotK``
+    :param nodes: the graph's nodes this host starts (all of them by default)
     :param group: the nodes (and the recorder) in one process, ``node_group``: one DDS
         participant, so that what crosses a network link crosses it once
     :returns: the actions
     """
+    nodes = graph.nodes if nodes is None else nodes
+    ends_run, robot_description = graph.ends_run, graph.robot_description
     quiet_sigint()
     params_file = _params_file(context)
     extra = _extra_params(context)
@@ -208,7 +216,7 @@ def graph_actions(context, nodes: Sequence[str], ends_run: str,
     options = {'output': 'screen', 'emulate_tty': True}
     if not sys.stdout.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in os.environ:
         options['additional_env'] = {'RCUTILS_COLORIZED_OUTPUT': '0'}
-    count = _robot_count(context) if robots else 1
+    count = _robot_count(context) if graph.robots else 1
     # (node name, namespace, extra parameter files) of each node to start
     layout = [(name, namespace, []) for name in nodes]
     if count > 1:

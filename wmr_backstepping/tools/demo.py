@@ -23,12 +23,13 @@ from typing import List, Optional
 from wmr_backstepping.analysis.metrics import settings_from_parameters
 from wmr_backstepping.analysis.report import analyze, format_value
 from wmr_backstepping.bag.schema import BagError
+from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import SIM_PLANT
 from wmr_backstepping.tools.launcher import (
-    GRAPHS, RECORDED_FROM_START, recorder_command, RECORDER_TAP, run_processes,
+    RECORDED_FROM_START, recorder_command, RECORDER_TAP, run_processes,
     write_overrides)
 
 #: Simulated time between progress lines [s].
@@ -99,7 +100,7 @@ def main(args: Optional[List[str]] = None) -> int:
             {'sim_plant': {'duration': float(duration), 'progress_period': PROGRESS_PERIOD,
                            # Time starts once the recorder takes odom: the bag has t = 0.
                            'wait_for_nodes': [RECORDER_TAP]}}, folder)
-        status = run_processes(GRAPHS['sim'], files, [recorder_command(
+        status = run_processes(GRAPHS['sim'].nodes, files, [recorder_command(
             files, bag, RECORDED_FROM_START['sim'])])
     if status != 0:
         print('demo: error: the run ended with status {}'.format(status), file=sys.stderr)

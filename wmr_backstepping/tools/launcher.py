@@ -31,50 +31,12 @@ import threading
 import time
 from typing import Dict, List, Optional, Sequence
 
+from wmr_backstepping.config.graphs import GRAPHS, HOSTS
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
 import yaml
-
-#: Nodes of each graph, the one whose exit ends the run (the plant, the bridge, or the
-#: excitation once it has brought the robot to rest) last.
-GRAPHS: Dict[str, List[str]] = {
-    'sim': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller', 'sim_plant'],
-    'hardware': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller',
-                 'arduino_bridge'],
-    'planner': ['trajectory_generator', 'kinematic_controller', 'dynamic_controller',
-                'web_planner', 'sim_plant'],
-    'excite': ['sim_plant', 'excitation'],
-    'excite-hardware': ['arduino_bridge', 'excitation'],
-}
-DEFAULT_FILES = {'sim': 'paper_circle.yaml', 'hardware': 'hardware.yaml',
-                 'planner': 'planner.yaml',
-                 'excite': 'excite_sim.yaml', 'excite-hardware': 'hardware.yaml'}
-
-#: What runs on the robot's own computer when the graph is split across two hosts
-#: (``--host robot``): the node that talks to the hardware. Everything else is the PC's.
-ROBOT_HOST_NODES = ('arduino_bridge',)
-HOSTS = ('all', 'robot', 'pc')
-
-
-def host_nodes(names: Sequence[str], host: str) -> List[str]:
-    """
-    Return the nodes of a graph that one host runs.
-
-    :param names: the graph's nodes
-    :param host: 'all', 'robot' (the hardware's bridge) or 'pc' (the rest)
-    :returns: those nodes, in the graph's order
-    :raises ConfigError: the graph has nothing for that host (a simulated robot)
-    """
-    if host == 'all':
-        return list(names)
-    chosen = [name for name in names if (name in ROBOT_HOST_NODES) == (host == 'robot')]
-    if not chosen or len(chosen) == len(names):
-        raise ConfigError('--host {} splits only a graph with a robot bridge '
-                          '(hardware, excite-hardware)'.format(host))
-    return chosen
-
 
 #: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
 #: plant waits for it, so the bag holds the run from t = 0.
@@ -92,7 +54,7 @@ RECORDED_FROM_START = {
 }
 
 #: The nodes each robot of a multi-robot sim has in its namespace (the plant is shared).
-ROBOT_NODES = GRAPHS['sim'][:-1]
+ROBOT_NODES = GRAPHS['sim'].robot_nodes
 #: Robot k (from 1) runs the scenario shifted by (k - 1) times this [m]: its own place.
 ROBOT_SPACING = (4.0, 0.0)
 
@@ -472,7 +434,7 @@ def main(args: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='wmr_launch', description=__doc__.split('\n\n')[0])
     parser.add_argument('graph', nargs='?', choices=sorted(GRAPHS), default='sim')
     parser.add_argument('--params', help='parameter file (default: {})'.format(', '.join(
-        '{} for {}'.format(name, graph) for graph, name in sorted(DEFAULT_FILES.items()))))
+        '{} for {}'.format(graph.default_file, name) for name, graph in sorted(GRAPHS.items()))))
     parser.add_argument('--extra-params', action='append', default=[], metavar='FILE',
                         help='a parameter file applied after --params (repeatable), e.g. '
                         'wifi_qos.yaml: the QoS profile for a Wi-Fi link')
@@ -500,26 +462,26 @@ def main(args: Optional[List[str]] = None) -> int:
                         'controllers in namespace /robotK, each shifted by {} m'.format(
                             ROBOT_SPACING))
     options = parser.parse_args(args)
-    graph_names = GRAPHS[options.graph]
+    graph = GRAPHS[options.graph]
     try:
-        names = host_nodes(graph_names, options.host)
+        names = graph.on_host(options.host)
     except ConfigError as exc:
         parser.error(str(exc))
     if options.robots < 1:
         parser.error('--robots must be at least 1')
     grouped = options.single_process or (options.host == 'pc' and not
                                          options.separate_processes)
-    if options.robots > 1 and (options.graph != 'sim' or options.single_process):
+    if options.robots > 1 and (not graph.robots or options.single_process):
         parser.error('--robots N > 1 needs the sim graph in separate processes')
-    if options.record and grouped and graph_names[-1] in names:
+    if options.record and grouped and graph.ends_run in names:
         parser.error('--record in one process with {0}: the end of {0} would end the '
                      'recorder before its last samples; record with each node in its own '
-                     'process'.format(graph_names[-1]))
+                     'process'.format(graph.ends_run))
     if options.record and os.path.exists(options.record):
         parser.error('--record {}: exists already (the recorder never overwrites a '
                      'bag)'.format(options.record))
     try:
-        params_file = options.params or str(find_config(DEFAULT_FILES[options.graph]))
+        params_file = options.params or str(find_config(graph.default_file))
         extra_files = [path if os.path.exists(path) else str(find_config(path))
                        for path in options.extra_params]
         for path in [params_file] + extra_files:  # one clear line for a bad file
@@ -531,9 +493,9 @@ def main(args: Optional[List[str]] = None) -> int:
     if options.mode:
         overrides.setdefault('dynamic_controller', {})['mode'] = options.mode
     if options.duration is not None:
-        if graph_names[-1] not in names:
+        if graph.ends_run not in names:
             parser.error('--duration is the run length of {}, which --host {} does not '
-                         'start'.format(graph_names[-1], options.host))
+                         'start'.format(graph.ends_run, options.host))
         overrides.setdefault(names[-1], {})['duration'] = float(options.duration)
     for item in options.set:
         node, _, assignment = item.partition(':')
