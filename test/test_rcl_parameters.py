@@ -6,7 +6,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 
-from wmr_backstepping.config.parameters import BUILT_IN, node_parameters, section_matches
+from wmr_backstepping.config.parameters import (
+    BUILT_IN, merge_documents, node_parameters, overrides_document, section_matches)
 from wmr_backstepping.config.resources import find_config
 import yaml
 
@@ -39,13 +40,15 @@ def context():
 def rcl_parameters(context, path, name: str, namespace: str = '/',
                    given: dict = None) -> dict:
     """
-    Return what rcl gives node ``namespace/name`` from the file at ``path``.
+    Return what rcl gives node ``namespace/name`` from the file at ``path`` (or files, a list).
 
     Every node declares ``use_sim_time`` and ``start_type_description_service``: they are
     left out unless the file gives them (``given``, the package's reading of it).
     """
     node = Node(name, namespace=namespace, context=context,
-                cli_args=['--ros-args', '--params-file', str(path)],
+                cli_args=['--ros-args'] + [argument for one in
+                                           (path if isinstance(path, list) else [path])
+                                           for argument in ('--params-file', str(one))],
                 automatically_declare_parameters_from_overrides=True)
     try:
         return as_lists({parameter.name: parameter.value
@@ -90,3 +93,21 @@ def test_a_namespaced_node_takes_the_sections_its_name_matches(context, tmp_path
             expected.update(section['ros__parameters'])
     assert expected == {'a': 5.0, 'b': 'deep'}
     assert rcl_parameters(context, path, 'probe', '/robot1') == expected
+
+
+def test_files_in_order_and_the_given_values_merge_as_rcl_merges_them(context, tmp_path):
+    # wmr_launch's files (--params, --extra-params, then --set as one more file) and a
+    # launch file's (params_file, extra_params_file, the arguments given): the package
+    # checks what the nodes will be given with the same merge. A key seen before merges
+    # into its first place (the first file's bare 'probe' before its '/*' and '**'), a new
+    # one comes last and wins.
+    documents = [DOCUMENTS['own_then_wildcards'], DOCUMENTS['wildcards_then_own'],
+                 overrides_document({'/probe': {'b': 'given', 'e': 7}}),
+                 overrides_document({'probe': {'a': 9.0, 'd': 'lost'}})]
+    paths = []
+    for k, document in enumerate(documents):
+        paths.append(tmp_path / 'params{}.yaml'.format(k))
+        paths[-1].write_text(yaml.safe_dump(document, sort_keys=False))
+    ours = node_parameters(merge_documents(documents), 'probe')
+    assert (ours['a'], ours['b'], ours['d'], ours['e']) == (2.0, 'given', False, 7)
+    assert ours == rcl_parameters(context, paths, 'probe', given=ours)

@@ -17,7 +17,7 @@ import pytest
 
 from wmr_backstepping.analysis.series import RunData
 from wmr_backstepping.config.graphs import GRAPHS, host_nodes
-from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.parameters import ConfigError, merge_documents
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
@@ -25,7 +25,7 @@ from wmr_backstepping.core.latency import AnswerLatency
 from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
 from wmr_backstepping.core.throttle import StampThrottle
 from wmr_backstepping.tools.launcher import (
-    group_command, main, merge_documents, node_command)
+    group_command, main, node_command)
 from wmr_backstepping.tools.split_run import Output, SplitRun
 
 WALL = 1.797e9  # a wall-clock stamp of today [s]: floats keep it to a quarter microsecond

@@ -256,6 +256,40 @@ BUILT_IN = ('use_sim_time', 'start_type_description_service')
 BUILT_IN_PREFIXES = ('qos_overrides.',)
 
 
+def merge_documents(documents: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """
+    Return parameter files as rcl applies them in order: a later file's value wins.
+
+    rcl merges a section key it has seen into that section's place, key by key, and appends
+    a new one; which sections then apply to a node, and in which order, is
+    :func:`section_matches`' and :func:`node_parameters`' part.
+
+    :param documents: the parsed files, first to last
+    :returns: one document, each section's ``ros__parameters`` merged key by key
+    """
+    merged: Dict[str, Any] = {}
+    for document in documents:
+        for key, section in document.items():
+            values = section.get('ros__parameters') if isinstance(section, dict) else None
+            before = merged.get(key)
+            if isinstance(values, dict) and isinstance(before, dict):
+                combined = dict(before.get('ros__parameters') or {})
+                combined.update(values)
+                merged[key] = {'ros__parameters': combined}
+            else:
+                merged[key] = section
+    return merged
+
+
+def overrides_document(overrides: Mapping[str, Mapping[str, Any]]) -> Dict[str, Any]:
+    """
+    Return values given per node (``--set``) as the parameter file that carries them.
+
+    :param overrides: node -> parameter -> value, each under the node's name
+    """
+    return {node: {'ros__parameters': dict(values)} for node, values in overrides.items()}
+
+
 def section_matches(key: str, fully_qualified_name: str) -> bool:
     """
     Tell whether a parameter file section applies to a node, with rcl's wildcards.

@@ -32,7 +32,8 @@ import time
 from typing import Dict, List, Optional, Sequence
 
 from wmr_backstepping.config.graphs import GRAPHS, HOSTS
-from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.parameters import (
+    ConfigError, merge_documents, overrides_document)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
@@ -299,50 +300,9 @@ def check_graph(document: Dict[str, object], overrides: Dict[str, Dict[str, obje
     if unknown:
         raise ConfigError('--set names no node of this graph: {} (nodes: {})'.format(
             ', '.join(unknown), ', '.join(names)))
-    merged = with_overrides(document, overrides)
+    merged = merge_documents([document, overrides_document(overrides)])
     for name in names:
         node_values(merged, name, NODE_SPECS[name])
-
-
-def with_overrides(document: Dict[str, object], overrides: Dict[str, Dict[str, object]]
-                   ) -> Dict[str, object]:
-    """
-    Return the parameter file as the nodes see it with the overrides file after it.
-
-    rcl merges a section key it has seen into that section's place and appends a new one.
-
-    :param document: the parameter file
-    :param overrides: node -> parameter -> value, written under the node's name
-    :returns: the merged document
-    """
-    merged = dict(document)
-    for node, values in overrides.items():
-        section = merged.get(node)
-        given = dict(section.get('ros__parameters') or {}) if isinstance(section, dict) else {}
-        given.update(values)
-        merged[node] = {'ros__parameters': given}
-    return merged
-
-
-def merge_documents(documents: Sequence[Dict[str, object]]) -> Dict[str, object]:
-    """
-    Return parameter files as rcl applies them in order: a later file's value wins.
-
-    :param documents: the parsed files, first to last
-    :returns: one document, each section's ``ros__parameters`` merged key by key
-    """
-    merged: Dict[str, object] = {}
-    for document in documents:
-        for key, section in document.items():
-            values = section.get('ros__parameters') if isinstance(section, dict) else None
-            before = merged.get(key)
-            if isinstance(values, dict) and isinstance(before, dict):
-                combined = dict(before.get('ros__parameters') or {})
-                combined.update(values)
-                merged[key] = {'ros__parameters': combined}
-            else:
-                merged[key] = section
-    return merged
 
 
 def robot_names(count: int) -> List[str]:
@@ -358,7 +318,8 @@ def robot_names(count: int) -> List[str]:
 def _node_section(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
                   name: str) -> Dict[str, object]:
     """Return one node's values of the file with ``--set`` applied (as the node sees them)."""
-    return node_values(with_overrides(document, overrides), name, NODE_SPECS[name])
+    return node_values(merge_documents([document, overrides_document(overrides)]), name,
+                       NODE_SPECS[name])
 
 
 def robot_sections(document: Dict[str, object], overrides: Dict[str, Dict[str, object]],
