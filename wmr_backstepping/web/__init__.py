@@ -1,0 +1,1 @@
+"""The web planner's page (static files) and its ROS-free protocol and server."""
