@@ -23,7 +23,7 @@ SIGTERM to the group). The cases take turns. A run is
 
 and, counted apart, *cut short* when a node's DDS participant deletion deadlocked in Fast DDS
 and its deadline ended the process (status 0, its stacks printed: ``DestructionDeadline`` in
-``nodes/common.py``).
+``nodes/process.py``).
 
 It prints each bad run with the file that holds its output, a table per case, the stop
 time (the signal to the end of the launcher and of every node) p50/p99/max, and the three
@@ -51,7 +51,7 @@ import threading
 import time
 from typing import Dict, List, Optional
 
-from wmr_backstepping.nodes.common import DESTROY_STACK_DUMP, STOP_STACK_DUMP
+from wmr_backstepping.nodes.process import DESTROY_STACK_DUMP, STOP_STACK_DUMP
 
 #: The source tree, its venv and the launchers in it.
 ROOT = Path(__file__).resolve().parent.parent
@@ -79,7 +79,7 @@ NATIVE_STACKS_AFTER = 4.2
 #: signal.
 STACK_DUMP = 'Timeout ({})!'.format(timedelta(seconds=STOP_STACK_DUMP))
 #: What a node prints when its destruction has not returned DESTROY_STACK_DUMP after it
-#: began; its DestructionDeadline ends it at DESTROY_LIMIT (nodes/common.py).
+#: began; its DestructionDeadline ends it at DESTROY_LIMIT (nodes/process.py).
 DESTRUCTION_DUMP = 'Timeout ({})!'.format(timedelta(seconds=DESTROY_STACK_DUMP))
 #: The pids the launchers report.
 STARTED = (re.compile(r'started \S+ \(pid (\d+)\)'),            # wmr_launch

@@ -5,8 +5,8 @@ from graph_helpers import domain_id, python_module, refused_start
 from nav_msgs.msg import Odometry
 import pytest
 
+from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.core.excitation import Excitation
-from wmr_backstepping.nodes.common import ConfigError
 from wmr_backstepping.nodes.excitation import excitation_config
 
 

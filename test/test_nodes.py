@@ -22,7 +22,6 @@ from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     from_seconds, odometry_message, odometry_state, reference_samples, to_seconds, twist_stamped)
-from wmr_backstepping.nodes.common import InputWatchdog
 
 A = 0.2  # the kinematic controller's offset in paper_circle.yaml
 DEEP = QoSProfile(depth=10000)
@@ -240,26 +239,6 @@ def test_kinematic_baseline_keeps_an_error_all_nodes_in_one_process(tmp_path):
     assert times.max() >= SHORT_RUN - 1.0
     assert errors[(times >= 14.0) & (times < PUSH_AT)].max() < 0.01  # tracking before the push
     assert errors[(times >= PUSH_AT + 4.0)].min() > 0.05
-
-
-def test_a_late_message_of_one_input_does_not_revive_another():
-    # Under load a velocity_reference stamped before odom went stale can arrive after the
-    # watchdog said so: taken as the time to judge odom at, it would clear the stop, and the
-    # held references would pair with the old odom until the next check (a nonzero command
-    # among the zeros of a stale input).
-    watchdog = InputWatchdog(None, ['velocity_reference', 'odom'], 'sending zero', 'resumed',
-                             stopped=False, timeout=0.2)
-    watchdog.seen('odom', 10.0)
-    watchdog.seen('velocity_reference', 10.24)
-    assert watchdog.check(10.25) == 'odom stale for more than 0.20 s'
-    watchdog.seen('velocity_reference', 10.1)  # late delivery
-    assert watchdog.stale_reason == 'odom stale for more than 0.20 s'
-    watchdog.seen('velocity_reference', 10.27)
-    assert watchdog.stale_reason == 'odom stale for more than 0.20 s'
-    watchdog.seen('odom', 10.28)  # odom is back
-    assert watchdog.stale_reason is None
-    # The late reference did not make the references look older than they are.
-    assert watchdog.check(10.46) is None
 
 
 #: Sim time of the watchdog tests: instant n is T0 + n STEP [ns].

@@ -28,7 +28,7 @@ from rosbags.highlevel import AnyReader
 
 from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.resources import find_config
-from wmr_backstepping.nodes.common import DESTROY_LIMIT
+from wmr_backstepping.nodes.process import DESTROY_LIMIT
 from wmr_backstepping.tools import launcher
 from wmr_backstepping.tools.launcher import (
     blocked_start, node_command, recorder_command)
@@ -272,12 +272,12 @@ def test_a_stop_during_the_interpreters_own_start_waits_for_the_quiet_stop(tmp_p
 
 
 #: A node whose destruction hangs in C with the GIL held, as the deletion of a DDS participant
-#: does when Fast DDS deadlocks (nodes/common.py, DestructionDeadline): no Python thread
+#: does when Fast DDS deadlocks (nodes/process.py, DestructionDeadline): no Python thread
 #: runs meanwhile.
 STUCK_STOP = """
 import ctypes
 from rclpy.node import Node
-from wmr_backstepping.nodes.common import run_node
+from wmr_backstepping.nodes.process import run_node
 
 
 class StuckStop(Node):

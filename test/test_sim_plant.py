@@ -12,7 +12,8 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.parameter import Parameter
 
-from wmr_backstepping.nodes.common import ConfigError, spin
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.nodes.process import spin
 
 
 #: The private ROS domain of this module's in-process plants (conftest's make_plant).

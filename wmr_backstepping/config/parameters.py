@@ -3,7 +3,7 @@ Parameter specifications, free of ROS.
 
 A :class:`ParamSpec` names one parameter, its default (whose type is the ROS type), its
 description with unit, its bounds and extra checks. The nodes declare them with
-descriptors (``nodes/common.py``); the pure simulator reads the same YAML parameter files
+descriptors (``nodes/parameters.py``); the pure simulator reads the same YAML parameter files
 through :func:`node_parameters`, so a scenario file means the same thing in both.
 """
 

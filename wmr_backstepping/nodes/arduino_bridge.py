@@ -48,9 +48,11 @@ from wmr_backstepping.hardware.link import (
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_twist_stamped, from_seconds, joint_state, odometry_message,
     to_seconds)
-from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, link_qos, run_node, SteadyClock, SUPERVISION_QOS)
+from wmr_backstepping.nodes.clocks import SteadyClock
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
+from wmr_backstepping.nodes.parameters import builds, declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import link_qos, SUPERVISION_QOS
 from wmr_backstepping.runtime.supervision import LoopSupervisor, OUT_OF_ENVELOPE
 
 #: Samples held for the executor at most; older ones are dropped (and counted).

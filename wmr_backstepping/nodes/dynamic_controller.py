@@ -30,11 +30,13 @@ from wmr_backstepping.core.dynamic import make_controller
 from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.messages.conversions import (
     fill_twist, fill_twist_stamped, fill_wrench_stamped, to_seconds)
-from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node,
-    SUPERVISION_QOS)
+from wmr_backstepping.nodes.clocks import node_seconds
+from wmr_backstepping.nodes.parameters import builds, declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import link_qos, SUPERVISION_QOS
 from wmr_backstepping.runtime.stages import Answer, NOT_YET_APPLIED, VelocityStage
 from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
+from wmr_backstepping.runtime.watchdog import InputWatchdog
 
 
 def check_stability(values: Dict[str, Any]) -> float:
@@ -80,9 +82,9 @@ class DynamicControllerNode(Node):
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
         self._frame = 'base_link'
         timeout = values['input_timeout']
-        self.watchdog = InputWatchdog(self, ['velocity_reference', 'odom'], 'sending zero',
-                                      'inputs present: controlling', stopped=False,
-                                      timeout=timeout)
+        self.watchdog = InputWatchdog(self.get_logger(), ['velocity_reference', 'odom'],
+                                      'sending zero', 'inputs present: controlling',
+                                      stopped=False, timeout=timeout)
         self.stage = VelocityStage(self._build(), scenario.robot_parameters(values),
                                    values['control_period'], timeout,
                                    veto=lambda: self.watchdog.stale_reason,

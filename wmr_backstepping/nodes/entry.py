@@ -2,7 +2,7 @@
 The nodes' executables begin here: quiet stops from the first instant, then the node's main().
 
 A node's imports (rclpy, numpy, the messages) take a second or more before its ``main()``
-hands SIGINT and SIGTERM to :func:`~wmr_backstepping.nodes.common.run_node`; a Ctrl-C in
+hands SIGINT and SIGTERM to :func:`~wmr_backstepping.nodes.process.run_node`; a Ctrl-C in
 that time would end the process with a KeyboardInterrupt traceback. The console scripts
 (``ros2 run``, ``ros2 launch``) and ``wmr_launch`` start every node through this module,
 which imports nothing heavy: a stop before the node's own handling is in place ends the

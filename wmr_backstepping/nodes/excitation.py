@@ -26,7 +26,10 @@ from rclpy.node import Node
 from wmr_backstepping.config.specs import EXCITATION
 from wmr_backstepping.core.excitation import check_limits, Excitation, ExcitationConfig
 from wmr_backstepping.messages.conversions import fill_twist, fill_twist_stamped, to_seconds
-from wmr_backstepping.nodes.common import declare_parameters, link_qos, node_seconds, run_node
+from wmr_backstepping.nodes.clocks import node_seconds
+from wmr_backstepping.nodes.parameters import declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import link_qos
 
 
 def excitation_config(values: Dict[str, Any]) -> ExcitationConfig:

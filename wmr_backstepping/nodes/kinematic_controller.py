@@ -24,9 +24,12 @@ from wmr_backstepping.config.specs import KINEMATIC_CONTROLLER
 from wmr_backstepping.core.kinematic import KinematicController
 from wmr_backstepping.messages.conversions import (
     fill_twist_stamped, odometry_state, reference_samples, to_seconds)
-from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, InputWatchdog, link_qos, node_seconds, run_node)
+from wmr_backstepping.nodes.clocks import node_seconds
+from wmr_backstepping.nodes.parameters import builds, declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import link_qos
 from wmr_backstepping.runtime.stages import Answer, PositionStage
+from wmr_backstepping.runtime.watchdog import InputWatchdog
 
 
 class KinematicControllerNode(Node):
@@ -43,8 +46,9 @@ class KinematicControllerNode(Node):
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
         self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
         self._frame = 'base_link'
-        self.watchdog = InputWatchdog(self, ['odom'], 'stopping', 'inputs present: tracking',
-                                      stopped=True, timeout=values['input_timeout'])
+        self.watchdog = InputWatchdog(self.get_logger(), ['odom'], 'stopping',
+                                      'inputs present: tracking', stopped=True,
+                                      timeout=values['input_timeout'])
         # On the steady clock: a sim-clock timer costs work at every /clock value.
         self.create_timer(values['input_timeout'] / 4.0, self._watchdog,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -6,7 +6,7 @@ dynamic_controller recorder --ros-args --params-file FILE``. The nodes share one
 hence one participant: a topic that crosses a network link (the robot's odometry) crosses
 it once for all of them, where nodes in separate processes take one copy each. Parameter
 files, remappings (``-r __ns:=``), the executor and the stop are those of a node run alone
-(:func:`~wmr_backstepping.nodes.common.run_nodes`); a ``-p`` on the command line reaches
+(:func:`~wmr_backstepping.nodes.process.run_nodes`); a ``-p`` on the command line reaches
 every node of the group, so give one node's parameters in a file section of its name. The
 nodes are destroyed in the order given, after all have delivered their last samples:
 list the recorder last.
@@ -19,7 +19,8 @@ from typing import Callable, List, Optional
 import rclpy
 from rclpy.node import Node
 
-from wmr_backstepping.nodes.common import EXIT_CONFIG_ERROR, run_nodes
+from wmr_backstepping.nodes.parameters import EXIT_CONFIG_ERROR
+from wmr_backstepping.nodes.process import run_nodes
 
 USAGE = ("usage: node_group NODE [NODE ...] [--ros-args ...]; NODE: one of the package's "
          'node executables (trajectory_generator, kinematic_controller, ...)')

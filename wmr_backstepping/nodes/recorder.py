@@ -21,7 +21,7 @@ the receive time is the simulated time then in effect, as ``ros2 bag record
 --use-sim-time`` writes: the last ``/clock`` received before the message (when ``/clock``
 is recorded; otherwise the node clock when the message is taken).
 SIGINT, SIGTERM or an rclpy shutdown take what is still queued, close the bag and write
-``metadata.yaml`` (in ``destroy_node``, which :func:`~wmr_backstepping.nodes.common.run_node`
+``metadata.yaml`` (in ``destroy_node``, which :func:`~wmr_backstepping.nodes.process.run_node`
 calls with the context still valid and further signals ignored: a terminal's Ctrl-C under
 ``ros2 launch`` sends two). A start that fails once the bag is open closes it too. After
 SIGKILL the bag lacks its summary and ``metadata.yaml``: ``bag_reindex BAG`` repairs it.
@@ -40,8 +40,10 @@ from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.bag.schema import BagError, split_type_name
 from wmr_backstepping.bag.writer import BagWriter, COMPRESSIONS, DEFAULT_FLUSH_PERIOD
+from wmr_backstepping.config.parameters import ConfigError, ParamSpec
 from wmr_backstepping.config.specs import EXECUTOR
-from wmr_backstepping.nodes.common import ConfigError, declare_parameters, ParamSpec, run_node
+from wmr_backstepping.nodes.parameters import declare_parameters
+from wmr_backstepping.nodes.process import run_node
 
 NODE_NAME = 'recorder'
 

@@ -36,8 +36,10 @@ from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
     wrench_stamped)
-from wmr_backstepping.nodes.common import builds, declare_parameters, run_node, SteadyClock
+from wmr_backstepping.nodes.clocks import SteadyClock
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
+from wmr_backstepping.nodes.parameters import builds, declare_parameters
+from wmr_backstepping.nodes.process import run_node
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
 from wmr_backstepping.runtime.plant import Measurement, Plant, PlantConfig, PlantDiverged
 

@@ -45,8 +45,9 @@ from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.conversions import (
     fill_reference, from_seconds, nanoseconds_to_seconds, path_message, quaternion_to_yaw,
     reference_message)
-from wmr_backstepping.nodes.common import (
-    builds, declare_parameters, run_node, SUPERVISION_QOS)
+from wmr_backstepping.nodes.parameters import builds, declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import SUPERVISION_QOS
 from wmr_backstepping.runtime.reference import reference_points
 from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
 

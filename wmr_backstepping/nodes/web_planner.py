@@ -40,8 +40,10 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.specs import WEB_PLANNER
 from wmr_backstepping.messages.conversions import from_seconds, quaternion_to_yaw, to_seconds
-from wmr_backstepping.nodes.common import (
-    declare_parameters, link_qos, node_seconds, run_node, SteadyClock)
+from wmr_backstepping.nodes.clocks import node_seconds, SteadyClock
+from wmr_backstepping.nodes.parameters import declare_parameters
+from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.nodes.qos import link_qos
 from wmr_backstepping.web.protocol import (
     MAX_MESSAGE_BYTES, MAX_MESSAGES_PER_S, PLAN_ACK_WAIT, plan_stamps, PROTOCOL_VERSION)
 from wmr_backstepping.web.server import LiveState, read_files, SERVICES, WebServer
