@@ -190,7 +190,7 @@ def test_a_plan_switches_the_reference_seamlessly(planner):
     for k in range(1, 700):
         if k == 300:
             node._on_plan(_path(plan))
-            switched_at = node.trajectory.at
+            switched_at = node.schedule.trajectory.at
         points = reference_samples(out['reference'][-1])
         for time, sample in points:
             key = round(time * 1e9)
@@ -250,7 +250,7 @@ def test_the_interface_names(planner):
     for name in ('execution_state', 'pending_waypoints', 'reference_path'):
         assert published['/' + name].qos_profile.durability == \
             DurabilityPolicy.TRANSIENT_LOCAL
-    assert node.state == 'idle'
+    assert node.schedule.state == 'idle'
 
 
 def test_a_plan_runs_to_done_and_holds_its_last_point(planner):
@@ -258,7 +258,7 @@ def test_a_plan_runs_to_done_and_holds_its_last_point(planner):
     _run_until(node, clock, 0.5)
     node._on_plan(_path([(0.5, 0.0), (1.0, 0.5)]))
     assert out['state'][-1] == 'executing'
-    end = node.trajectory.after.duration
+    end = node.schedule.trajectory.after.duration
     _run_until(node, clock, end - 0.5)
     assert out['state'][-1] == 'executing'
     _run_until(node, clock, end + 1.0)
@@ -315,7 +315,7 @@ def test_clicked_points_then_execute_run_them(planner):
     response = _call(node._on_execute)
     assert response.success, response.message
     assert out['state'][-1] == 'executing' and out['pending'][-1].poses == []
-    plan = node.trajectory.after
+    plan = node.schedule.trajectory.after
     _run_until(node, clock, plan.duration + 0.1)
     for time, point in zip(plan.knot_times[1:], clicks):
         assert plan.sample(time).position == pytest.approx(point, abs=1e-12)
@@ -339,7 +339,7 @@ def test_a_goal_pose_arrives_at_its_heading(planner):
     goal.pose.orientation.z, goal.pose.orientation.w = math.sin(0.75), math.cos(0.75)  # 1.5 rad
     node._on_goal(goal)
     assert out['state'][-1] == 'executing'
-    end = node.trajectory.after.duration
+    end = node.schedule.trajectory.after.duration
     _run_until(node, clock, end - 0.2)
     velocity = _now_sample(node, out).velocity
     assert math.atan2(velocity[1], velocity[0]) == pytest.approx(1.5, abs=1e-9)
@@ -367,22 +367,22 @@ REFUSED = [
 def test_a_bad_plan_is_refused_and_the_trajectory_continues(planner, kind, msg, reason):
     node, clock, out = planner
     _run_until(node, clock, 1.0)
-    running = node.trajectory
+    running = node.schedule.trajectory
     paths = len(out['path'])
     node._on_plan(msg)
-    assert node.trajectory is running and len(out['path']) == paths
+    assert node.schedule.trajectory is running and len(out['path']) == paths
     assert out['state'][-1].startswith('refused: ') and reason in out['state'][-1]
     assert len(out['logger'].warnings) == 1 and reason in out['logger'].warnings[0]
     _run_until(node, clock, 1.1)
     time, sample = reference_samples(out['reference'][-1])[0]
     assert sample.position == pytest.approx(Figure8().sample(time).position, abs=1e-12)
-    assert node.state == 'idle'  # what the reference does is unchanged
+    assert node.schedule.state == 'idle'  # what the reference does is unchanged
 
 
 def test_foreign_frames_are_refused_everywhere(planner):
     node, clock, out = planner
     _run_until(node, clock, 0.5)
-    running = node.trajectory
+    running = node.schedule.trajectory
     goal = PoseStamped()
     goal.header.frame_id = 'map'
     goal.pose.position.x = 1.0
@@ -390,7 +390,7 @@ def test_foreign_frames_are_refused_everywhere(planner):
     node._on_goal(goal)
     node._on_point(_point(1.0, 1.0, frame='base_link'))
     node._on_plan(_path([(1.0, 0.0), (0.0, 1.0)], frame=''))
-    assert node.trajectory is running and node.pending == []
+    assert node.schedule.trajectory is running and node.schedule.pending == []
     assert out['state'][-3:] == [
         "refused: frame 'map' is not the reference frame 'odom'",
         "refused: frame 'base_link' is not the reference frame 'odom'",
@@ -400,7 +400,7 @@ def test_foreign_frames_are_refused_everywhere(planner):
     node._on_point(_point(1.0, 1.0))
     node._on_point(_point(1.0, 1.0))
     node._on_point(_point(9.0, 1.0))
-    assert node.pending == [(1.0, 1.0)] and len(out['logger'].warnings) == 5
+    assert node.schedule.pending == [(1.0, 1.0)] and len(out['logger'].warnings) == 5
 
 
 def test_under_a_coarse_clock_the_switch_waits_for_the_previewed_instants(generator):
@@ -412,7 +412,7 @@ def test_under_a_coarse_clock_the_switch_waits_for_the_previewed_instants(genera
     clock.nanoseconds = 100_000_000
     node._tick()
     node._on_plan(_path([(1.0, 1.0), (0.0, 1.5)]))
-    assert node.trajectory.at == pytest.approx(0.12, abs=1e-12)
+    assert node.schedule.trajectory.at == pytest.approx(0.12, abs=1e-12)
     clock.nanoseconds = 120_000_000
     node._tick()
     old, new = reference_samples(sent[0]), reference_samples(sent[1])
@@ -440,7 +440,7 @@ def test_bad_plan_limits_are_refused_at_start_up(overrides, reason):
 
 def test_the_reference_waits_while_the_robots_supervision_holds_it(generator):
     node, clock, sent = generator
-    original, start = node.trajectory, node.params['start_time']
+    original, start = node.schedule.trajectory, node.params['start_time']
 
     def position_at(seconds):
         clock.nanoseconds = int(round(seconds * 1e9))
@@ -450,13 +450,13 @@ def test_the_reference_waits_while_the_robots_supervision_holds_it(generator):
     position_at(1.0)
     node._on_supervision(String(data='loop out of its checked envelope: ...'))
     held_at = node.switch_time()  # the farthest instant sent: 1.0 s and 4 previews of 5 ms
-    assert held_at == pytest.approx(1.02) and node.hold.holding
+    assert held_at == pytest.approx(1.02) and node.schedule.hold.holding
     stood = original.sample(held_at - start).position
     assert position_at(1.5) == pytest.approx(stood) and position_at(3.0) == pytest.approx(stood)
     assert reference_samples(sent[-1])[0][1].velocity == (0.0, 0.0)  # at rest
     node._on_supervision(String(data='loop back within its checked envelope: ...'))
     shift = node.switch_time() - held_at  # resumed at 3.02 s: 2 s later
-    assert shift == pytest.approx(2.0) and not node.hold.holding
+    assert shift == pytest.approx(2.0) and not node.schedule.hold.holding
     # On from where it stood, along the same path, later by the time held.
     for seconds in (3.02, 4.0, 9.0):
         want = original.sample(seconds - start - shift)

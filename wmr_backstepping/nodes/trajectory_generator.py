@@ -10,8 +10,9 @@ node clock (sim time works; with a sim clock coarser than that, once per clock v
 ``start_time``. Until the first tick (while a simulation waits to start) each new
 subscriber of ``reference`` is sent the reference of the current instant.
 
-Plans at run time (docs/topics.md, "Plans at run time"; the mathematics in
-``core/plan.py``): ``plan`` (nav_msgs/Path), ``goal_pose`` (geometry_msgs/PoseStamped) and
+Plans at run time (docs/topics.md, "Plans at run time"; the schedule in
+``runtime/schedule.py``, the mathematics in ``core/plan.py``): ``plan`` (nav_msgs/Path),
+``goal_pose`` (geometry_msgs/PoseStamped) and
 ``clicked_point`` (geometry_msgs/PointStamped, appended to the pending waypoints) and the
 Trigger services ``~/execute``, ``~/stop``, ``~/clear``. A new trajectory starts at the
 last instant already sent (the farthest preview point), from the running reference's
@@ -22,7 +23,6 @@ working) and h_d, h_d', h_d'' do not jump. ``execution_state`` (std_msgs/String)
 it from there, later by the time held (``core/plan.ReferenceHold``).
 """
 
-import math
 import sys
 from typing import List, Optional, Sequence
 
@@ -38,10 +38,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import TRAJECTORY_GENERATOR
-from wmr_backstepping.core.plan import (
-    check_points, goal_trajectory, limits_from, plan_trajectory, PlanRefused,
-    ReferenceHold, stop_trajectory, Switched)
-from wmr_backstepping.core.trajectory import Trajectory
+from wmr_backstepping.core.plan import limits_from, PlanRefused
 from wmr_backstepping.messages.conversions import (
     fill_reference, from_seconds, nanoseconds_to_seconds, path_message, quaternion_to_yaw,
     reference_message)
@@ -49,6 +46,7 @@ from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
 from wmr_backstepping.nodes.qos import SUPERVISION_QOS
 from wmr_backstepping.runtime.reference import reference_points
+from wmr_backstepping.runtime.schedule import IDLE, PlanSchedule
 from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
 
 #: How often new reference subscribers are looked for before the first tick [s, wall].
@@ -60,9 +58,6 @@ PATH_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 
 #: QoS of execution_state and pending_waypoints: latched as well.
 STATE_QOS = PATH_QOS
-
-#: Execution states (``refused: <reason>`` besides).
-IDLE, EXECUTING, DONE, STOPPED = 'idle', 'executing', 'done', 'stopped'
 
 
 def _yaw(pose) -> Optional[float]:
@@ -84,8 +79,9 @@ class TrajectoryGenerator(Node):
         super().__init__('trajectory_generator', **node_options)
         self.params = declare_parameters(self, TRAJECTORY_GENERATOR,
                                          builds(scenario.trajectory, limits_from))
-        self.trajectory: Trajectory = scenario.trajectory(self.params.as_dict())
-        self.limits = limits_from(self.params.as_dict())
+        values = self.params.as_dict()
+        self.schedule = PlanSchedule(scenario.trajectory(values), limits_from(values),
+                                     values['path_samples'], values['path_duration'])
         self.reference_pub = self.create_publisher(MultiDOFJointTrajectory, 'reference', 10)
         self.path_pub = self.create_publisher(Path, 'reference_path', PATH_QOS)
         self.state_pub = self.create_publisher(String, 'execution_state', STATE_QOS)
@@ -94,15 +90,10 @@ class TrajectoryGenerator(Node):
         self._reference: Optional[MultiDOFJointTrajectory] = None
         self._last_tick: Optional[int] = None  # clock time of the last reference [ns]
         self._sent_until: Optional[int] = None  # the farthest instant sent [ns]
-        self.pending: List[tuple] = []  # clicked waypoints (x, y) [m]
-        self.state = IDLE  # what the reference does (a refusal is reported on top)
-        self._plan_end: Optional[float] = None  # reference time at which the plan ends [s]
-        self._held_plan_end: Optional[float] = None  # the plan's end when the hold began
         self.create_subscription(Path, 'plan', self._on_plan, 10)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
         self.create_subscription(PointStamped, 'clicked_point', self._on_point, 10)
         # The robot's supervision stops (arduino_bridge): the reference waits for the robot.
-        self.hold = ReferenceHold()
         self.create_subscription(String, 'loop_supervision', self._on_supervision,
                                  SUPERVISION_QOS)
         self.create_service(Trigger, '~/execute', self._on_execute)
@@ -114,16 +105,6 @@ class TrajectoryGenerator(Node):
         self._greeted = 0  # reference subscribers sent the reference of the waiting instant
         self._greet_timer: Optional[Timer] = self.create_timer(
             GREET_PERIOD, self._greet, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-    def _path_span(self) -> float:
-        span = self.params['path_duration']
-        if span > 0.0:
-            return span
-        period = getattr(self.trajectory, 'period', None)
-        if period is not None and math.isfinite(period):
-            return period
-        total = self.trajectory.duration
-        return total if math.isfinite(total) else 60.0
 
     def _greet(self) -> None:
         """
@@ -152,24 +133,18 @@ class TrajectoryGenerator(Node):
             self.destroy_timer(self._greet_timer)
             self._greet_timer = None
         self._publish(nanoseconds)
-        now = nanoseconds_to_seconds(nanoseconds) - self.params['start_time']
-        if isinstance(self.trajectory, Switched) and now >= self.trajectory.at:
-            self.trajectory = self.trajectory.after  # no instant before the switch is left
-        if self.state == EXECUTING and self._plan_end is not None and now >= self._plan_end:
-            self._plan_end = None
-            self._publish_state(DONE)
+        state = self.schedule.advance(
+            nanoseconds_to_seconds(nanoseconds) - self.params['start_time'])
+        if state is not None:
+            self._publish_state(state)
 
     def _publish(self, nanoseconds: int) -> None:
         """Publish the reference of a clock time (and, the first time, the path)."""
-        now = nanoseconds_to_seconds(nanoseconds)
         if not self._path_sent:
-            samples = self.trajectory.path(0.0, self._path_span(),
-                                           self.params['path_samples'])
-            self.path_pub.publish(path_message(from_seconds(now), self.params['frame_id'],
-                                               samples))
-            self._path_sent = True
-        points = reference_points(self.trajectory, nanoseconds, self.params['start_time'],
-                                  self.params['control_period'], self.params['preview_steps'])
+            self._publish_path(self.schedule.first_path(), nanoseconds)
+        points = reference_points(self.schedule.trajectory, nanoseconds,
+                                  self.params['start_time'], self.params['control_period'],
+                                  self.params['preview_steps'])
         step = int(round(self.params['control_period'] * 1e9))
         last = nanoseconds + self.params['preview_steps'] * step
         self._sent_until = last if self._sent_until is None else max(self._sent_until, last)
@@ -178,6 +153,14 @@ class TrajectoryGenerator(Node):
         else:  # refilled in place: building 5 points anew is most of a tick's work
             fill_reference(self._reference, points)
         self.reference_pub.publish(self._reference)
+
+    def _publish_path(self, samples, nanoseconds: Optional[int] = None) -> None:
+        """Publish a path stamped with a clock time (now by default)."""
+        if nanoseconds is None:
+            nanoseconds = self.get_clock().now().nanoseconds
+        stamp = from_seconds(nanoseconds_to_seconds(nanoseconds))
+        self.path_pub.publish(path_message(stamp, self.params['frame_id'], samples))
+        self._path_sent = True
 
     # -- plans at run time -------------------------------------------------------------
 
@@ -194,15 +177,13 @@ class TrajectoryGenerator(Node):
         return nanoseconds_to_seconds(nanoseconds) - self.params['start_time']
 
     def _publish_state(self, state: str) -> None:
-        if not state.startswith('refused'):
-            self.state = state
         self.state_pub.publish(String(data=state))
 
     def _publish_pending(self) -> None:
         msg = Path()
         msg.header.frame_id = self.params['frame_id']
         msg.header.stamp = self.get_clock().now().to_msg()
-        for x, y in self.pending:
+        for x, y in self.schedule.pending:
             pose = PoseStamped()
             pose.header = msg.header
             pose.pose.position.x, pose.pose.position.y = x, y
@@ -221,17 +202,10 @@ class TrajectoryGenerator(Node):
             return f'frame {frame_id!r} is not the reference frame {self.params["frame_id"]!r}'
         return None
 
-    def _start(self, trajectory: Trajectory, at: float, state: str) -> None:
-        """Switch to ``trajectory`` at reference time ``at`` and republish the path."""
-        self.trajectory = Switched(self.trajectory, trajectory, at)
-        end = trajectory.duration
-        self._plan_end = end if state == EXECUTING else None
-        span = max(end - at, 0.0) if math.isfinite(end) else self._path_span()
-        samples = trajectory.path(at, at + span, self.params['path_samples'] if span > 0 else 1)
-        stamp = from_seconds(nanoseconds_to_seconds(self.get_clock().now().nanoseconds))
-        self.path_pub.publish(path_message(stamp, self.params['frame_id'], samples))
-        self._path_sent = True
-        self._publish_state(state)
+    def _started(self, samples) -> None:
+        """Publish the path of a trajectory just started and the state it put."""
+        self._publish_path(samples)
+        self._publish_state(self.schedule.state)
 
     def start_plan(self, points: Sequence[tuple], times: Optional[Sequence[float]] = None,
                    what: str = 'plan') -> Optional[str]:
@@ -243,15 +217,13 @@ class TrajectoryGenerator(Node):
         :param what: what is started, for the warning
         :returns: the reason it was refused, or None when it runs
         """
-        at = self.switch_time()
-        start = self.trajectory.sample(at)
         offset = self.params['start_time']
         try:
-            plan = plan_trajectory(start, points, self.limits,
-                                   None if times is None else [t - offset for t in times])
+            samples = self.schedule.plan(points, self.switch_time(),
+                                         None if times is None else [t - offset for t in times])
         except PlanRefused as exc:
             return self._refuse(what, str(exc))
-        self._start(plan, at, EXECUTING)
+        self._started(samples)
         return None
 
     def _on_plan(self, msg: Path) -> None:
@@ -272,7 +244,7 @@ class TrajectoryGenerator(Node):
                 return
             times = stamps
         if self.start_plan(points, times) is None:
-            self.pending = []
+            self.schedule.clear()
             self._publish_pending()
 
     def _on_goal(self, msg: PoseStamped) -> None:
@@ -280,69 +252,56 @@ class TrajectoryGenerator(Node):
         if reason is not None:
             self._refuse('goal_pose', reason)
             return
-        at = self.switch_time()
-        start = self.trajectory.sample(at)
         goal = (msg.pose.position.x, msg.pose.position.y)
         try:
-            plan = goal_trajectory(start, goal, _yaw(msg.pose), self.limits)
+            samples = self.schedule.goal(goal, _yaw(msg.pose), self.switch_time())
         except PlanRefused as exc:
             self._refuse('goal_pose', str(exc))
             return
-        self._start(plan, at, EXECUTING)
+        self._started(samples)
 
     def _on_point(self, msg: PointStamped) -> None:
         reason = self._frame_reason(msg.header.frame_id)
-        point = (msg.point.x, msg.point.y)
         if reason is None:
-            reason = check_points(self.pending + [point], self.limits, minimum=1)
+            reason = self.schedule.add_point((msg.point.x, msg.point.y))
         if reason is not None:
             self._refuse('clicked_point', reason)
             return
-        self.pending.append(point)
         self._publish_pending()
 
     def _on_execute(self, request: Trigger.Request,
                     response: Trigger.Response) -> Trigger.Response:
-        reason = self.start_plan(list(self.pending), what='execute') if self.pending else \
-            self._refuse('execute', 'no pending waypoints')
-        response.success = reason is None
-        if reason is None:
-            response.message = f'executing {len(self.pending)} waypoints'
-            self.pending = []
-            self._publish_pending()
-        else:
-            response.message = reason
+        count = len(self.schedule.pending)
+        try:
+            samples = self.schedule.execute(self.switch_time())
+        except PlanRefused as exc:
+            response.success = False
+            response.message = self._refuse('execute', str(exc))
+            return response
+        self._started(samples)
+        self._publish_pending()
+        response.success = True
+        response.message = f'executing {count} waypoints'
         return response
 
     def _on_stop(self, request: Trigger.Request,
                  response: Trigger.Response) -> Trigger.Response:
         at = self.switch_time()
-        stop = stop_trajectory(self.trajectory.sample(at), self.limits.max_acceleration)
-        self._start(stop, at, STOPPED)
+        samples, rest = self.schedule.stop(at)
+        self._started(samples)
         response.success = True
-        response.message = f'stopping: at rest {max(stop.duration - at, 0.0):.2f} s from now'
+        response.message = f'stopping: at rest {max(rest - at, 0.0):.2f} s from now'
         return response
 
     def _on_supervision(self, msg: String) -> None:
-        at = self.switch_time()
-        if msg.data.startswith(OUT_OF_ENVELOPE):
-            if not self.hold.holding:
-                self.trajectory = self.hold.hold(self.trajectory, at)
-                self._held_plan_end = self._plan_end
-                self._plan_end = None
-                self.get_logger().info('robot stopped by its supervision: reference held at '
-                                       't = {:.2f} s'.format(at))
-        elif self.hold.holding:
-            self.trajectory, shift = self.hold.resume(self.trajectory, at)
-            end = self._held_plan_end
-            self._plan_end = None if end is None else end + shift
-            self.get_logger().info('robot driving again: reference resumed, {:.2f} s later'
-                                   .format(shift))
+        said = self.schedule.supervised(msg.data.startswith(OUT_OF_ENVELOPE),
+                                        self.switch_time())
+        if said is not None:
+            self.get_logger().info(said)
 
     def _on_clear(self, request: Trigger.Request,
                   response: Trigger.Response) -> Trigger.Response:
-        count = len(self.pending)
-        self.pending = []
+        count = self.schedule.clear()
         self._publish_pending()
         response.success = True
         response.message = f'cleared {count} pending waypoints'
