@@ -33,8 +33,8 @@ def test_old_parameter_names_are_refused_with_the_new_one(make_plant):
 def test_joint_states_at_their_own_period(make_plant):
     plant = make_plant(control_period=0.005, joint_states_period=0.02)
     sent = {'odom': [], 'joints': []}
-    plant.odom_pub.publish = lambda msg: sent['odom'].append(msg.header.stamp)
-    plant.joint_pub.publish = lambda msg: sent['joints'].append(msg.header.stamp)
+    plant.channels[0].odom_pub.publish = lambda msg: sent['odom'].append(msg.header.stamp)
+    plant.channels[0].joint_pub.publish = lambda msg: sent['joints'].append(msg.header.stamp)
     plant.publish_measurement()
     for _ in range(40):
         plant.advance()
@@ -43,7 +43,7 @@ def test_joint_states_at_their_own_period(make_plant):
     assert stamps == pytest.approx([0.02 * k for k in range(11)], abs=1e-9)
     every = make_plant(control_period=0.005)
     count = []
-    every.joint_pub.publish = lambda msg: count.append(msg)
+    every.channels[0].joint_pub.publish = lambda msg: count.append(msg)
     for _ in range(5):
         every.advance()
     assert len(count) == 5
@@ -68,7 +68,7 @@ def test_clock_and_disturbance_at_their_own_periods(make_plant):
                        disturbance_start=0.013, disturbance_period=0.02)
     sent = {'clock': [], 'load': []}
     plant.clock_pub.publish = lambda msg: sent['clock'].append(_seconds(msg.clock))
-    plant.disturbance_pub.publish = lambda msg: sent['load'].append(
+    plant.channels[0].disturbance_pub.publish = lambda msg: sent['load'].append(
         (_seconds(msg.header.stamp), msg.wrench.force.x))
     plant.publish_measurement()
     for _ in range(40):
@@ -109,7 +109,7 @@ def test_spin_ends_quietly_when_a_signal_races_the_wait_set(make_plant, monkeypa
 
 def test_an_integer_for_a_double_is_taken_at_start_up_and_at_run_time(make_plant):
     plant = make_plant(initial_x=2, lock_step_timeout=3)  # as `initial_x: 2` in a file
-    assert plant.plant.state.x == 2.0
+    assert plant.channels[0].plant.state.x == 2.0
     assert isinstance(plant.params['lock_step_timeout'], float)
     result = plant.set_parameters([Parameter('cmd_vel_timeout', value=1)])[0]
     assert result.successful, result.reason

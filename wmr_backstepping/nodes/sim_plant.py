@@ -279,33 +279,6 @@ class SimPlant(Node):
             self.get_logger().info('{}{} plant at ({:g}, {:g}), period {:g} s'.format(
                 channel.label, mode, state.x, state.y, self.period))
 
-    # -- the single robot (robots: []), as before the channels ----------------------------
-
-    @property
-    def plant(self) -> Plant:
-        """Return the first robot's model: the only one when ``robots`` is empty."""
-        return self.channels[0].plant
-
-    @property
-    def lock_step(self) -> Optional[LockStep]:
-        """Return the first robot's handshake (None in real time)."""
-        return self.channels[0].lock_step
-
-    @property
-    def odom_pub(self):
-        """Return the first robot's odom publisher."""
-        return self.channels[0].odom_pub
-
-    @property
-    def joint_pub(self):
-        """Return the first robot's joint_states publisher."""
-        return self.channels[0].joint_pub
-
-    @property
-    def disturbance_pub(self):
-        """Return the first robot's disturbance publisher."""
-        return self.channels[0].disturbance_pub
-
     # -- time -----------------------------------------------------------------------------
 
     @property
