@@ -3,7 +3,7 @@ What crosses the robot's link each way at 50 Hz, per layout of the PC's nodes.
 
 ``sudo .venv/bin/python benchmarks/bench_bandwidth.py [--duration S] [--cases CASE ...]``: runs
 config/hardware.yaml's circle split across the two hosts of
-:mod:`wmr_backstepping.tools.netlab` (a clean veth link) and prints the link's traffic each
+:mod:`wmr_backstepping.testing.netlab` (a clean veth link) and prints the link's traffic each
 way (the devices' byte counters, IP packets with their headers, from 10 s into the run to
 3 s before its end: discovery is over), the bridge's loop latency and the RMS of the last
 15 s. The cases, side by side in one run: the PC's nodes each in its own process (one DDS
@@ -21,7 +21,7 @@ import subprocess
 import sys
 import tempfile
 
-from wmr_backstepping.tools.netlab import PC, TwoHosts
+from wmr_backstepping.testing.netlab import PC, TwoHosts
 from wmr_backstepping.tools.split_run import split_run
 
 EVERY_ODOMETRY = ['arduino_bridge:odom_tf_rate:=0.0', 'arduino_bridge:joint_states_rate:=0.0']

@@ -4,7 +4,7 @@ The loop's envelope over a link: bandwidth x loss x delay -> tracking, latency, 
 ``sudo .venv/bin/python benchmarks/bench_envelope.py [--duration S] [--rates R ...]
 [--losses L ...] [--delays D ...]``: runs config/hardware.yaml's circle (with
 config/wifi_qos.yaml, the profile for a lossy link) split across the two hosts of
-:mod:`wmr_backstepping.tools.netlab`, the link shaped each way by a token bucket (``tbf``,
+:mod:`wmr_backstepping.testing.netlab`, the link shaped each way by a token bucket (``tbf``,
 50 ms queue) at each rate, with each loss (iptables, each way) and each added one-way
 delay (the userspace relay), and prints per case: the RMS of the distance error over the
 last 15 s, the bridge's odom -> cmd_vel p99, its supervision stops and the time the robot
@@ -20,7 +20,7 @@ import sys
 import tempfile
 
 from wmr_backstepping.config.resources import find_config
-from wmr_backstepping.tools.netlab import TwoHosts
+from wmr_backstepping.testing.netlab import TwoHosts
 from wmr_backstepping.tools.split_run import CONVERGED, split_run
 
 #: The corridor around the path [m] (the issue's and the manual's figure).

@@ -27,7 +27,7 @@ import tempfile
 import time
 
 from wmr_backstepping.hardware.link import LinkState, SerialLink
-from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
+from wmr_backstepping.testing.simulated_mcu import SimulatedMcu
 
 FIRMWARE = Path(__file__).resolve().parent.parent / 'firmware'
 TICKS = os.sysconf('SC_CLK_TCK')

@@ -4,7 +4,7 @@ The odom -> cmd_vel loop across two hosts, per QoS choice and link impairment.
 ``sudo .venv/bin/python benchmarks/bench_link.py [--duration S] [--profiles A,B]``: for each
 QoS profile of the topics that cross the link (odom, cmd_vel) and each link (clean, 5 %
 loss each way, 20 ms added delay each way), runs config/hardware.yaml's circle split across
-the two namespaces of :mod:`wmr_backstepping.tools.netlab` (the bridge and the emulated
+the two namespaces of :mod:`wmr_backstepping.testing.netlab` (the bridge and the emulated
 Arduino on ``robot``; generator, controllers, recorder on ``pc``) and prints what the bridge
 measured: latency from an odometry's publish to the arrival of the cmd_vel of its stamp
 (p50, p99, max), the odometry never answered (lost either way, or too late), and the
@@ -17,7 +17,7 @@ from pathlib import Path
 import sys
 import tempfile
 
-from wmr_backstepping.tools.netlab import TwoHosts
+from wmr_backstepping.testing.netlab import TwoHosts
 from wmr_backstepping.tools.split_run import split_run
 
 #: name -> (odom reliability, odom depth, cmd_vel reliability, cmd_vel depth)

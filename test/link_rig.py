@@ -3,8 +3,8 @@
 from typing import Callable, List, Optional
 
 from wmr_backstepping.core.clock import ManualClock
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.hardware.link import EncoderSample, LinkState, SerialLink
+from wmr_backstepping.testing.emulator import EmulatedArduino
 
 #: Short timeouts so that faults and recoveries fit in a second or two.
 FAST = {'reconnect_timeout': 0.5, 'backoff_initial': 0.05, 'backoff_max': 0.3,

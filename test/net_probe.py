@@ -3,7 +3,7 @@ A talker or a listener for the two-host tests: ``python net_probe.py talk|listen
 
 ``talk`` publishes std_msgs/String on ``probe`` at 20 Hz until stopped; ``listen`` exits
 0 once it has received ``--count`` messages, 1 when ``--timeout`` passes first, printing
-``received N``. Run inside a namespace of :class:`wmr_backstepping.tools.netlab.TwoHosts`.
+``received N``. Run inside a namespace of :class:`wmr_backstepping.testing.netlab.TwoHosts`.
 """
 
 import argparse

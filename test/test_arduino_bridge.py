@@ -22,9 +22,9 @@ from test_identification_graph import identified_model, launch_excitation
 from test_nodes import Recording
 from tf2_msgs.msg import TFMessage
 
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
 from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE, stop_intervals
+from wmr_backstepping.testing.emulator import EmulatedArduino
 
 DEEP = QoSProfile(depth=10000)
 BRIDGE = 'wmr_backstepping.nodes.arduino_bridge'

@@ -14,8 +14,8 @@ from nav_msgs.msg import Odometry
 import pytest
 from rclpy.qos import QoSProfile
 
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.messages.conversions import twist_stamped
+from wmr_backstepping.testing.emulator import EmulatedArduino
 from wmr_backstepping.tools.launcher import node_command
 
 DEEP = QoSProfile(depth=10000)

@@ -26,7 +26,7 @@ from test_firmware import _require, AVR, FIRMWARE, NATIVE
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.link import LinkState, SerialLink
 from wmr_backstepping.hardware.protocol import StatusFlag
-from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
+from wmr_backstepping.testing.simulated_mcu import SimulatedMcu
 
 SIM = {'libsimavr-dev': '/usr/include/simavr/sim_avr.h'}
 COUNTS_PER_RAD = 2400 / (2.0 * math.pi)

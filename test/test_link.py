@@ -16,12 +16,12 @@ from wmr_backstepping.core.clock import ManualClock
 from wmr_backstepping.core.odometry import DiffDriveKinematics
 from wmr_backstepping.core.odometry import DiffDriveOdometry
 from wmr_backstepping.hardware import protocol
-from wmr_backstepping.hardware.emulated_robot import RobotParams
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.hardware.link import LinkState
 from wmr_backstepping.hardware.link import PidGains
 from wmr_backstepping.hardware.link import SerialLink
 from wmr_backstepping.hardware.link_wmr import ACK_TRIES
+from wmr_backstepping.testing.emulated_robot import RobotParams
+from wmr_backstepping.testing.emulator import EmulatedArduino
 
 SPEED = 2000  # wheel target [counts/s]: 5.2 rad/s, 0.18 m/s
 

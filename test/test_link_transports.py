@@ -14,8 +14,8 @@ import threading
 
 import pytest
 
-from wmr_backstepping.hardware.emulator import EmulatedArduino
 from wmr_backstepping.hardware.link import LinkState, SerialLink
+from wmr_backstepping.testing.emulator import EmulatedArduino
 
 #: Longest wait for a link to come up, to deliver or to notice a loss [s].
 LIVENESS = 5.0

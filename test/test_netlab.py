@@ -2,7 +2,7 @@
 The two-host lab itself: namespaces, link, impairments and cleanup, with plain UDP.
 
 No ROS here: small Python scripts (the constants below) run inside the namespaces of
-:class:`wmr_backstepping.tools.netlab.TwoHosts`, take their options as one JSON argument,
+:class:`wmr_backstepping.testing.netlab.TwoHosts`, take their options as one JSON argument,
 print JSON on stdout and exit by themselves after a timeout.
 """
 
@@ -16,8 +16,8 @@ import sys
 from bounds import within
 import pytest
 
-from wmr_backstepping.tools import netlab
-from wmr_backstepping.tools.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
+from wmr_backstepping.testing import netlab
+from wmr_backstepping.testing.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
 
 PORT = 47000
 GROUP = '239.255.0.1'

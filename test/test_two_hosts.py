@@ -1,7 +1,7 @@
 """
 The robot and the PC as two hosts: the hardware graph split across a network.
 
-Two network namespaces (:mod:`wmr_backstepping.tools.netlab`) joined by a veth pair, or by
+Two network namespaces (:mod:`wmr_backstepping.testing.netlab`) joined by a veth pair, or by
 a TUN relay for delay; in ``robot`` the emulated Arduino and the bridge, in ``pc`` the
 trajectory generator, both controllers and the recorder (``wmr_launch hardware --host``).
 What happened is read from the PC's bag, the bridge's own account of the loop and the
@@ -24,8 +24,8 @@ from test_firmware import _require, AVR, FIRMWARE, NATIVE
 from wmr_backstepping.analysis.metrics import compute_metrics, Settings
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.core.metrics import gaps
-from wmr_backstepping.hardware.simulated_mcu import SimulatedMcu
-from wmr_backstepping.tools.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
+from wmr_backstepping.testing.netlab import ADDRESSES, LabError, PC, ROBOT, TwoHosts
+from wmr_backstepping.testing.simulated_mcu import SimulatedMcu
 from wmr_backstepping.tools.split_run import CONVERGED, split_run
 
 PROBE = str(Path(__file__).with_name('net_probe.py'))

@@ -1,7 +1,7 @@
 """
 Command line of the emulated Arduino: ``emulated_arduino [options]``.
 
-Starts an :class:`~wmr_backstepping.hardware.emulator.EmulatedArduino`,
+Starts an :class:`~wmr_backstepping.testing.emulator.EmulatedArduino`,
 prints ``emulated_arduino: url <url>`` and then reads commands from stdin
 (``garbage N``, ``drop N``, ``empty N``, ``reset``, ``disconnect SECONDS``,
 ``pose``, ``targets`` (the wheel targets the firmware holds), ``quit``) until
@@ -15,8 +15,8 @@ import sys
 import threading
 from typing import Optional, Sequence
 
-from wmr_backstepping.hardware.emulated_robot import RobotParams
-from wmr_backstepping.hardware.emulator import EmulatedArduino, PROTOCOLS
+from wmr_backstepping.testing.emulated_robot import RobotParams
+from wmr_backstepping.testing.emulator import EmulatedArduino, PROTOCOLS
 
 
 def _handle_command(emulator: EmulatedArduino, line: str, done: threading.Event) -> None:

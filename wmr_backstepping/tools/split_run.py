@@ -3,7 +3,7 @@ Rehearse the robot and the PC as two hosts: the hardware graph split over an imp
 
 ``python -m wmr_backstepping.tools.split_run [--loss F] [--rate R] [--delay S] [--jitter S]
 [--reorder] [--duration S] [--params FILE] [--cut START LENGTH] [--keep DIR]`` (root;
-iproute2, iptables) builds the two hosts of :mod:`wmr_backstepping.tools.netlab`, runs in
+iproute2, iptables) builds the two hosts of :mod:`wmr_backstepping.testing.netlab`, runs in
 ``robot`` the emulated Arduino and ``wmr_launch hardware --host robot`` (the bridge), in
 ``pc`` ``wmr_launch hardware --host pc --record BAG`` (trajectory generator, both
 controllers and the recorder in one process), exactly as on two machines, and prints what
@@ -32,8 +32,8 @@ from wmr_backstepping.analysis.metrics import distance_error
 from wmr_backstepping.analysis.series import read_run, RunData
 from wmr_backstepping.core.metrics import corridor_excursion, gaps, path_distance
 from wmr_backstepping.runtime.supervision import stop_intervals
+from wmr_backstepping.testing.netlab import LabError, TwoHosts
 from wmr_backstepping.tools.launcher import stop_all
-from wmr_backstepping.tools.netlab import LabError, TwoHosts
 
 LAUNCHER = 'wmr_backstepping.tools.launcher'
 EMULATOR = 'wmr_backstepping.tools.emulated_arduino'

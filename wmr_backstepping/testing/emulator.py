@@ -23,11 +23,11 @@ from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 from wmr_backstepping.core.clock import Clock, MonotonicClock
 from wmr_backstepping.hardware import protocol
-from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, RobotParams
-from wmr_backstepping.hardware.mcu_rosarduino import RosArduinoMcu
-from wmr_backstepping.hardware.mcu_wmr import WmrMcu
-from wmr_backstepping.hardware.transports import MemoryPort, MemoryTransport, PtyTransport, \
-    TcpTransport
+from wmr_backstepping.hardware.transports import (
+    MemoryPort, MemoryTransport, PtyTransport, TcpTransport)
+from wmr_backstepping.testing.emulated_robot import EmulatedRobot, RobotParams
+from wmr_backstepping.testing.mcu_rosarduino import RosArduinoMcu
+from wmr_backstepping.testing.mcu_wmr import WmrMcu
 
 PROTOCOLS = ('wmr', 'rosarduino')
 TRANSPORTS = ('pty', 'tcp', 'memory')

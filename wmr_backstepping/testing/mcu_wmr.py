@@ -12,9 +12,9 @@ import random
 from typing import Callable, Dict, List, Set, Tuple
 
 from wmr_backstepping.hardware import protocol
-from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, MAX_PWM
-from wmr_backstepping.hardware.mcu_common import Pid, wrap_int32
 from wmr_backstepping.hardware.protocol import AckResult, StatusFlag
+from wmr_backstepping.testing.emulated_robot import EmulatedRobot, MAX_PWM
+from wmr_backstepping.testing.mcu_common import Pid, wrap_int32
 
 FIRMWARE_VERSION = (1, 0)
 

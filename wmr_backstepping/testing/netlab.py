@@ -18,9 +18,9 @@ The namespaces share ``/dev/shm``, but Fast DDS does not take its shared-memory 
 to a participant of another namespace (their addresses differ): during a cut nothing
 crosses, which the tests check.
 
-``python -m wmr_backstepping.tools.netlab relay --tun-a A --tun-b B --delay S --jitter S
+``python -m wmr_backstepping.testing.netlab relay --tun-a A --tun-b B --delay S --jitter S
 [--reorder]`` runs the relay alone (``delay D jitter J`` lines on its input change them);
-``python -m wmr_backstepping.tools.netlab sweep`` removes namespaces left by a killed
+``python -m wmr_backstepping.testing.netlab sweep`` removes namespaces left by a killed
 process.
 """
 
@@ -295,7 +295,7 @@ class TwoHosts:
         return self
 
     def _start_relay(self) -> None:
-        argv = [sys.executable, '-m', 'wmr_backstepping.tools.netlab', 'relay',
+        argv = [sys.executable, '-m', 'wmr_backstepping.testing.netlab', 'relay',
                 '--tun-a', self.devices[PC], '--tun-b', self.devices[ROBOT],
                 '--delay', repr(self.delay), '--jitter', repr(self.jitter)] + \
             (['--reorder'] if self.reorder else [])

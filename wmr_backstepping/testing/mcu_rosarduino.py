@@ -13,8 +13,8 @@ import random
 from typing import Callable, Dict, List, Optional, Tuple
 
 from wmr_backstepping.hardware import rosarduino
-from wmr_backstepping.hardware.emulated_robot import EmulatedRobot, MAX_PWM
-from wmr_backstepping.hardware.mcu_common import Pid, wrap_int32
+from wmr_backstepping.testing.emulated_robot import EmulatedRobot, MAX_PWM
+from wmr_backstepping.testing.mcu_common import Pid, wrap_int32
 
 #: After a reboot (not the power-on one) the bootloader ignores the host this long [s].
 BOOT_SILENCE = 0.5
