@@ -4,10 +4,12 @@ import pytest
 
 from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.parameters import (
-    check_names, ConfigError, node_parameters, own_parameter_names, ParamSpec,
-    ros_argument_sources, section_matches, widen)
+    build_from, check_names, ConfigError, field_default, node_parameters, own_parameter_names,
+    ParamSpec, ros_argument_sources, section_matches, widen)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.config.specs import NODE_SPECS
+from wmr_backstepping.core.dynamic import DynamicGains
 from wmr_backstepping.runtime.simulator import check_scenario
 from wmr_backstepping.tools.launcher import check_graph, child_environment
 
@@ -126,3 +128,19 @@ def test_the_simulator_runs_a_file_as_the_nodes_do_one_segment_wildcards_include
     assert scenario.control_period == 0.01
     with pytest.raises(ValueError, match='diverge at control_period 0.01 s'):
         check_scenario(scenario)
+
+
+def test_core_objects_are_built_from_the_values_of_their_fields_names():
+    values = {'k1': [30.0, 4.0], 'k2': [20.0, 2.0], 'gamma': [1.0, 1.0], 'k_id': [5.0, 5.0],
+              'gamma_id': [1.0, 1.0], 'filter_frequency': 10.0, 'kx': 'not a gain'}
+    gains = build_from(DynamicGains, values)
+    assert gains == DynamicGains(k1=(30.0, 4.0), k2=(20.0, 2.0), gamma=(1.0, 1.0),
+                                 k_id=(5.0, 5.0), gamma_id=(1.0, 1.0), filter_frequency=10.0)
+    with pytest.raises(ValueError, match='k1'):  # the core's own check
+        build_from(DynamicGains, dict(values, k1=[-1.0, 4.0]))
+    with pytest.raises(KeyError):
+        build_from(DynamicGains, {'k1': [30.0, 4.0]})
+    # A parameter's default is its field's, as a parameter value.
+    assert field_default(DynamicGains, 'k1') == [120.0, 14.0]
+    spec = next(spec for spec in NODE_SPECS['dynamic_controller'] if spec.name == 'k1')
+    assert spec.default == list(DynamicGains().k1)

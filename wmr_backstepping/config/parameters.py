@@ -7,6 +7,7 @@ descriptors (``nodes/parameters.py``); the pure simulator reads the same YAML pa
 through :func:`node_parameters`, so a scenario file means the same thing in both.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from difflib import get_close_matches
 import math
@@ -254,6 +255,31 @@ def flatten(params: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
 #: Parameters every rclpy node may be given besides its declared ones.
 BUILT_IN = ('use_sim_time', 'start_type_description_service')
 BUILT_IN_PREFIXES = ('qos_overrides.',)
+
+
+def field_default(cls: type, name: str) -> Any:
+    """
+    Return a core dataclass field's default as a parameter's default (a tuple as a list).
+
+    A parameter that configures a field of a core object takes its default from there: the
+    default is written once, in the core.
+    """
+    value = next(field for field in dataclasses.fields(cls) if field.name == name).default
+    if value is dataclasses.MISSING:
+        raise ValueError('{}.{} has no default'.format(cls.__name__, name))
+    return list(value) if isinstance(value, tuple) else value
+
+
+def build_from(cls: type, values: Mapping[str, Any]) -> Any:
+    """
+    Build a core dataclass from the checked parameter values of its fields' names.
+
+    :param cls: the dataclass; every field is a parameter of the same name
+    :param values: parameter name -> value (arrays as lists, given as tuples)
+    :returns: the object (its own checks refuse a bad combination with ValueError)
+    """
+    return cls(**{field.name: tuple(values[field.name]) if isinstance(values[field.name], list)
+                  else values[field.name] for field in dataclasses.fields(cls)})
 
 
 def merge_documents(documents: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:

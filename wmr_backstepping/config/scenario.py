@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Dict, Mapping, Union
 
 from wmr_backstepping.config.parameters import (
-    check_names, ConfigError, node_parameters, resolve)
+    build_from, check_names, ConfigError, node_parameters, resolve)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.specs import (
     DYNAMIC_CONTROLLER, KINEMATIC_CONTROLLER, RENAMED, SIM_PLANT, TRAJECTORY_GENERATOR)
@@ -71,7 +71,7 @@ def kinematic_gains(values: Values) -> KinematicGains:
     :param values: parameter values
     :returns: the gains
     """
-    return KinematicGains(values['a'], values['kx'], values['ky'], values['lx'], values['ly'])
+    return build_from(KinematicGains, values)
 
 
 def dynamic_gains(values: Values) -> DynamicGains:
@@ -81,10 +81,7 @@ def dynamic_gains(values: Values) -> DynamicGains:
     :param values: parameter values
     :returns: the gains
     """
-    return DynamicGains(k1=tuple(values['k1']), k2=tuple(values['k2']),
-                        gamma=tuple(values['gamma']), k_id=tuple(values['k_id']),
-                        gamma_id=tuple(values['gamma_id']),
-                        filter_frequency=values['filter_frequency'])
+    return build_from(DynamicGains, values)
 
 
 def disturbance(values: Values) -> Disturbance:

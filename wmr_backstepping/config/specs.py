@@ -8,9 +8,10 @@ a parameter file configures the ROS graph and the simulator identically.
 import math
 from typing import Any, Dict, List, Optional
 
-from wmr_backstepping.config.parameters import ParamSpec
+from wmr_backstepping.config.parameters import field_default, ParamSpec
 from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
-from wmr_backstepping.core.dynamic import MODES
+from wmr_backstepping.core.dynamic import DynamicGains, MODES
+from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import PRESETS
 
 ROBOTS = tuple(sorted(PRESETS)) + ('custom',)
@@ -21,6 +22,16 @@ def _even_length(value: Any) -> Optional[str]:
     if len(value) < 4 or len(value) % 2:
         return 'must hold at least two (x, y) pairs as a flat list [x0, y0, x1, y1, ...]'
     return None
+
+
+def _kinematic(name: str) -> Any:
+    """Return the default of a position-loop gain: the core's (``KinematicGains``)."""
+    return field_default(KinematicGains, name)
+
+
+def _dynamic(name: str) -> Any:
+    """Return the default of a velocity-loop gain: the core's (``DynamicGains``)."""
+    return field_default(DynamicGains, name)
 
 
 def _nonempty(value: Any) -> Optional[str]:
@@ -172,13 +183,15 @@ TRAJECTORY_GENERATOR: List[ParamSpec] = [
 KINEMATIC_CONTROLLER: List[ParamSpec] = [
     CONTROL_PERIOD,
     EXECUTOR,
-    ParamSpec('a', 0.2, 'distance of the controlled point h ahead of the axle [m]',
+    ParamSpec('a', _kinematic('a'), 'distance of the controlled point h ahead of the axle [m]',
               min_value=1e-3, max_value=10.0),
-    ParamSpec('kx', 1.0, 'position gain along x [1/s]', min_value=1e-6, max_value=1e3),
-    ParamSpec('ky', 1.0, 'position gain along y [1/s]', min_value=1e-6, max_value=1e3),
-    ParamSpec('lx', 0.4, 'saturation of the x correction [m/s]; 0 = linear law',
+    ParamSpec('kx', _kinematic('kx'), 'position gain along x [1/s]', min_value=1e-6,
+              max_value=1e3),
+    ParamSpec('ky', _kinematic('ky'), 'position gain along y [1/s]', min_value=1e-6,
+              max_value=1e3),
+    ParamSpec('lx', _kinematic('lx'), 'saturation of the x correction [m/s]; 0 = linear law',
               min_value=0.0, max_value=100.0),
-    ParamSpec('ly', 0.4, 'saturation of the y correction [m/s]; 0 = linear law',
+    ParamSpec('ly', _kinematic('ly'), 'saturation of the y correction [m/s]; 0 = linear law',
               min_value=0.0, max_value=100.0),
     ParamSpec('input_timeout', 0.5, 'odom or reference older than this (node clock) stops '
               'the robot [s]', min_value=1e-3, max_value=60.0),
@@ -200,18 +213,18 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
     ParamSpec('mode', 'backstepping', 'velocity-loop law: the proposed one or a baseline',
               choices=MODES),
     *ROBOT,
-    ParamSpec('k1', [120.0, 14.0], 'backstepping gain K1 [linear, angular] [1/s]', length=2,
+    ParamSpec('k1', _dynamic('k1'), 'backstepping gain K1 [linear, angular] [1/s]', length=2,
               min_value=1e-6),
-    ParamSpec('k2', [75.0, 2.0], 'backstepping gain K2 [linear, angular] [1/s]', length=2,
+    ParamSpec('k2', _dynamic('k2'), 'backstepping gain K2 [linear, angular] [1/s]', length=2,
               min_value=1e-6),
-    ParamSpec('gamma', [5.0, 5.0], 'force-estimator gain G [linear, angular]', length=2,
+    ParamSpec('gamma', _dynamic('gamma'), 'force-estimator gain G [linear, angular]', length=2,
               min_value=0.0),
-    ParamSpec('k_id', [10.0, 10.0], 'inverse-dynamics baselines error gain [1/s]', length=2,
+    ParamSpec('k_id', _dynamic('k_id'), 'inverse-dynamics baselines error gain [1/s]', length=2,
               min_value=1e-6),
-    ParamSpec('gamma_id', [5.0, 5.0], 'one-step estimator gain of the adaptive baseline',
+    ParamSpec('gamma_id', _dynamic('gamma_id'), 'one-step estimator gain of the adaptive baseline',
               length=2, min_value=0.0),
-    ParamSpec('filter_frequency', 20.0, 'command filter natural frequency [rad/s]',
-              min_value=1e-3, max_value=1e4),
+    ParamSpec('filter_frequency', _dynamic('filter_frequency'),
+              'command filter natural frequency [rad/s]', min_value=1e-3, max_value=1e4),
     ParamSpec('stability_velocity_range', [0.75, 1.745], 'speeds |u| [m/s] and |w| [rad/s] '
               'over which the start-up gain/rate check evaluates the sampled loop', length=2,
               min_value=1e-3),
@@ -450,8 +463,8 @@ WEB_PLANNER: List[ParamSpec] = [
               max_value=65535, read_only=True),
     ParamSpec('update_rate', 20.0, 'state snapshots pushed to each page per second [Hz]',
               min_value=1.0, max_value=60.0),
-    ParamSpec('a', 0.2, 'distance of the drawn point h ahead of the axle [m] (the kinematic '
-              "controller's a)", min_value=1e-3, max_value=10.0),
+    ParamSpec('a', _kinematic('a'), 'distance of the drawn point h ahead of the axle [m] (the '
+              "kinematic controller's a)", min_value=1e-3, max_value=10.0),
     ParamSpec('max_waypoints', 100, 'most waypoints a plan from the page may hold',
               min_value=1, max_value=1000, read_only=True),
     ParamSpec('max_speed', 1.0, 'highest speed the page may choose for a plan [m/s]',
