@@ -94,6 +94,9 @@ LANES = {
     # the serial link's and the emulated Arduino's threads over a pty and TCP: a thread
     # held up half a second beside the suite's other tiers skipped a report
     'test_link_transports': 'lane_loops',
+    # the recorder's flush period, which a SIGKILL's loss is held to: a recorder starved
+    # beside a busy process and the other tiers flushes late
+    'test_recorder': 'lane_loops',
 }
 
 #: The SCHED_RR priority of the lane's tests and of what they start (1-99; low: above
