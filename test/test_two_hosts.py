@@ -34,9 +34,11 @@ CMD_VEL_TIMEOUT = 0.5
 #: The bridge's supervision_recover_time in hardware.yaml: timely commands for this long end
 #: a supervision stop [s].
 RECOVER_TIME = 1.0
-#: Length of a tracking run [s]: converged by CONVERGED, then the 15 s the RMS is taken
-#: over, and a few seconds for the robot's start.
-RUN = 30.0
+#: Length of a tracking run [s], the robot's: the PC's bag starts once the two hosts have
+#: discovered each other (up to about 3 s after the robot's start beside a busy process),
+#: the robot converges over the bag's first 18 s at worst, then the 15 s the RMS is taken
+#: over.
+RUN = 36.0
 
 
 @pytest.fixture
