@@ -41,18 +41,22 @@ RECOVER_TIME = 1.0
 RUN = 36.0
 
 
+def build_lab(**options) -> TwoHosts:
+    """Build two hosts with the given options, or fail the test with one line saying why."""
+    try:
+        return TwoHosts(**options).up()
+    except LabError as exc:
+        pytest.fail('cannot build the two hosts: {}'.format(exc), pytrace=False)
+
+
 @pytest.fixture
 def lab_factory():
     """Build two hosts with the given options; remove every one at the end."""
     labs = []
 
     def build(**options) -> TwoHosts:
-        try:
-            lab = TwoHosts(**options).up()
-        except LabError as exc:
-            pytest.fail('cannot build the two hosts: {}'.format(exc), pytrace=False)
-        labs.append(lab)
-        return lab
+        labs.append(build_lab(**options))
+        return labs[-1]
 
     yield build
     for lab in labs:
@@ -284,10 +288,7 @@ def impaired_run(tmp_path_factory):
     The tests below judge one impairment each, from the events noted around it: each
     starts from a loop within its envelope, so the three share the run and its start-up.
     """
-    try:
-        lab = TwoHosts(link='relay').up()
-    except LabError as exc:
-        pytest.fail('cannot build the two hosts: {}'.format(exc), pytrace=False)
+    lab = build_lab(link='relay')
     checks = {}
 
     def during(control) -> None:
