@@ -36,13 +36,20 @@ LINKS = {
 
 
 def qos_sets(profile) -> tuple:
-    """Return the ``--set`` arguments of the PC and of the robot for a profile."""
+    """Return the ``--set`` arguments (QoS overrides) of the PC and of the robot for a profile."""
     odom_rel, odom_depth, cmd_rel, cmd_depth = profile
-    odom = ['odom_reliability:=' + odom_rel, 'odom_depth:={}'.format(odom_depth)]
-    cmd = ['cmd_vel_reliability:=' + cmd_rel, 'cmd_vel_depth:={}'.format(cmd_depth)]
-    pc = ['kinematic_controller:' + item for item in odom] + \
-        ['dynamic_controller:' + item for item in odom + cmd]
-    robot = ['arduino_bridge:' + item for item in odom + cmd]
+
+    def end(node: str, topic: str, kind: str, reliability: str, depth: int) -> list:
+        name = '{}:qos_overrides./{}.{}.'.format(node, topic, kind)
+        return [name + 'reliability:=' + reliability, name + 'depth:={}'.format(depth)]
+
+    pc = end('kinematic_controller', 'odom', 'subscription', odom_rel, odom_depth) + \
+        end('dynamic_controller', 'odom', 'subscription', odom_rel, odom_depth) + \
+        end('dynamic_controller', 'cmd_vel_applied', 'subscription', cmd_rel, cmd_depth) + \
+        end('dynamic_controller', 'cmd_vel', 'publisher', cmd_rel, cmd_depth)
+    robot = end('arduino_bridge', 'odom', 'publisher', odom_rel, odom_depth) + \
+        end('arduino_bridge', 'cmd_vel_applied', 'publisher', cmd_rel, cmd_depth) + \
+        end('arduino_bridge', 'cmd_vel', 'subscription', cmd_rel, cmd_depth)
     return pc, robot
 
 

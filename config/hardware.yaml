@@ -8,7 +8,9 @@
 # lags; the force estimator absorbs the mismatch. `wmr_launch hardware` starts it.
 # Its excitation section drives the robot open-loop for identification instead
 # (`wmr_launch excite-hardware --record BAG`, then `identify BAG`): docs/manual.md, "Bring up a robot".
-# QoS of odom and cmd_vel, on every node of them: best effort, depth 1. A control loop
+# QoS of odom, cmd_vel and cmd_vel_applied, on every end of them (ROS 2's qos_overrides,
+# which name the fully resolved topic: in a namespace, name its topics, docs/topics.md,
+# section 8): best effort, depth 1. A control loop
 # wants the newest sample only: a repair would come after the next one, and over a link
 # every reliable reader acknowledges every sample (the PC's three readers of odom: 180
 # kbit/s back to the robot at 50 Hz), while at depth 10 a reliable reader also holds every
@@ -46,8 +48,9 @@
     ky: 1.0
     lx: 0.4
     ly: 0.4
-    odom_reliability: best_effort
-    odom_depth: 1
+    qos_overrides:
+      /odom:
+        subscription: {reliability: best_effort, depth: 1}
 
 /**/dynamic_controller:
   ros__parameters:
@@ -64,10 +67,13 @@
     input_timeout: 0.2           # [s] ten periods without odom: send zero
     command_feedback: true       # step only while the bridge echoes its commands
                                  # (cmd_vel_applied): no wind-up before they reach the robot
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: best_effort
-    cmd_vel_depth: 1
+    qos_overrides:
+      /odom:
+        subscription: {reliability: best_effort, depth: 1}
+      /cmd_vel_applied:
+        subscription: {reliability: best_effort, depth: 1}
+      /cmd_vel:
+        publisher: {reliability: best_effort, depth: 1}
 
 /**/arduino_bridge:
   ros__parameters:
@@ -89,10 +95,13 @@
     odom_tf_rate: 10.0           # [Hz] /tf and joint_states for a viewer; the loop takes
     joint_states_rate: 10.0      # odom at sample_rate (a thin link: docs/manual.md, "Robot and PC")
     cmd_vel_applied_rate: 10.0   # [Hz] the echo command_feedback needs within 0.2 s
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: best_effort
-    cmd_vel_depth: 1
+    qos_overrides:
+      /odom:
+        publisher: {reliability: best_effort, depth: 1}
+      /cmd_vel_applied:
+        publisher: {reliability: best_effort, depth: 1}
+      /cmd_vel:
+        subscription: {reliability: best_effort, depth: 1}
 
 /**/excitation:
   ros__parameters:
@@ -105,10 +114,11 @@
     ramp_time: 2.0
     settle_time: 2.0
     seed: 1
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: best_effort
-    cmd_vel_depth: 1
+    qos_overrides:
+      /odom:
+        subscription: {reliability: best_effort, depth: 1}
+      /cmd_vel:
+        publisher: {reliability: best_effort, depth: 1}
     linear:
       x:
         max_velocity: 0.8        # [m/s] the emulated robot's wheels top out at 0.875 m/s
@@ -118,7 +128,8 @@
 
 /**/web_planner:                 # when a page watches the robot
   ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: best_effort
-    cmd_vel_depth: 1
+    qos_overrides:
+      /odom:
+        subscription: {reliability: best_effort, depth: 1}
+      /cmd_vel:
+        subscription: {reliability: best_effort, depth: 1}

@@ -7,8 +7,8 @@
 # PC"): at the nodes' default depth 10 a reliable reader holds every sample behind a lost one
 # until its repair, odom -> cmd_vel p99 ~235 ms; at depth 1 there is nothing to wait for (the
 # writer keeps only the newest sample) and the p99 is ~25 ms, reliable or best effort.
-# hardware.yaml sets best effort, depth 1 on both topics (the lean link: every reliable
-# reader acknowledges every sample); this profile makes cmd_vel reliable again:
+# hardware.yaml sets best effort, depth 1 on every end of the link's topics (the lean link:
+# every reliable reader acknowledges every sample); this profile makes cmd_vel reliable again:
 # - odom best_effort, depth 1 (as in hardware.yaml): a repair would come after the next
 #   odometry (20 ms later at 50 Hz), which the controllers answer anyway; a lost one is a
 #   period without an answer, and no repair takes air time.
@@ -16,38 +16,25 @@
 #   fewer odometry go unanswered (9.5 % against 12 % best effort), at the same latency; depth
 #   1 never queues old commands. It costs a heartbeat from the PC and an acknowledgement from
 #   the robot per command, about 120 kbit/s together at 50 Hz: for a link with room to spare.
-# Every node on these topics needs this file: a reliable subscription matches no
-# best_effort publisher (the recorder adapts by itself).
+# Every end of cmd_vel needs this file: a reliable subscription matches no best_effort
+# publisher (a viewer subscribes best effort and takes either; the recorder adapts by itself).
+# ROS 2's qos_overrides name the fully resolved topic: for nodes in a namespace, name its
+# topics (/robot1/cmd_vel).
 
 /**/arduino_bridge:
   ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: reliable
-    cmd_vel_depth: 1
-
-/**/kinematic_controller:
-  ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
+    qos_overrides:
+      /cmd_vel:
+        subscription: {reliability: reliable, depth: 1}
 
 /**/dynamic_controller:
   ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: reliable
-    cmd_vel_depth: 1
+    qos_overrides:
+      /cmd_vel:
+        publisher: {reliability: reliable, depth: 1}
 
 /**/excitation:
   ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: reliable
-    cmd_vel_depth: 1
-
-/**/web_planner:
-  ros__parameters:
-    odom_reliability: best_effort
-    odom_depth: 1
-    cmd_vel_reliability: best_effort   # a viewer: takes either publisher
-    cmd_vel_depth: 1
+    qos_overrides:
+      /cmd_vel:
+        publisher: {reliability: reliable, depth: 1}

@@ -346,10 +346,16 @@ def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_
     env = cli_environment(70, tmp_path)
     with Daemon(env), Launch(['hardware.launch.py', 'host:=pc', 'mode:=kinematic',
                               'extra_params_file:=wifi_qos.yaml'], env) as launch:
-        assert param_get(env, '/dynamic_controller', 'odom_reliability') == 'best_effort', \
+        assert param_get(env, '/dynamic_controller',
+                         'qos_overrides./odom.subscription.reliability') == 'best_effort', \
             launch.output
         assert param_get(env, '/dynamic_controller', 'mode') == 'kinematic'
-        assert param_get(env, '/dynamic_controller', 'cmd_vel_depth') == '1'
+        assert param_get(env, '/dynamic_controller',
+                         'qos_overrides./cmd_vel.publisher.depth') == '1'
+        # The endpoints themselves (discovery carries no depth): best-effort odom readers.
+        info = poll(env, ['topic', 'info', '--verbose', '/odom'],
+                    lambda r: 'Subscription count: 2' in r.stdout).stdout
+        assert info.count('Reliability: BEST_EFFORT') == 2, info
         assert float(param_get(env, '/dynamic_controller', 'input_timeout')) == 0.2
         expected = {'/trajectory_generator', '/kinematic_controller', '/dynamic_controller'}
         nodes = poll(env, ['node', 'list'], lambda r: expected <= set(r.stdout.split()))
@@ -363,7 +369,8 @@ def test_hardware_host_argument_splits_the_graph_and_takes_the_wifi_profile(tmp_
                              env) as launch:
         # The shipped file's bridge runs until stopped, here by Ctrl-C.
         assert param_get(env, '/arduino_bridge', 'port') == 'loop://', launch.output
-        assert param_get(env, '/arduino_bridge', 'odom_reliability') == 'best_effort'
+        assert param_get(env, '/arduino_bridge',
+                         'qos_overrides./odom.publisher.reliability') == 'best_effort'
         # Not an argument: the file's value.
         assert float(param_get(env, '/arduino_bridge', 'wheel_radius')) == 0.035
         pids = launch.node_pids()

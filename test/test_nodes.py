@@ -486,6 +486,14 @@ def test_with_command_feedback_the_controller_steps_only_while_its_commands_are_
     ('dynamic_controller: [\n', 'cannot start'),
     ('dynamic_controller:\n  ros__parameters:\n    max_linear: 0.5\n',
      "'max_linear' was renamed: use"),
+    ('/**:\n  ros__parameters:\n    cmd_vel_depth: 1\n', "'cmd_vel_depth' was renamed: use "
+     'qos_overrides./cmd_vel.<publisher|subscription>.depth'),
+    ('dynamic_controller:\n  ros__parameters:\n    qos_overrides:\n      /odom:\n'
+     '        subscription: {reliability: sometimes}\n',
+     'QoS override of odom: Unexpected QoS override for policy `reliability`: `sometimes`'),
+    ('dynamic_controller:\n  ros__parameters:\n    qos_overrides:\n      /cmd_vel:\n'
+     '        publisher: {depth: 0}\n',
+     'QoS override of cmd_vel: depth must be 1-10000 for keep_last, not 0'),
 ])
 def test_bad_parameter_file_gives_one_error_line(tmp_path, content, expected):
     path = tmp_path / 'bad.yaml'
@@ -493,6 +501,26 @@ def test_bad_parameter_file_gives_one_error_line(tmp_path, content, expected):
     assert expected in refused_start(
         python_module('wmr_backstepping.nodes.dynamic_controller', '--ros-args',
                       '--params-file', str(path)), domain_id(4))
+
+
+def test_a_qos_override_of_no_endpoint_is_refused(tmp_path):
+    # ROS 2's overrides name the fully resolved topic: in a namespace, /odom is no topic of
+    # the node's, and would configure nothing.
+    path = tmp_path / 'qos.yaml'
+    path.write_text('/**/kinematic_controller:\n  ros__parameters:\n    qos_overrides:\n'
+                    '      /odom:\n        subscription: {reliability: best_effort}\n')
+    result = subprocess.run(
+        python_module('wmr_backstepping.nodes.kinematic_controller', '--ros-args',
+                      '--params-file', str(path), '-r', '__ns:=/robot1'),
+        env=environment(domain_id(4)), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert 'Traceback' not in result.stderr + result.stdout
+    assert result.stderr.strip().splitlines()[-1] == (
+        '[kinematic_controller] error: /robot1/kinematic_controller: QoS override(s) of no '
+        'endpoint of this node: qos_overrides./odom.subscription.reliability (did you mean '
+        'qos_overrides./robot1/odom.subscription.reliability?) (it overrides only '
+        'qos_overrides./robot1/odom.subscription; topics are fully resolved, namespace '
+        'included)'), result.stderr
 
 
 def test_launcher_refuses_a_bad_file_before_starting(tmp_path):

@@ -4,8 +4,8 @@ import pytest
 
 from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.config.parameters import (
-    build_from, check_names, ConfigError, field_default, node_parameters, own_parameter_names,
-    ParamSpec, ros_argument_sources, section_matches, widen)
+    build_from, check_names, check_qos_overrides, ConfigError, field_default, node_parameters,
+    own_parameter_names, ParamSpec, ros_argument_sources, section_matches, widen)
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
@@ -66,13 +66,34 @@ def test_a_nodes_own_names_leave_out_shared_sections_and_other_nodes():
                    'use_sim_time:=true']
     assert own_parameter_names(documents, assignments, '/robot1/sim_plant') == [
         'gamma', 'linear.x.v', 'mine', 'raduis', 'second_file']
+    # rclpy's own names, for the QoS overrides' check.
+    assert own_parameter_names(documents, assignments, '/robot1/sim_plant', built_in=True) == [
+        'qos_overrides./odom.depth', 'use_sim_time']
+
+
+def test_qos_overrides_of_no_endpoint_are_refused_with_the_closest_one():
+    declared = ['qos_overrides./robot1/odom.subscription.' + policy
+                for policy in ('depth', 'history', 'reliability')]
+    given = ['use_sim_time', 'qos_overrides./robot1/odom.subscription.depth']
+    check_qos_overrides(given, declared, '/robot1/kinematic_controller')  # its own pass
+    with pytest.raises(ConfigError) as refused:
+        check_qos_overrides(given + ['qos_overrides./odom.subscription.depth'], declared,
+                            '/robot1/kinematic_controller')
+    message = str(refused.value)
+    assert message.startswith('/robot1/kinematic_controller: QoS override(s) of no endpoint '
+                              'of this node: qos_overrides./odom.subscription.depth (did you '
+                              'mean qos_overrides./robot1/odom.subscription.depth?)'), message
+    assert 'it overrides only qos_overrides./robot1/odom.subscription;' in message
+    with pytest.raises(ConfigError, match='none of its endpoints takes overrides'):
+        check_qos_overrides(['qos_overrides./odom.publisher.depth'], [], '/sim_plant')
 
 
 def test_unknown_names_are_refused_with_the_closest_known_one():
     specs = [ParamSpec('radius', 1.0, 'radius [m]'), ParamSpec('gamma', 1.0, 'gain')]
     with pytest.raises(ConfigError, match=r'raduis \(did you mean radius\?\)'):
         check_names(specs, ['raduis', 'gamma'])
-    check_names(specs, ['radius', 'use_sim_time'])  # known names pass
+    # Known names pass, and those rclpy declares itself.
+    check_names(specs, ['radius', 'use_sim_time', 'qos_overrides./odom.publisher.depth'])
 
 
 def test_an_integer_for_a_double_is_a_double():

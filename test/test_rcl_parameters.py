@@ -81,6 +81,12 @@ def test_the_shipped_files_mean_to_each_root_node_what_they_mean_to_rcl(context)
                      'trajectory_generator', 'arduino_bridge'):
             ours = node_parameters(document, node)
             assert ours == rcl_parameters(context, path, node, given=ours), (name, node)
+    # The Wi-Fi profile after the hardware scenario: its QoS overrides merge into the file's.
+    paths = [find_config(name) for name in ('hardware.yaml', 'wifi_qos.yaml')]
+    document = merge_documents([yaml.safe_load(path.read_text()) for path in paths])
+    for node in ('arduino_bridge', 'dynamic_controller', 'web_planner'):
+        ours = node_parameters(document, node)
+        assert ours == rcl_parameters(context, paths, node, given=ours), node
 
 
 def test_a_namespaced_node_takes_the_sections_its_name_matches(context, tmp_path):
@@ -103,11 +109,14 @@ def test_files_in_order_and_the_given_values_merge_as_rcl_merges_them(context, t
     # one comes last and wins.
     documents = [DOCUMENTS['own_then_wildcards'], DOCUMENTS['wildcards_then_own'],
                  overrides_document({'/probe': {'b': 'given', 'e': 7}}),
-                 overrides_document({'probe': {'a': 9.0, 'd': 'lost'}})]
+                 overrides_document({'probe': {'a': 9.0, 'd': 'lost'}}),
+                 {'/**': {'ros__parameters': {'nested': {'x': {'z': 3}}}}}]
     paths = []
     for k, document in enumerate(documents):
         paths.append(tmp_path / 'params{}.yaml'.format(k))
         paths[-1].write_text(yaml.safe_dump(document, sort_keys=False))
     ours = node_parameters(merge_documents(documents), 'probe')
     assert (ours['a'], ours['b'], ours['d'], ours['e']) == (2.0, 'given', False, 7)
+    # A nested value merges name by name: the later file's nested.x.z beside nested.x.y.
+    assert (ours['nested.x.y'], ours['nested.x.z']) == (2, 3)
     assert ours == rcl_parameters(context, paths, 'probe', given=ours)

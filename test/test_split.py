@@ -17,7 +17,7 @@ import pytest
 
 from wmr_backstepping.analysis.series import RunData
 from wmr_backstepping.config.graphs import GRAPHS, host_nodes
-from wmr_backstepping.config.parameters import ConfigError, merge_documents
+from wmr_backstepping.config.parameters import ConfigError, merge_documents, node_parameters
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
@@ -151,49 +151,58 @@ def test_later_files_win_parameter_by_parameter():
     assert first['/**/a'] == {'ros__parameters': {'x': 1, 'y': 2}}  # inputs untouched
 
 
-def test_the_wifi_profile_sets_every_node_of_the_link_alike():
-    document = merge_documents([read_parameter_file(find_config('hardware.yaml')),
-                                read_parameter_file(find_config('wifi_qos.yaml'))])
-    values = {name: node_values(document, name, NODE_SPECS[name])
-              for name in ('arduino_bridge', 'kinematic_controller', 'dynamic_controller',
-                           'excitation', 'web_planner')}
-    # Every subscriber of odom is best effort (a reliable one would match no publisher);
-    # cmd_vel is reliable but for the viewer; depth 1 everywhere.
-    for topic in ('odom', 'cmd_vel'):
-        ends = [v for v in values.values() if topic + '_depth' in v]
-        assert len(ends) == (5 if topic == 'odom' else 4)
-        assert {v[topic + '_depth'] for v in ends} == {1}
-    assert {v['odom_reliability'] for v in values.values()} == {'best_effort'}
-    for name in ('arduino_bridge', 'dynamic_controller', 'excitation'):
-        assert values[name]['cmd_vel_reliability'] == 'reliable'
-    assert values['web_planner']['cmd_vel_reliability'] == 'best_effort'
+#: Every end of the link's topics: (node, topic, publisher or subscription).
+LINK_ENDS = [('arduino_bridge', '/odom', 'publisher'),
+             ('arduino_bridge', '/cmd_vel_applied', 'publisher'),
+             ('arduino_bridge', '/cmd_vel', 'subscription'),
+             ('dynamic_controller', '/cmd_vel', 'publisher'),
+             ('excitation', '/cmd_vel', 'publisher'),
+             ('web_planner', '/cmd_vel', 'subscription')] + [
+    (name, '/odom', 'subscription')
+    for name in ('kinematic_controller', 'dynamic_controller', 'excitation', 'web_planner')] + [
+    ('dynamic_controller', '/cmd_vel_applied', 'subscription')]
+
+
+def _link_qos(*scenarios: str) -> dict:
+    """Return {(node, topic, end): (reliability, depth)} the files give, in this order."""
+    document = merge_documents([read_parameter_file(find_config(name)) for name in scenarios])
+    qos = {}
+    for name, topic, end in LINK_ENDS:
+        values = node_parameters(document, name)
+        key = 'qos_overrides.{}.{}.'.format(topic, end)
+        qos[name, topic, end] = (values.get(key + 'reliability'), values.get(key + 'depth'))
+    return qos
+
+
+def test_the_wifi_profile_makes_every_end_of_cmd_vel_reliable_but_the_viewer():
+    qos = _link_qos('hardware.yaml', 'wifi_qos.yaml')
+    # Every end of odom is best effort (a reliable reader would match no publisher);
+    # cmd_vel is reliable but for the viewer's; depth 1 everywhere.
+    for (name, topic, end), (reliability, depth) in qos.items():
+        reliable = topic == '/cmd_vel' and name != 'web_planner'
+        assert (reliability, depth) == ('reliable' if reliable else 'best_effort', 1), \
+            (name, topic, end)
     # The scenario's own values stand.
-    assert values['dynamic_controller']['input_timeout'] == 0.2
-
-
-LINK_NODES = ('arduino_bridge', 'kinematic_controller', 'dynamic_controller', 'excitation',
-              'web_planner')
-
-
-def _link_qos(scenario: str) -> dict:
-    """Return {(node, parameter): value} of the odom and cmd_vel QoS a scenario gives."""
-    document = read_parameter_file(find_config(scenario))
-    return {(name, key): value for name in LINK_NODES
-            for key, value in node_values(document, name, NODE_SPECS[name]).items()
-            if key.startswith(('odom_', 'cmd_vel_')) and key.endswith(('_reliability', '_depth'))}
+    values = node_values(merge_documents([read_parameter_file(find_config(name)) for name in
+                                          ('hardware.yaml', 'wifi_qos.yaml')]),
+                         'dynamic_controller', NODE_SPECS['dynamic_controller'])
+    assert values['input_timeout'] == 0.2
 
 
 def test_the_hardware_scenario_keeps_only_the_newest_sample_on_the_link():
-    # Real time over any link: best effort and depth 1 on every end of odom and cmd_vel, so
-    # nothing waits behind a lost sample for its repair and no reader acknowledges each
-    # sample across the link; wifi_qos.yaml makes cmd_vel reliable again on every end.
-    qos = _link_qos('hardware.yaml')
-    assert len([key for key in qos if key[1] == 'odom_depth']) == 5
-    assert len([key for key in qos if key[1] == 'cmd_vel_depth']) == 4
-    for (name, key), value in qos.items():
-        assert value == (1 if key.endswith('_depth') else 'best_effort'), (name, key, value)
+    # Real time over any link: best effort and depth 1 on every end of odom, cmd_vel and
+    # cmd_vel_applied, so nothing waits behind a lost sample for its repair and no reader
+    # acknowledges each sample across the link; wifi_qos.yaml makes cmd_vel reliable again.
+    assert set(_link_qos('hardware.yaml').values()) == {('best_effort', 1)}
     # Lock-step needs every message: the simulated scenario keeps the nodes' defaults.
-    assert set(_link_qos('paper_circle.yaml').values()) == {'reliable', 10}
+    assert set(_link_qos('paper_circle.yaml').values()) == {(None, None)}
+
+
+def test_the_old_qos_parameters_are_refused_with_the_override_that_replaced_them():
+    document = {'/**/dynamic_controller': {'ros__parameters': {'odom_depth': 1}}}
+    with pytest.raises(ConfigError, match=r"'odom_depth' was renamed: use "
+                       r'qos_overrides\./odom\.<publisher\|subscription>\.depth'):
+        node_values(document, 'dynamic_controller', NODE_SPECS['dynamic_controller'])
 
 
 # -- the lean link: /tf and joint_states below the odometry's rate -----------------------

@@ -165,7 +165,9 @@ def check_names(specs: Iterable[ParamSpec], names: Iterable[str],
     :raises ConfigError: an old or unknown name
     """
     known = sorted(spec.name for spec in specs)
-    unknown = sorted(set(names) - set(known) - {'use_sim_time'})
+    # rclpy declares its own (use_sim_time, the QoS overrides of each endpoint).
+    unknown = sorted(name for name in set(names) - set(known)
+                     if name not in BUILT_IN and not name.startswith(BUILT_IN_PREFIXES))
     refuse_renamed(unknown, renamed or {})
     if unknown:
         hints = ['{}{}'.format(name, ''.join(' (did you mean {}?)'.format(close)
@@ -291,7 +293,8 @@ def merge_documents(documents: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
     :func:`section_matches`' and :func:`node_parameters`' part.
 
     :param documents: the parsed files, first to last
-    :returns: one document, each section's ``ros__parameters`` merged key by key
+    :returns: one document, each section's ``ros__parameters`` merged name by name
+        (nested mappings too)
     """
     merged: Dict[str, Any] = {}
     for document in documents:
@@ -299,12 +302,23 @@ def merge_documents(documents: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
             values = section.get('ros__parameters') if isinstance(section, dict) else None
             before = merged.get(key)
             if isinstance(values, dict) and isinstance(before, dict):
-                combined = dict(before.get('ros__parameters') or {})
-                combined.update(values)
-                merged[key] = {'ros__parameters': combined}
+                merged[key] = {'ros__parameters': _merged(before.get('ros__parameters') or {},
+                                                          values)}
             else:
                 merged[key] = section
     return merged
+
+
+def _merged(before: Mapping[str, Any], values: Mapping[str, Any]) -> Dict[str, Any]:
+    # rcl names a nested value by its path: a later file's `qos_overrides: {/cmd_vel: ...}`
+    # changes those names only, not the earlier file's other overrides.
+    combined = dict(before)
+    for name, value in values.items():
+        if isinstance(value, Mapping) and isinstance(combined.get(name), Mapping):
+            combined[name] = _merged(combined[name], value)
+        else:
+            combined[name] = value
+    return combined
 
 
 def overrides_document(overrides: Mapping[str, Mapping[str, Any]]) -> Dict[str, Any]:
@@ -364,7 +378,7 @@ def ros_argument_sources(argv: Sequence[str]) -> Tuple[List[str], List[str]]:
 
 
 def own_parameter_names(documents: Iterable[Mapping[str, Any]], assignments: Iterable[str],
-                        fully_qualified_name: str) -> List[str]:
+                        fully_qualified_name: str, built_in: bool = False) -> List[str]:
     """
     Return the parameter names a node is given as its own (not through ``/**``).
 
@@ -376,6 +390,8 @@ def own_parameter_names(documents: Iterable[Mapping[str, Any]], assignments: Ite
     :param documents: parsed parameter files
     :param assignments: ``[node:]name:=value`` of the command line
     :param fully_qualified_name: the node's namespace and name
+    :param built_in: return only the names rclpy declares itself (``use_sim_time``,
+        ``qos_overrides.*``) instead of only the others
     :returns: the names, sorted
     """
     node_name = fully_qualified_name.rsplit('/', 1)[-1]
@@ -399,4 +415,33 @@ def own_parameter_names(documents: Iterable[Mapping[str, Any]], assignments: Ite
                 continue
         names.add(name)
     return sorted(name for name in names
-                  if name not in BUILT_IN and not name.startswith(BUILT_IN_PREFIXES))
+                  if (name in BUILT_IN or name.startswith(BUILT_IN_PREFIXES)) == built_in)
+
+
+def check_qos_overrides(given: Iterable[str], declared: Iterable[str], node: str) -> None:
+    """
+    Refuse ``qos_overrides.*`` names given to a node as its own that it does not declare.
+
+    rclpy declares ``qos_overrides.<topic>.<publisher|subscription>.<policy>`` for each
+    endpoint created with overriding options, ``<topic>`` fully resolved (namespace
+    included); an override of any other name configures nothing.
+
+    :param given: the node's own parameter names (:func:`own_parameter_names`)
+    :param declared: the QoS parameter names the node declared
+    :param node: the node's fully qualified name, for the message
+    :raises ConfigError: a given name that is not declared, with the closest declared one
+    """
+    declared = sorted(declared)
+    unknown = sorted(name for name in given
+                     if name.startswith(BUILT_IN_PREFIXES) and name not in declared)
+    if not unknown:
+        return
+    hints = ['{}{}'.format(name, ''.join(' (did you mean {}?)'.format(close)
+                                         for close in get_close_matches(name, declared, 1)))
+             for name in unknown]
+    ends = sorted({name.rsplit('.', 1)[0] for name in declared})
+    raise ConfigError('{}: QoS override(s) of no endpoint of this node: {} ({}; topics are '
+                      'fully resolved, namespace included)'.format(
+                          node, ', '.join(hints),
+                          'it overrides only ' + ', '.join(ends) if ends
+                          else 'none of its endpoints takes overrides'))

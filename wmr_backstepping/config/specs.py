@@ -76,35 +76,6 @@ RIGHT_WHEEL_JOINT = ParamSpec('right_wheel_joint', 'right_wheel_joint',
                               'right wheel joint in joint_states', check=_nonempty,
                               read_only=True)
 
-#: QoS reliabilities of the topics that cross the robot's link (odom, cmd_vel).
-RELIABILITIES = ('reliable', 'best_effort')
-
-
-def link_qos(topic: str) -> List[ParamSpec]:
-    """
-    Return the QoS parameters of one topic that may cross a lossy link.
-
-    ``<topic>_reliability`` and ``<topic>_depth`` (keep-last history). The defaults suit a
-    wired or loopback graph and lock-step; docs/topics.md ("QoS over a lossy link") gives
-    the measured trade-offs and ``config/wifi_qos.yaml`` the Wi-Fi profile.
-
-    :param topic: 'odom' or 'cmd_vel'
-    :returns: the two specs
-    """
-    return [
-        ParamSpec(topic + '_reliability', 'reliable', 'QoS reliability of {}: reliable '
-                  '(a lost sample is sent again, later) or best_effort (a lost sample stays '
-                  'lost; a best_effort subscription also takes a reliable publisher, not the '
-                  'reverse)'.format(topic), choices=RELIABILITIES, read_only=True),
-        ParamSpec(topic + '_depth', 10, 'QoS history depth (keep last) of {}: samples kept '
-                  'for a late or repeated delivery'.format(topic), min_value=1,
-                  max_value=10000, read_only=True),
-    ]
-
-
-ODOM_QOS = link_qos('odom')
-CMD_VEL_QOS = link_qos('cmd_vel')
-
 #: Old parameter names and what replaced them: a file that still uses one is refused with
 #: one line naming the new name.
 RENAMED = {
@@ -121,6 +92,9 @@ RENAMED = {
                   '(dynamic_controller)',
     'max_angular': 'angular.z.max_velocity (sim_plant) or stability_velocity_range '
                    '(dynamic_controller)',
+    **{'{}_{}'.format(topic, policy): 'qos_overrides./{}.<publisher|subscription>.{} '
+       '(ROS 2 QoS overrides, docs/topics.md)'.format(topic, policy)
+       for topic in ('odom', 'cmd_vel') for policy in ('reliability', 'depth')},
 }
 
 EXECUTOR = ParamSpec(
@@ -196,7 +170,6 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
     ParamSpec('input_timeout', 0.5, 'odom or reference older than this (node clock) stops '
               'the robot [s]', min_value=1e-3, max_value=60.0),
     LOCK_STEP,
-    *ODOM_QOS,
 ]
 
 #: The command latency of the dynamic controller's start-up gain/rate check, and the limit
@@ -242,8 +215,6 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
               'that nothing winds up while the commands do not reach the robot; sim_plant '
               'publishes none', read_only=True),
     CMD_VEL_STAMPED,
-    *ODOM_QOS,
-    *CMD_VEL_QOS,
 ]
 
 SIM_PLANT: List[ParamSpec] = [
@@ -399,8 +370,6 @@ ARDUINO_BRIDGE: List[ParamSpec] = [
               max_value=60.0, read_only=True),
     ParamSpec('duration', 0.0, 'run length from start-up [s]; the bridge stops the robot and '
               'ends the run after it; 0 = run forever', min_value=0.0, read_only=True),
-    *ODOM_QOS,
-    *CMD_VEL_QOS,
 ]
 
 
@@ -438,8 +407,6 @@ EXCITATION: List[ParamSpec] = [
     ParamSpec('angular.z.max_velocity', 0.0, "the robot's limit on |w_ref| [rad/s]: an "
               'excitation reaching beyond it is refused; 0 = none', min_value=0.0,
               read_only=True),
-    *ODOM_QOS,
-    *CMD_VEL_QOS,
 ]
 
 
@@ -480,8 +447,6 @@ WEB_PLANNER: List[ParamSpec] = [
               read_only=True),
     ParamSpec('mode_poll_period', 2.0, "how often the controller's mode is read [s]",
               min_value=0.1, max_value=60.0, read_only=True),
-    *ODOM_QOS,
-    *CMD_VEL_QOS,
 ]
 
 NODE_SPECS['web_planner'] = WEB_PLANNER

@@ -52,7 +52,7 @@ from wmr_backstepping.nodes.clocks import SteadyClock
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
-from wmr_backstepping.nodes.qos import link_qos, SUPERVISION_QOS
+from wmr_backstepping.nodes.qos import link_publisher, link_subscription, SUPERVISION_QOS
 from wmr_backstepping.runtime.supervision import LoopSupervisor, OUT_OF_ENVELOPE
 
 #: Samples held for the executor at most; older ones are dropped (and counted).
@@ -186,13 +186,11 @@ class ArduinoBridge(Node):
         self._down_warned = -math.inf
 
         stamped = values['cmd_vel_stamped']
-        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd,
-                                 link_qos(values, 'cmd_vel'))
+        link_subscription(self, TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd)
         # Announced before odom: whoever discovers odom has discovered this one too.
-        self.applied_pub = self.create_publisher(TwistStamped, 'cmd_vel_applied',
-                                                 link_qos(values, 'cmd_vel'))
+        self.applied_pub = link_publisher(self, TwistStamped, 'cmd_vel_applied')
         self._applied = TwistStamped()  # refilled for every echo
-        self.odom_pub = self.create_publisher(Odometry, 'odom', link_qos(values, 'odom'))
+        self.odom_pub = link_publisher(self, Odometry, 'odom')
         # The round trip over the network, odom out to the cmd_vel of its stamp back.
         self.latency = AnswerLatency()
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)

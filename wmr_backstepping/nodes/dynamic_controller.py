@@ -33,7 +33,7 @@ from wmr_backstepping.messages.conversions import (
 from wmr_backstepping.nodes.clocks import node_seconds
 from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
-from wmr_backstepping.nodes.qos import link_qos, SUPERVISION_QOS
+from wmr_backstepping.nodes.qos import link_publisher, link_subscription, SUPERVISION_QOS
 from wmr_backstepping.runtime.stages import Answer, NOT_YET_APPLIED, VelocityStage
 from wmr_backstepping.runtime.supervision import OUT_OF_ENVELOPE
 from wmr_backstepping.runtime.watchdog import InputWatchdog
@@ -67,18 +67,16 @@ class DynamicControllerNode(Node):
                                          self._on_change)
         values = self.params.as_dict()
         # Inputs before outputs: a lock-step plant starts once it sees cmd_vel's publisher.
-        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
+        link_subscription(self, Odometry, 'odom', self._on_odom)
         self.create_subscription(TwistStamped, 'velocity_reference', self._on_reference, 10)
         if values['command_feedback']:
-            self.create_subscription(TwistStamped, 'cmd_vel_applied', self._on_applied,
-                                     link_qos(values, 'cmd_vel'))
+            link_subscription(self, TwistStamped, 'cmd_vel_applied', self._on_applied)
             # The robot's own account of why it stops applying them (arduino_bridge's
             # supervision: the figures measured and checked).
             self.create_subscription(String, 'loop_supervision', self._on_supervision,
                                      SUPERVISION_QOS)
         stamped = values['cmd_vel_stamped']
-        self.cmd_pub = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
-                                             link_qos(values, 'cmd_vel'))
+        self.cmd_pub = link_publisher(self, TwistStamped if stamped else Twist, 'cmd_vel')
         self.force_pub = self.create_publisher(WrenchStamped, 'force_estimate', 10)
         self._frame = 'base_link'
         timeout = values['input_timeout']

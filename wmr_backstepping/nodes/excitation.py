@@ -29,7 +29,7 @@ from wmr_backstepping.messages.conversions import fill_twist, fill_twist_stamped
 from wmr_backstepping.nodes.clocks import node_seconds
 from wmr_backstepping.nodes.parameters import declare_parameters
 from wmr_backstepping.nodes.process import run_node
-from wmr_backstepping.nodes.qos import link_qos
+from wmr_backstepping.nodes.qos import link_publisher, link_subscription
 
 
 def excitation_config(values: Dict[str, Any]) -> ExcitationConfig:
@@ -73,9 +73,8 @@ class ExcitationNode(Node):
         self.lock_step = values['lock_step']
         stamped = values['cmd_vel_stamped']
         # The subscription first: a lock-step plant starts once it sees cmd_vel's publisher.
-        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
-        self.publisher = self.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
-                                               link_qos(values, 'cmd_vel'))
+        link_subscription(self, Odometry, 'odom', self._on_odom)
+        self.publisher = link_publisher(self, TwistStamped if stamped else Twist, 'cmd_vel')
         self._message = TwistStamped() if stamped else Twist()
         self._frame = 'base_link'
         self.start: Optional[float] = None  # signal time 0 on the node clock / odom stamps

@@ -27,7 +27,7 @@ from wmr_backstepping.messages.conversions import (
 from wmr_backstepping.nodes.clocks import node_seconds
 from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
-from wmr_backstepping.nodes.qos import link_qos
+from wmr_backstepping.nodes.qos import link_subscription
 from wmr_backstepping.runtime.stages import Answer, PositionStage
 from wmr_backstepping.runtime.watchdog import InputWatchdog
 
@@ -44,7 +44,7 @@ class KinematicControllerNode(Node):
                                    values['lock_step'])
         self.publisher = self.create_publisher(TwistStamped, 'velocity_reference', 10)
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
-        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
+        link_subscription(self, Odometry, 'odom', self._on_odom)
         self._frame = 'base_link'
         self.watchdog = InputWatchdog(self.get_logger(), ['odom'], 'stopping',
                                       'inputs present: tracking', stopped=True,

@@ -175,7 +175,8 @@ def _overrides(node: Node) -> List[str]:
     return list(getattr(node, '_parameter_overrides', {}))
 
 
-def own_names(node: Node, argv: Optional[Sequence[str]] = None) -> List[str]:
+def own_names(node: Node, argv: Optional[Sequence[str]] = None,
+              built_in: bool = False) -> List[str]:
     """
     Return the parameter names the node's command line gives it as its own.
 
@@ -184,6 +185,8 @@ def own_names(node: Node, argv: Optional[Sequence[str]] = None) -> List[str]:
 
     :param node: the node (its fully qualified name picks the sections)
     :param argv: the process's command line, ``sys.argv`` when None
+    :param built_in: only the names rclpy declares itself (``qos_overrides.*``), instead of
+        only the others
     :returns: the names
     """
     files, assignments = ros_argument_sources(sys.argv if argv is None else argv)
@@ -194,7 +197,8 @@ def own_names(node: Node, argv: Optional[Sequence[str]] = None) -> List[str]:
                 documents.append(yaml.safe_load(stream))
         except (OSError, yaml.YAMLError):
             continue
-    return own_parameter_names(documents, assignments, node.get_fully_qualified_name())
+    return own_parameter_names(documents, assignments, node.get_fully_qualified_name(),
+                               built_in)
 
 
 def _widened(parameter: Parameter, spec: Optional[ParamSpec]) -> Parameter:

@@ -25,6 +25,7 @@ from rclpy.task import Future
 
 from wmr_backstepping.config.parameters import ConfigError, ParamSpec
 from wmr_backstepping.nodes.parameters import EXIT_CONFIG_ERROR, one_line, print_help
+from wmr_backstepping.nodes.qos import refuse_unknown_qos_overrides
 
 #: The signals that stop a node: ``ros2 launch`` and a terminal send SIGINT, a supervisor
 #: (``docker stop``, systemd) SIGTERM.
@@ -405,6 +406,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], args: Optional[List[
     try:
         for factory in node_factories:
             nodes.append(factory())
+            refuse_unknown_qos_overrides(nodes[-1])
         spin(nodes, None if watch is None else watch.stop)
     except ConfigError as exc:
         print('[{}] error: {}'.format(name, exc), file=sys.stderr)

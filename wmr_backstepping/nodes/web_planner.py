@@ -43,7 +43,7 @@ from wmr_backstepping.messages.conversions import from_seconds, quaternion_to_ya
 from wmr_backstepping.nodes.clocks import node_seconds, SteadyClock
 from wmr_backstepping.nodes.parameters import declare_parameters
 from wmr_backstepping.nodes.process import run_node
-from wmr_backstepping.nodes.qos import link_qos
+from wmr_backstepping.nodes.qos import link_subscription
 from wmr_backstepping.web.protocol import (
     MAX_MESSAGE_BYTES, MAX_MESSAGES_PER_S, PLAN_ACK_WAIT, plan_stamps, PROTOCOL_VERSION)
 from wmr_backstepping.web.server import LiveState, read_files, SERVICES, WebServer
@@ -65,15 +65,16 @@ class WebPlanner(Node):
         self.limits = {name: values[name] for name in
                        ('max_waypoints', 'max_speed', 'max_push_force', 'max_push_torque')}
         self.live = LiveState()
-        self.create_subscription(Odometry, 'odom', self._on_odom, link_qos(values, 'odom'))
+        link_subscription(self, Odometry, 'odom', self._on_odom)
         self.create_subscription(MultiDOFJointTrajectory, 'reference', self._on_reference, 10)
         self.create_subscription(Path, 'reference_path', self._on_path, LATCHED)
         for topic in ('force_estimate', 'disturbance'):
             self.create_subscription(WrenchStamped, topic,
                                      lambda msg, topic=topic: self._on_wrench(topic, msg), 10)
-        for topic, qos in (('cmd_vel', link_qos(values, 'cmd_vel')), ('velocity_reference', 10)):
-            self.create_subscription(TwistStamped, topic,
-                                     lambda msg, topic=topic: self._on_twist(topic, msg), qos)
+        link_subscription(self, TwistStamped, 'cmd_vel',
+                          lambda msg: self._on_twist('cmd_vel', msg))
+        self.create_subscription(TwistStamped, 'velocity_reference',
+                                 lambda msg: self._on_twist('velocity_reference', msg), 10)
         self.create_subscription(String, 'execution_state', self._on_execution, LATCHED)
         self.plan_pub = self.create_publisher(Path, 'plan', 10)
         self.push_pub = self.create_publisher(WrenchStamped, 'push', 10)
