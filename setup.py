@@ -42,8 +42,8 @@ setup(
         (os.path.join('share', PACKAGE_NAME, 'config'), glob('config/*.yaml')),
         (os.path.join('share', PACKAGE_NAME, 'urdf'), glob('urdf/*.urdf')),
     ],
-    install_requires=['setuptools', 'numpy', 'pyserial', 'pyyaml', 'matplotlib', 'mcap',
-                      'rosbags', 'aiohttp'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyserial', 'pyyaml', 'matplotlib',
+                      'mcap', 'rosbags', 'aiohttp'],
     extras_require={
         # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

@@ -57,6 +57,8 @@ import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+import scipy.ndimage
+import scipy.signal
 
 from wmr_backstepping.core.model import DynamicParameters
 
@@ -211,27 +213,6 @@ class IdentificationResult:
 
 # -- filters ------------------------------------------------------------------------------
 
-def expm(matrix: np.ndarray) -> np.ndarray:
-    """
-    Return the matrix exponential of a small matrix (scaling and squaring, Taylor).
-
-    :param matrix: square matrix
-    :returns: exp(matrix)
-    """
-    matrix = np.asarray(matrix, dtype=float)
-    norm = np.linalg.norm(matrix, 1)
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    scaled = matrix / 2.0 ** squarings
-    result = np.eye(len(matrix))
-    term = np.eye(len(matrix))
-    for k in range(1, 25):
-        term = term @ scaled / k
-        result = result + term
-    for _ in range(squarings):
-        result = result @ result
-    return result
-
-
 def svf_impulse_responses(bandwidth: float, period: float) -> Dict[str, np.ndarray]:
     """
     Return the discrete impulse responses of ``F = lambda^2/(s+lambda)^2`` and ``s F``.
@@ -246,36 +227,26 @@ def svf_impulse_responses(bandwidth: float, period: float) -> Dict[str, np.ndarr
     :returns: {'zoh': ..., 'foh': ...}
     """
     lam = bandwidth
-    a = np.array([[0.0, 1.0], [-lam * lam, -2.0 * lam]])
-    b = np.array([0.0, lam * lam])
-    augmented = np.zeros((4, 4))
-    augmented[:2, :2] = a
-    augmented[:2, 2] = b
-    augmented[2, 3] = 1.0 / period
-    e = expm(augmented * period)
-    phi, gamma0, gamma1 = e[:2, :2], e[:2, 2], e[:2, 3]
+    # States F u and s F u: x' = A x + B u, both observed.
+    system = (np.array([[0.0, 1.0], [-lam * lam, -2.0 * lam]]), np.array([[0.0], [lam * lam]]),
+              np.eye(2), np.zeros((2, 1)))
     x = lam * period
     length = 2
     while math.exp(-x * length) * (1.0 + x * length) * (1.0 + lam) > IMPULSE_TOLERANCE:
         length += 1
-    zoh = np.zeros((length, 2))
-    foh = np.zeros((length, 2))
-    zoh[1] = gamma0
-    foh[0] = gamma1
-    foh[1] = phi @ gamma1 + gamma0 - gamma1
-    for k in range(2, length):
-        zoh[k] = phi @ zoh[k - 1]
-        foh[k] = phi @ foh[k - 1]
-    return {'zoh': zoh, 'foh': foh}
+    responses = {}
+    for method in ('zoh', 'foh'):
+        discrete = scipy.signal.cont2discrete(system, period, method=method)
+        _, (response,) = scipy.signal.dimpulse(discrete, n=length)
+        responses[method] = response
+    return responses
 
 
 def _convolve(signal: np.ndarray, response: np.ndarray) -> np.ndarray:
     """Return the causal filter output (value, derivative) columns, zero initial state."""
     n = len(signal)
-    size = 1 << int(math.ceil(math.log2(n + len(response))))
-    spectrum = np.fft.rfft(signal, size)
-    return np.column_stack([np.fft.irfft(spectrum * np.fft.rfft(response[:, i], size),
-                                         size)[:n] for i in range(2)])
+    return np.column_stack([scipy.signal.fftconvolve(signal, response[:, i])[:n]
+                            for i in range(2)])
 
 
 def lowpass(signal: np.ndarray, period: float, cutoff: float) -> np.ndarray:
@@ -296,10 +267,8 @@ def lowpass(signal: np.ndarray, period: float, cutoff: float) -> np.ndarray:
     half = int(math.ceil(4.0 * sigma))
     if half < 1 or len(signal) < 2:
         return signal.copy()
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
-    kernel /= kernel.sum()
-    extended = np.pad(signal, half, mode='symmetric')
-    return np.convolve(extended, kernel, mode='valid')
+    # 'reflect' is numpy's 'symmetric' (d c b a | a b c d); the kernel spans +-half samples.
+    return scipy.ndimage.gaussian_filter1d(signal, sigma, mode='reflect', truncate=half / sigma)
 
 
 def delayed(filtered: np.ndarray, delay: float) -> np.ndarray:
@@ -532,18 +501,13 @@ def least_squares(regressors: np.ndarray, target: np.ndarray, lags: int = 0) -> 
         return _Fit(theta, infinite, infinite, condition, math.inf)
     covariance = variance * inverse / np.outer(norms, norms)
     std_errors = np.sqrt(np.abs(np.diag(covariance)))
-    # Newey-West: the scores x_t e_t are correlated over the filter's memory.
+    # Newey-West: the scores x_t e_t are correlated over the filter's memory, so their
+    # covariance sums the lagged ones with Bartlett weights.
     scores = scaled * residual[:, None]
-    size = 1 << int(math.ceil(math.log2(2 * n)))
-    spectra = np.fft.rfft(scores, size, axis=0)
-    middle = np.zeros((p, p))
-    weights = 1.0 - np.arange(lags + 1) / (lags + 1.0)
-    for i in range(p):
-        for j in range(p):
-            correlation = np.fft.irfft(spectra[:, i] * np.conj(spectra[:, j]), size)
-            # correlation[l] = sum_t s_i[t + l] s_j[t]; negative lags wrap to the end.
-            middle[i, j] = correlation[0] + float(
-                np.sum(weights[1:] * (correlation[1:lags + 1] + correlation[-lags:][::-1])))
+    middle = scores.T @ scores
+    for lag in range(1, min(lags, n - 1) + 1):
+        lagged = scores[lag:].T @ scores[:-lag]  # sum_t s[t + lag] s[t]^T
+        middle += (1.0 - lag / (lags + 1.0)) * (lagged + lagged.T)
     robust = inverse @ middle @ inverse / np.outer(norms, norms)
     robust_errors = np.sqrt(np.abs(np.diag(robust)))
     return _Fit(theta, std_errors, robust_errors, condition,
