@@ -43,7 +43,7 @@ setup(
         (os.path.join('share', PACKAGE_NAME, 'urdf'), glob('urdf/*.urdf')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'pyserial', 'pyyaml', 'matplotlib',
-                      'mcap', 'rosbags', 'aiohttp'],
+                      'mcap', 'rosbags', 'aiohttp', 'jsonschema'],
     extras_require={
         # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],

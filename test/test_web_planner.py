@@ -334,6 +334,12 @@ async def _websocket_checks(port: int, topics: Topics, fake: FakeGraph) -> None:
         async with session.get('http://127.0.0.1:{}/'.format(port),
                                headers={'Host': 'attacker.example:{}'.format(port)}) as reply:
             assert reply.status == 403  # DNS rebinding
+        # The protocol's schema, with this node's limits.
+        async with session.get('http://127.0.0.1:{}/protocol.schema.json'.format(port)) as reply:
+            assert reply.status == 200
+            assert reply.content_type == 'application/schema+json'
+            schema = await reply.json(content_type=None)
+        assert schema['$defs']['command_run']['properties']['waypoints']['maxItems'] == 5
         async with session.ws_connect(url, origin=origin) as ws, \
                 session.ws_connect(url, origin='http://localhost:{}'.format(port)) as other:
             hello = await _receive_until(ws, lambda data: data['type'] == 'hello')

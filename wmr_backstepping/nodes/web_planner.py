@@ -19,8 +19,9 @@ calls services from a thread pool, never from or blocking the executor.
 WebSocket messages are JSON objects with a ``type`` (docs in ``wmr_backstepping/web/``
 ``README.md``). A page's message is refused, with an ``error`` answer and no effect, when
 it is not text, larger than :data:`MAX_MESSAGE_BYTES`, beyond :data:`MAX_MESSAGES_PER_S`,
-not JSON, or not exactly one of the commands with fields of the right type and range. A
-WebSocket whose ``Origin`` is not the served page is refused with 403.
+not JSON, or not one of the commands the protocol's schema allows (served at
+``/protocol.schema.json``). A WebSocket whose ``Origin`` is not the served page is refused
+with 403.
 """
 
 import sys
@@ -44,8 +45,7 @@ from wmr_backstepping.nodes.clocks import node_seconds, SteadyClock
 from wmr_backstepping.nodes.parameters import declare_parameters
 from wmr_backstepping.nodes.process import run_node
 from wmr_backstepping.nodes.qos import link_subscription
-from wmr_backstepping.web.protocol import (
-    MAX_MESSAGE_BYTES, MAX_MESSAGES_PER_S, PLAN_ACK_WAIT, plan_stamps, PROTOCOL_VERSION)
+from wmr_backstepping.web.protocol import hello_message, PLAN_ACK_WAIT, plan_stamps
 from wmr_backstepping.web.server import LiveState, read_files, SERVICES, WebServer
 
 #: Reliable and transient local: the last value is there for a late reader.
@@ -165,10 +165,7 @@ class WebPlanner(Node):
 
     def hello(self) -> Dict[str, Any]:
         """Return the first message a page gets: the protocol and the limits."""
-        return {'type': 'hello', 'version': PROTOCOL_VERSION, 'frame': 'odom',
-                'update_rate': self.params['update_rate'], 'a': self.params['a'],
-                'limits': dict(self.limits, max_message_bytes=MAX_MESSAGE_BYTES,
-                               max_messages_per_s=MAX_MESSAGES_PER_S)}
+        return hello_message(self.params['update_rate'], self.params['a'], self.limits)
 
     def publish_plan(self, waypoints: List[Tuple[float, float]], speed: float) -> int:
         """

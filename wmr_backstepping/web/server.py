@@ -20,7 +20,7 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.core.clock import Clock, TokenBucket
 from wmr_backstepping.web.protocol import (
     CommandError, MAX_FRAME_BYTES, MAX_MESSAGES_PER_S, MAX_PATH_POINTS, MAX_QUEUED_COMMANDS,
-    parse_command, SERVICE_TIMEOUT)
+    parse_command, protocol_schema, SCHEMA_PATH, SERVICE_TIMEOUT)
 from yarl import URL
 
 #: The files the server serves: URL path -> (package file, content type).
@@ -232,6 +232,7 @@ class WebServer:
         self._queue = asyncio.Queue(maxsize=MAX_QUEUED_COMMANDS)
         app = web.Application(middlewares=[self._host_check])
         app.router.add_get('/ws', self._websocket)
+        app.router.add_get(SCHEMA_PATH, self._schema)
         for path in self.files:
             app.router.add_get(path, self._file)
         runner = web.AppRunner(app, access_log=None, handle_signals=False)
@@ -268,6 +269,12 @@ class WebServer:
             'X-Content-Type-Options': 'nosniff',
             'Content-Security-Policy': "default-src 'self'; connect-src 'self'; "
                                        "frame-ancestors 'none'"})
+
+    async def _schema(self, request: web.Request) -> web.Response:
+        # The node's limits now: they are its parameters.
+        return web.json_response(protocol_schema(self.node.limits), headers={
+            'Cache-Control': 'no-store', 'X-Content-Type-Options': 'nosniff'},
+            content_type='application/schema+json')
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
         if not origin_allowed(request.headers.get('Origin'), request.headers.get('Host'),
