@@ -18,9 +18,9 @@ PKG_STAMP := $(VENV)/.package-installed
 CLI_STAMP := $(VENV)/.cli-kit-installed
 TF2_STAMP := $(VENV)/.tf2-msgs-installed
 # The real ros2 CLI, launch and launch_testing (upstream Jazzy wheels, not on PyPI) for the
-# CLI tests. A ROS install's own CLI is used when one is sourced; with neither, those tests
-# report "not run" with the reason.
-ROS2_CLI_KIT ?= $(firstword $(wildcard ../shared/ros2-cli-kit /work/shared/ros2-cli-kit))
+# CLI tests, beside the repository unless ROS2_CLI_KIT names it. A ROS install's own CLI is
+# used when one is sourced; with neither, those tests report "not run" with the reason.
+ROS2_CLI_KIT ?= $(wildcard ../shared/ros2-cli-kit)
 SOURCES := $(shell find wmr_backstepping config launch urdf -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.urdf' \)) \
 	setup.py setup.cfg package.xml resource/wmr_backstepping
 
