@@ -11,6 +11,7 @@ from typing import Any, Dict, List, Optional
 from wmr_backstepping.config.parameters import field_default, ParamSpec
 from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
 from wmr_backstepping.core.dynamic import DynamicGains, MODES
+from wmr_backstepping.core.excitation import ExcitationConfig, SIGNALS
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import PRESETS
 
@@ -27,6 +28,11 @@ def _even_length(value: Any) -> Optional[str]:
 def _kinematic(name: str) -> Any:
     """Return the default of a position-loop gain: the core's (``KinematicGains``)."""
     return field_default(KinematicGains, name)
+
+
+def _excitation(name: str) -> Any:
+    """Return the default of an excitation parameter: the core's (``ExcitationConfig``)."""
+    return field_default(ExcitationConfig, name)
 
 
 def _dynamic(name: str) -> Any:
@@ -383,24 +389,25 @@ EXCITATION: List[ParamSpec] = [
     EXECUTOR,
     LOCK_STEP,
     CMD_VEL_STAMPED,
-    ParamSpec('signal', 'multisine', 'excitation: sum of sines with random phases, or a '
-              'pseudo-random binary sequence', choices=('multisine', 'prbs'), read_only=True),
+    ParamSpec('signal', _excitation('signal'), 'excitation: sum of sines with random '
+              'phases, or a pseudo-random binary sequence', choices=SIGNALS, read_only=True),
+    # Not the core's (0.3, 0): a robot on a floor circles instead of driving 36 m straight.
     ParamSpec('offset', [0.3, 0.3], 'mean command (u_ref [m/s], w_ref [rad/s]): the robot '
               'circles (radius u / w) while the signal varies both, so it stays in a room and '
               'the u w and w^2 terms are excited', length=2, read_only=True),
-    ParamSpec('amplitude', [0.2, 0.8], 'peak deviation from the offset (u [m/s], w [rad/s])',
-              length=2, min_value=0.0, read_only=True),
-    ParamSpec('band', [0.05, 1.5], 'frequency band of the excitation [Hz]: cover the '
+    ParamSpec('amplitude', _excitation('amplitude'), 'peak deviation from the offset (u '
+              '[m/s], w [rad/s])', length=2, min_value=0.0, read_only=True),
+    ParamSpec('band', _excitation('band'), 'frequency band of the excitation [Hz]: cover the '
               "robot's bandwidths th4 / (2 pi th1) and th6 / (2 pi th2)", length=2,
               check=_increasing, read_only=True),
-    ParamSpec('duration', 120.0, 'excitation length [s]; the robot is then brought to rest',
-              min_value=1.0, max_value=3600.0, read_only=True),
-    ParamSpec('ramp_time', 2.0, 'fade in and out of the excitation [s]', min_value=0.0,
-              max_value=60.0, read_only=True),
+    ParamSpec('duration', _excitation('duration'), 'excitation length [s]; the robot is then '
+              'brought to rest', min_value=1.0, max_value=3600.0, read_only=True),
+    ParamSpec('ramp_time', _excitation('ramp_time'), 'fade in and out of the excitation [s]',
+              min_value=0.0, max_value=60.0, read_only=True),
     ParamSpec('settle_time', 2.0, 'zero commands after the excitation, then the node ends '
               'its run [s]', min_value=0.0, max_value=60.0, read_only=True),
-    ParamSpec('seed', 0, 'random seed of the phases (multisine) or the sequence (prbs)',
-              min_value=0, read_only=True),
+    ParamSpec('seed', _excitation('seed'), 'random seed of the phases (multisine) or the '
+              'sequence (prbs)', min_value=0, read_only=True),
     ParamSpec('linear.x.max_velocity', 0.0, "the robot's limit on |u_ref| [m/s] (as "
               'sim_plant, diff_drive_controller): an excitation reaching beyond it is refused; '
               '0 = none', min_value=0.0, read_only=True),

@@ -23,6 +23,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
+from wmr_backstepping.config.parameters import build_from
 from wmr_backstepping.config.specs import EXCITATION
 from wmr_backstepping.core.excitation import check_limits, Excitation, ExcitationConfig
 from wmr_backstepping.messages.conversions import fill_twist, fill_twist_stamped, to_seconds
@@ -39,10 +40,7 @@ def excitation_config(values: Dict[str, Any]) -> ExcitationConfig:
     :param values: parameter name -> value (see :data:`~wmr_backstepping.config.specs.EXCITATION`)
     :returns: the excitation's configuration
     """
-    return ExcitationConfig(
-        signal=values['signal'], offset=tuple(values['offset']),
-        amplitude=tuple(values['amplitude']), band=tuple(values['band']),
-        duration=values['duration'], seed=values['seed'], ramp_time=values['ramp_time'])
+    return build_from(ExcitationConfig, values)
 
 
 def check_excitation(values: Dict[str, Any]) -> Optional[str]:
