@@ -345,7 +345,7 @@ async def _websocket_checks(port: int, topics: Topics, fake: FakeGraph) -> None:
             hello = await _receive_until(ws, lambda data: data['type'] == 'hello')
             assert hello['limits']['max_waypoints'] == 5
             # The mode (a parameter poll) and the latched execution_state come in either
-            # order: 'unknown' until each is known (once seen as the mode came first).
+            # order: each is 'unknown' until it is known, so wait for both.
             await _receive_until(ws, lambda data: data['type'] == 'state' and
                                  (data['mode'], data['execution']) == ('kinematic', 'idle'))
             await _receive_until(other, lambda data: data['type'] == 'state')
