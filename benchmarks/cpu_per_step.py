@@ -188,12 +188,12 @@ def run(kind: str, duration: float, domain: int) -> dict:
                 'duration': float(duration), 'stats_file': stats_file,
                 'wait_for_nodes': ['kinematic_controller', 'dynamic_controller']}}, folder)
             files = [str(ROOT / 'config' / 'paper_circle.yaml')] + overrides
-            # The node's arguments after the interpreter (and the launcher's prefix before
-            # it): the wrapper runs them in its own interpreter.
+            # The node's module and arguments (not the launcher's prefix, the interpreter and
+            # its options): the wrapper runs them in its own interpreter.
             commands = {}
             for node in NODES:
                 argv = node_command(node, files)
-                commands[node] = argv[argv.index(sys.executable) + 1:]
+                commands[node] = argv[argv.index('-m'):]
         else:
             script = str(Path(__file__).resolve().parent / 'bare_chain.py')
             commands = {node: [script, '--role', node, '--duration', str(duration),
