@@ -15,7 +15,8 @@ from wmr_backstepping.config.scenario import (
 from wmr_backstepping.config.specs import DYNAMIC_CONTROLLER
 from wmr_backstepping.core.excitation import check_limits, Excitation, ExcitationConfig
 from wmr_backstepping.core.identification import (
-    IdentificationError, IdentificationOptions, identify, render_parameter_file, yaml_float)
+    IdentificationError, IdentificationOptions, identify, least_squares, render_parameter_file,
+    yaml_float)
 from wmr_backstepping.core.model import DynamicParameters, PRESETS, RobotParameters, RobotState
 from wmr_backstepping.messages.conversions import from_seconds, odometry_message, twist_stamped
 from wmr_backstepping.runtime.plant import Plant, PlantConfig
@@ -222,6 +223,26 @@ def test_noise_free_plant_gives_its_latency_and_parameters():
     assert result.theta[4] == pytest.approx(true[4], abs=1e-3)
     assert result.dead_time == pytest.approx(LATENCY, abs=2e-4)
     assert min(result.fit) > 99.0
+
+
+def test_the_robust_errors_are_white_at_no_lag_and_widen_for_correlated_residuals():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(4000, 3))
+    white = rng.normal(size=4000)
+    fit = least_squares(x, x @ [1.0, 2.0, 3.0] + white, lags=0)
+    # No lag: White's heteroscedasticity-consistent errors, (X'X)^-1 X' diag(e^2) X (X'X)^-1.
+    e = x @ [1.0, 2.0, 3.0] + white - x @ fit.theta
+    inverse = np.linalg.inv(x.T @ x)
+    hc0 = np.sqrt(np.diag(inverse @ (x.T * e * e) @ x @ inverse))
+    assert fit.robust_errors == pytest.approx(hc0, rel=1e-9)
+    # Residuals and regressors both smooth over 20 samples: the lagged terms widen them.
+    smooth = np.ones(20) / 20.0
+    xs = np.column_stack([np.convolve(x[:, i], smooth, 'same') for i in range(3)])
+    es = np.convolve(white, smooth, 'same')
+    plain = least_squares(xs, xs @ [1.0, 2.0, 3.0] + es, lags=0)
+    lagged = least_squares(xs, xs @ [1.0, 2.0, 3.0] + es, lags=40)
+    assert np.all(lagged.robust_errors > 2.0 * plain.robust_errors)
+    assert lagged.std_errors == pytest.approx(plain.std_errors)
 
 
 def test_constant_command_is_refused():

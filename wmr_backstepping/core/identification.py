@@ -234,11 +234,15 @@ def svf_impulse_responses(bandwidth: float, period: float) -> Dict[str, np.ndarr
     length = 2
     while math.exp(-x * length) * (1.0 + x * length) * (1.0 + lam) > IMPULSE_TOLERANCE:
         length += 1
+    impulse = np.zeros(length)
+    impulse[0] = 1.0
     responses = {}
     for method in ('zoh', 'foh'):
-        discrete = scipy.signal.cont2discrete(system, period, method=method)
-        _, (response,) = scipy.signal.dimpulse(discrete, n=length)
-        responses[method] = response
+        a, b, c, d, _ = scipy.signal.cont2discrete(system, period, method=method)
+        numerators, denominator = scipy.signal.ss2tf(a, b, c, d)
+        responses[method] = np.column_stack([scipy.signal.lfilter(numerator, denominator,
+                                                                  impulse)
+                                             for numerator in numerators])
     return responses
 
 
@@ -504,10 +508,15 @@ def least_squares(regressors: np.ndarray, target: np.ndarray, lags: int = 0) -> 
     # Newey-West: the scores x_t e_t are correlated over the filter's memory, so their
     # covariance sums the lagged ones with Bartlett weights.
     scores = scaled * residual[:, None]
-    middle = scores.T @ scores
-    for lag in range(1, min(lags, n - 1) + 1):
-        lagged = scores[lag:].T @ scores[:-lag]  # sum_t s[t + lag] s[t]^T
-        middle += (1.0 - lag / (lags + 1.0)) * (lagged + lagged.T)
+    lag = np.arange(min(lags, n - 1) + 1)
+    weights = np.where(lag == 0, 1.0, 2.0) * (1.0 - lag / (lags + 1.0))
+    middle = np.zeros((p, p))
+    for i in range(p):
+        for j in range(i, p):
+            # correlation[n - 1 + l] = sum_t s_i[t + l] s_j[t]
+            correlation = scipy.signal.correlate(scores[:, i], scores[:, j], method='fft')
+            ahead, behind = correlation[n - 1 + lag], correlation[n - 1 - lag]
+            middle[i, j] = middle[j, i] = 0.5 * float(np.sum(weights * (ahead + behind)))
     robust = inverse @ middle @ inverse / np.outer(norms, norms)
     robust_errors = np.sqrt(np.abs(np.diag(robust)))
     return _Fit(theta, std_errors, robust_errors, condition,
