@@ -77,13 +77,13 @@ def link_latencies(build: Path, seconds: float) -> tuple:
     with SimulatedMcu(build_dir=build) as mcu:
         link = SerialLink(mcu.url, on_sample=on_sample, queue_size=100000)
         writes = []
-        original = link._write
+        original = link.write  # what the protocol session sends through (SessionHost)
 
-        def timed_write(port, data) -> None:
-            original(port, data)
+        def timed_write(data: bytes) -> None:
+            original(data)
             writes.append(time.monotonic())
 
-        link._write = timed_write
+        link.write = timed_write
         link.start()
         try:
             if not link.wait_for_state(LinkState.OK, 5.0):
