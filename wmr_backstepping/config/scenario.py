@@ -118,15 +118,11 @@ def plant_config(values: Values) -> PlantConfig:
     :param values: parameter values
     :returns: the plant configuration
     """
-    return PlantConfig(
-        robot=robot_parameters(values), initial_state=initial_state(values),
-        disturbance=disturbance(values), integration_step=values['integration_step'],
-        command_latency=values['command_latency'],
-        max_linear=values['linear.x.max_velocity'],
-        max_angular=values['angular.z.max_velocity'],
-        cmd_vel_timeout=values['cmd_vel_timeout'], encoder_ticks=values['encoder_ticks'],
-        wheel_radius=values['wheel_radius'], wheel_separation=values['wheel_separation'],
-        velocity_noise=tuple(values['velocity_noise']), seed=values['seed'])
+    # The limits keep diff_drive_controller's names as parameters.
+    return build_from(PlantConfig, dict(
+        values, robot=robot_parameters(values), initial_state=initial_state(values),
+        disturbance=disturbance(values), max_linear=values['linear.x.max_velocity'],
+        max_angular=values['angular.z.max_velocity']))
 
 
 def initial_state(values: Values) -> RobotState:

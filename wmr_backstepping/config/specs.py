@@ -14,6 +14,7 @@ from wmr_backstepping.core.dynamic import DynamicGains, MODES
 from wmr_backstepping.core.excitation import ExcitationConfig, SIGNALS
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import PRESETS
+from wmr_backstepping.runtime.plant import PlantConfig
 
 ROBOTS = tuple(sorted(PRESETS)) + ('custom',)
 TRAJECTORIES = ('circle', 'figure8', 'line', 'waypoints')
@@ -28,6 +29,11 @@ def _even_length(value: Any) -> Optional[str]:
 def _kinematic(name: str) -> Any:
     """Return the default of a position-loop gain: the core's (``KinematicGains``)."""
     return field_default(KinematicGains, name)
+
+
+def _plant(name: str) -> Any:
+    """Return the default of a simulated robot's parameter: the core's (``PlantConfig``)."""
+    return field_default(PlantConfig, name)
 
 
 def _excitation(name: str) -> Any:
@@ -249,8 +255,8 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('drag_coefficient', 1.05, 'drag coefficient Cd', min_value=1e-6, read_only=True),
     ParamSpec('frontal_area', 0.04, 'frontal area [m^2]', min_value=1e-6, read_only=True),
     ParamSpec('lever_arm', 0.0, 'centre of pressure ahead of the axle [m]', read_only=True),
-    ParamSpec('integration_step', 0.001, 'largest RK4 step of the plant [s] (1 kHz or more)',
-              min_value=1e-6, max_value=0.001, read_only=True),
+    ParamSpec('integration_step', _plant('integration_step'), 'largest RK4 step of the plant '
+              '[s] (1 kHz or more)', min_value=1e-6, max_value=0.001, read_only=True),
     ParamSpec('duration', 0.0, 'scenario length [s]; the plant stops the run after it; 0 = '
               'run forever', min_value=0.0, read_only=True),
     LOCK_STEP,
@@ -264,21 +270,24 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('lock_step_timeout', 2.0, 'lock-step: advance anyway when the cmd_vel answering '
               'an odom has not come within this (each expiry is reported) [s, wall clock]',
               min_value=1e-3, max_value=600.0),
-    ParamSpec('cmd_vel_timeout', 0.5, 'the last cmd_vel acts at most this long, then the robot '
-              'brakes [s]', min_value=1e-3, max_value=60.0),
-    ParamSpec('encoder_ticks', 0, 'encoder pulses per wheel turn for quantized odometry; 0 = '
-              'ideal', min_value=0, max_value=10 ** 7, read_only=True),
-    ParamSpec('wheel_radius', 0.0975, WHEEL_RADIUS_DOC, min_value=1e-4, read_only=True),
-    ParamSpec('wheel_separation', 0.33, WHEEL_SEPARATION_DOC, min_value=1e-4, read_only=True),
-    ParamSpec('velocity_noise', [0.0, 0.0], 'std. dev. of measured (u [m/s], w [rad/s]) noise',
-              length=2, min_value=0.0, read_only=True),
-    ParamSpec('command_latency', 0.0, 'delay before a command acts [s]', min_value=0.0,
-              max_value=1.0, read_only=True),
-    ParamSpec('linear.x.max_velocity', 0.0, 'actuator limit on u_ref [m/s]; 0 = none',
-              min_value=0.0, read_only=True),
-    ParamSpec('angular.z.max_velocity', 0.0, 'actuator limit on w_ref [rad/s]; 0 = none',
-              min_value=0.0, read_only=True),
-    ParamSpec('seed', 0, 'random seed of the sensor noise', min_value=0, read_only=True),
+    ParamSpec('cmd_vel_timeout', _plant('cmd_vel_timeout'), 'the last cmd_vel acts at most this '
+              'long, then the robot brakes [s]', min_value=1e-3, max_value=60.0),
+    ParamSpec('encoder_ticks', _plant('encoder_ticks'), 'encoder pulses per wheel turn for '
+              'quantized odometry; 0 = ideal', min_value=0, max_value=10 ** 7, read_only=True),
+    ParamSpec('wheel_radius', _plant('wheel_radius'), WHEEL_RADIUS_DOC, min_value=1e-4,
+              read_only=True),
+    ParamSpec('wheel_separation', _plant('wheel_separation'), WHEEL_SEPARATION_DOC,
+              min_value=1e-4, read_only=True),
+    ParamSpec('velocity_noise', _plant('velocity_noise'), 'std. dev. of measured (u [m/s], w '
+              '[rad/s]) noise', length=2, min_value=0.0, read_only=True),
+    ParamSpec('command_latency', _plant('command_latency'), 'delay before a command acts [s]',
+              min_value=0.0, max_value=1.0, read_only=True),
+    ParamSpec('linear.x.max_velocity', _plant('max_linear'), 'actuator limit on u_ref [m/s]; 0 '
+              '= none', min_value=0.0, read_only=True),
+    ParamSpec('angular.z.max_velocity', _plant('max_angular'), 'actuator limit on w_ref '
+              '[rad/s]; 0 = none', min_value=0.0, read_only=True),
+    ParamSpec('seed', _plant('seed'), 'random seed of the sensor noise', min_value=0,
+              read_only=True),
     CMD_VEL_STAMPED,
     ParamSpec('clock_period', 0.0, 'publish /clock every this much simulated time [s], like '
               "a simulator's clock rate; node clocks advance in these steps, so keep it well "
