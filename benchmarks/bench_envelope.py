@@ -5,12 +5,12 @@ The loop's envelope over a link: bandwidth x loss x delay -> tracking, latency, 
 [--losses L ...] [--delays D ...]``: runs config/hardware.yaml's circle (with
 config/wifi_qos.yaml, the profile for a lossy link) split across the two hosts of
 :mod:`wmr_backstepping.testing.netlab`, the link shaped each way by a token bucket (``tbf``,
-50 ms queue) at each rate, with each loss (iptables, each way) and each added one-way
-delay (the userspace relay), and prints per case: the RMS of the distance error over the
-last 15 s, the bridge's odom -> cmd_vel p99, its supervision stops and the time the robot
-stood, what crossed the link each way, and the farthest the robot's tracked point went from
-the path once within the 0.5 m corridor (it must never leave it). Results:
-docs/performance.md, "The envelope".
+a 500 ms queue, as a Wi-Fi link's) at each rate, with each loss (iptables, each way) and each
+added one-way delay (the userspace relay), and prints per case: the RMS of the distance error
+over the last 15 s, the bridge's odom -> cmd_vel p99, its supervision stops and the time the
+robot stood, what crossed the link each way, and the farthest the robot's tracked point went
+from the path once within the 0.5 m corridor (it must never leave it). Results:
+docs/performance.md, "The loop's envelope".
 """
 
 import argparse
