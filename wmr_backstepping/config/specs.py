@@ -5,16 +5,18 @@ The nodes declare exactly these; the pure simulator reads scenario files through
 a parameter file configures the ROS graph and the simulator identically.
 """
 
-import math
 from typing import Any, Dict, List, Optional
 
 from wmr_backstepping.config.parameters import field_default, ParamSpec
-from wmr_backstepping.core.disturbance import KINDS as DISTURBANCE_KINDS
+from wmr_backstepping.core.disturbance import (
+    KINDS as DISTURBANCE_KINDS, RampDisturbance, SinusoidDisturbance, StepDisturbance, WindDrag)
 from wmr_backstepping.core.dynamic import DynamicGains, MODES
 from wmr_backstepping.core.excitation import ExcitationConfig, SIGNALS
 from wmr_backstepping.core.kinematic import KinematicGains
-from wmr_backstepping.core.model import PRESETS
+from wmr_backstepping.core.model import PRESETS, RobotParameters
+from wmr_backstepping.core.plan import PlanLimits
 from wmr_backstepping.runtime.plant import PlantConfig
+from wmr_backstepping.runtime.simulator import Scenario
 
 ROBOTS = tuple(sorted(PRESETS)) + ('custom',)
 TRAJECTORIES = ('circle', 'figure8', 'line', 'waypoints')
@@ -29,6 +31,16 @@ def _even_length(value: Any) -> Optional[str]:
 def _kinematic(name: str) -> Any:
     """Return the default of a position-loop gain: the core's (``KinematicGains``)."""
     return field_default(KinematicGains, name)
+
+
+def _plan(name: str) -> Any:
+    """Return the default of a run-time plan's limit: the core's (``PlanLimits``)."""
+    return field_default(PlanLimits, name)
+
+
+def _wind(name: str) -> Any:
+    """Return the default of a wind parameter: the core's (``WindDrag``)."""
+    return field_default(WindDrag, name)
 
 
 def _plant(name: str) -> Any:
@@ -51,7 +63,8 @@ def _nonempty(value: Any) -> Optional[str]:
 
 
 CONTROL_PERIOD = ParamSpec(
-    'control_period', 0.005, 'control sample period [s] (reference, odom and control rate)',
+    'control_period', field_default(Scenario, 'control_period'), 'control sample period [s] '
+    '(reference, odom and control rate)',
     min_value=1e-4, max_value=1.0, read_only=True)
 
 #: How a node process waits for work. ``single_threaded`` is rclpy's standard executor;
@@ -119,10 +132,11 @@ ROBOT = [
               choices=ROBOTS, read_only=True),
     ParamSpec('theta', list(PRESETS['pioneer3dx_laser'].as_tuple()),
               'model parameters th1..th6 used when robot is custom', length=6, read_only=True),
-    ParamSpec('mass', 1.5, 'robot mass [kg] (force <-> acceleration)', min_value=1e-3,
-              max_value=1e4, read_only=True),
-    ParamSpec('inertia', 0.03, 'yaw moment of inertia Iz [kg m^2] (torque <-> acceleration)',
-              min_value=1e-6, max_value=1e4, read_only=True),
+    ParamSpec('mass', field_default(RobotParameters, 'mass'), 'robot mass [kg] (force <-> '
+              'acceleration)', min_value=1e-3, max_value=1e4, read_only=True),
+    ParamSpec('inertia', field_default(RobotParameters, 'inertia'), 'yaw moment of inertia Iz '
+              '[kg m^2] (torque <-> acceleration)', min_value=1e-6, max_value=1e4,
+              read_only=True),
 ]
 
 TRAJECTORY_GENERATOR: List[ParamSpec] = [
@@ -145,25 +159,26 @@ TRAJECTORY_GENERATOR: List[ParamSpec] = [
     ParamSpec('waypoints', [0.0, 0.0, 1.0, 0.0], 'waypoints as a flat list [x0, y0, x1, ...] [m]',
               check=_even_length, read_only=True),
     ParamSpec('start_time', 0.0, 'time at which the reference starts [s]', read_only=True),
-    ParamSpec('preview_steps', 1, 'extra reference points, one control period apart, so the '
-              'reference of the next instant is there before its odom', min_value=0,
-              max_value=1000),
+    ParamSpec('preview_steps', field_default(Scenario, 'preview_steps'), 'extra reference '
+              'points, one control period apart, so the reference of the next instant is there '
+              'before its odom', min_value=0, max_value=1000),
     ParamSpec('path_samples', 400, 'points of the published reference_path', min_value=2,
               max_value=100000),
     ParamSpec('path_duration', 0.0, 'time span of reference_path [s]; 0 = one period or the '
               'whole trajectory', min_value=0.0),
     ParamSpec('frame_id', 'odom', 'frame of the reference', check=_nonempty),
-    ParamSpec('plan_speed', 0.2, 'cruise speed of plans given at run time without times '
-              '(plan, goal_pose, clicked points) [m/s]', min_value=1e-4, read_only=True),
-    ParamSpec('plan_max_speed', 0.5, 'largest reference speed of a run-time plan '
-              '[m/s]; stamped plans that need more are refused', min_value=1e-4,
+    ParamSpec('plan_speed', _plan('speed'), 'cruise speed of plans given at run time without '
+              'times (plan, goal_pose, clicked points) [m/s]', min_value=1e-4, read_only=True),
+    ParamSpec('plan_max_speed', _plan('max_speed'), 'largest reference speed of a run-time '
+              'plan [m/s]; stamped plans that need more are refused', min_value=1e-4,
               read_only=True),
-    ParamSpec('plan_max_acceleration', 0.5, 'largest reference acceleration of a '
-              'run-time plan and of a stop [m/s^2]', min_value=1e-4, read_only=True),
-    ParamSpec('plan_max_points', 100, 'most waypoints in one run-time plan (and pending)',
-              min_value=2, max_value=100000, read_only=True),
-    ParamSpec('workspace', [-100.0, -100.0, 100.0, 100.0], 'box [x_min, y_min, x_max, '
-              'y_max] [m] every run-time waypoint must lie in', length=4, read_only=True),
+    ParamSpec('plan_max_acceleration', _plan('max_acceleration'), 'largest reference '
+              'acceleration of a run-time plan and of a stop [m/s^2]', min_value=1e-4,
+              read_only=True),
+    ParamSpec('plan_max_points', _plan('max_points'), 'most waypoints in one run-time plan '
+              '(and pending)', min_value=2, max_value=100000, read_only=True),
+    ParamSpec('workspace', _plan('workspace'), 'box [x_min, y_min, x_max, y_max] [m] every '
+              'run-time waypoint must lie in', length=4, read_only=True),
 ]
 
 KINEMATIC_CONTROLLER: List[ParamSpec] = [
@@ -179,8 +194,9 @@ KINEMATIC_CONTROLLER: List[ParamSpec] = [
               min_value=0.0, max_value=100.0),
     ParamSpec('ly', _kinematic('ly'), 'saturation of the y correction [m/s]; 0 = linear law',
               min_value=0.0, max_value=100.0),
-    ParamSpec('input_timeout', 0.5, 'odom or reference older than this (node clock) stops '
-              'the robot [s]', min_value=1e-3, max_value=60.0),
+    ParamSpec('input_timeout', field_default(Scenario, 'kinematic_timeout'), 'odom or '
+              'reference older than this (node clock) stops the robot [s]', min_value=1e-3,
+              max_value=60.0),
     LOCK_STEP,
 ]
 
@@ -195,8 +211,8 @@ STABILITY_COMMAND_LATENCY = ParamSpec(
 DYNAMIC_CONTROLLER: List[ParamSpec] = [
     CONTROL_PERIOD,
     EXECUTOR,
-    ParamSpec('mode', 'backstepping', 'velocity-loop law: the proposed one or a baseline',
-              choices=MODES),
+    ParamSpec('mode', field_default(Scenario, 'mode'), 'velocity-loop law: the proposed one or '
+              'a baseline', choices=MODES),
     *ROBOT,
     ParamSpec('k1', _dynamic('k1'), 'backstepping gain K1 [linear, angular] [1/s]', length=2,
               min_value=1e-6),
@@ -210,17 +226,18 @@ DYNAMIC_CONTROLLER: List[ParamSpec] = [
               length=2, min_value=0.0),
     ParamSpec('filter_frequency', _dynamic('filter_frequency'),
               'command filter natural frequency [rad/s]', min_value=1e-3, max_value=1e4),
-    ParamSpec('stability_velocity_range', [0.75, 1.745], 'speeds |u| [m/s] and |w| [rad/s] '
-              'over which the start-up gain/rate check evaluates the sampled loop', length=2,
-              min_value=1e-3),
+    ParamSpec('stability_velocity_range', field_default(Scenario, 'stability_velocity_range'),
+              'speeds |u| [m/s] and |w| [rad/s] over which the start-up gain/rate check '
+              'evaluates the sampled loop', length=2, min_value=1e-3),
     STABILITY_COMMAND_LATENCY,
     ParamSpec('stability_measurement', 'exact', 'velocity measurement the start-up gain/rate '
               'check assumes: exact (the true velocity at the instant) or encoder (the '
               'wheel-encoder difference over the last control period, i.e. its mean '
               'velocity: sim_plant with encoder_ticks > 0, or a real robot)',
               choices=('exact', 'encoder'), read_only=True),
-    ParamSpec('input_timeout', 0.1, 'odom or velocity_reference older than this (node clock) '
-              'sends zero [s]', min_value=1e-3, max_value=60.0),
+    ParamSpec('input_timeout', field_default(Scenario, 'dynamic_timeout'), 'odom or '
+              'velocity_reference older than this (node clock) sends zero [s]', min_value=1e-3,
+              max_value=60.0),
     ParamSpec('command_feedback', False, "take the robot's cmd_vel_applied (arduino_bridge "
               'publishes it): the loop steps only while the robot applied a command stamped '
               'within input_timeout of the odometry it answers, and sends zero otherwise, so '
@@ -239,22 +256,32 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('initial_yaw', 0.0, 'initial heading [rad]', read_only=True),
     ParamSpec('disturbance', 'none', 'external load model', choices=tuple(DISTURBANCE_KINDS),
               read_only=True),
-    ParamSpec('disturbance_start', 50.0, 'disturbance onset [s]', read_only=True),
-    ParamSpec('disturbance_force', -0.5, 'force along the heading (amplitude) [N]',
+    ParamSpec('disturbance_start', field_default(StepDisturbance, 'start_time'),
+              'disturbance onset [s]', read_only=True),
+    ParamSpec('disturbance_force', field_default(StepDisturbance, 'force'),
+              'force along the heading (amplitude) [N]',
               read_only=True),
-    ParamSpec('disturbance_torque', 0.02, 'yaw torque (amplitude) [N m]', read_only=True),
-    ParamSpec('disturbance_rise_time', 5.0, 'ramp duration [s]', min_value=1e-6,
+    ParamSpec('disturbance_torque', field_default(StepDisturbance, 'torque'),
+              'yaw torque (amplitude) [N m]', read_only=True),
+    ParamSpec('disturbance_rise_time', field_default(RampDisturbance, 'rise_time'),
+              'ramp duration [s]', min_value=1e-6,
               read_only=True),
-    ParamSpec('disturbance_frequency', 0.1, 'sinusoid frequency [Hz]', min_value=1e-6,
+    ParamSpec('disturbance_frequency', field_default(SinusoidDisturbance, 'frequency'),
+              'sinusoid frequency [Hz]', min_value=1e-6,
               read_only=True),
-    ParamSpec('wind_speed', 5.0, 'wind speed [m/s]', min_value=0.0, read_only=True),
-    ParamSpec('wind_direction', math.pi, 'direction the wind blows towards [rad]',
+    ParamSpec('wind_speed', _wind('wind_speed'), 'wind speed [m/s]', min_value=0.0,
               read_only=True),
-    ParamSpec('air_density', 1.225, 'air density rho [kg/m^3]', min_value=1e-6,
+    ParamSpec('wind_direction', _wind('wind_direction'), 'direction the wind blows towards '
+              '[rad]',
               read_only=True),
-    ParamSpec('drag_coefficient', 1.05, 'drag coefficient Cd', min_value=1e-6, read_only=True),
-    ParamSpec('frontal_area', 0.04, 'frontal area [m^2]', min_value=1e-6, read_only=True),
-    ParamSpec('lever_arm', 0.0, 'centre of pressure ahead of the axle [m]', read_only=True),
+    ParamSpec('air_density', _wind('air_density'), 'air density rho [kg/m^3]', min_value=1e-6,
+              read_only=True),
+    ParamSpec('drag_coefficient', _wind('drag_coefficient'), 'drag coefficient Cd',
+              min_value=1e-6, read_only=True),
+    ParamSpec('frontal_area', _wind('area'), 'frontal area [m^2]', min_value=1e-6,
+              read_only=True),
+    ParamSpec('lever_arm', _wind('lever_arm'), 'centre of pressure ahead of the axle [m]',
+              read_only=True),
     ParamSpec('integration_step', _plant('integration_step'), 'largest RK4 step of the plant '
               '[s] (1 kHz or more)', min_value=1e-6, max_value=0.001, read_only=True),
     ParamSpec('duration', 0.0, 'scenario length [s]; the plant stops the run after it; 0 = '
@@ -289,10 +316,10 @@ SIM_PLANT: List[ParamSpec] = [
     ParamSpec('seed', _plant('seed'), 'random seed of the sensor noise', min_value=0,
               read_only=True),
     CMD_VEL_STAMPED,
-    ParamSpec('clock_period', 0.0, 'publish /clock every this much simulated time [s], like '
-              "a simulator's clock rate; node clocks advance in these steps, so keep it well "
-              "below the controllers' input_timeout; 0 = every control period",
-              min_value=0.0, read_only=True),
+    ParamSpec('clock_period', field_default(Scenario, 'clock_period'), 'publish /clock every '
+              "this much simulated time [s], like a simulator's clock rate; node clocks "
+              "advance in these steps, so keep it well below the controllers' input_timeout; "
+              '0 = every control period', min_value=0.0, read_only=True),
     ParamSpec('disturbance_period', 0.0, 'publish the true load on disturbance at least every '
               'this much simulated time and whenever it changes [s]; 0 = every control period',
               min_value=0.0, read_only=True),
