@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from wmr_backstepping.core.disturbance import make_disturbance
+from wmr_backstepping.core.disturbance import make_disturbance, PushedLoad
 from wmr_backstepping.core.model import preset, rk4_step, RobotParameters, RobotState
 from wmr_backstepping.runtime.plant import Plant, PlantConfig, PlantDiverged
 
@@ -117,6 +117,21 @@ def test_a_runaway_command_is_clamped_to_the_actuator_limits():
     for _ in range(2000):
         plant.advance(0.005)
     assert abs(plant.state.u) <= 1.2 + 1e-9 and abs(plant.state.w) <= 5.0 + 1e-9
+
+
+def test_a_push_adds_to_the_configured_load_from_the_next_integration_step():
+    base = make_disturbance('step', start_time=1.0, force=-0.5, torque=0.02)
+    load = PushedLoad(base)
+    assert (load.onset, load.depends_on_state) == (1.0, False)
+    plant = Plant(PlantConfig(robot=ROBOT, disturbance=load))
+    plant.advance(0.5)
+    assert plant.measure().load == (0.0, 0.0)
+    load.push = (1.5, -0.1)
+    plant.advance(1.0)  # past the step's onset: both act
+    force, torque = plant.measure().load
+    assert (force, torque) == pytest.approx((1.0, -0.08))
+    load.push = (0.0, 0.0)  # zeros remove it
+    assert load(2.0, RobotState()) == (-0.5, 0.02)
 
 
 def test_a_diverging_model_raises_and_keeps_its_last_finite_state():

@@ -197,6 +197,37 @@ class WindDrag(Disturbance):
 
 
 #: Disturbance kinds and their classes, for parameter files.
+class PushedLoad(Disturbance):
+    """
+    The configured disturbance plus a push set at run time (the ``push`` topic).
+
+    The plant reads its load at every integration substep, so a push set between two
+    control periods (``sim_plant``'s ``push`` callback) acts from the next integration step
+    on, and the measured load includes it.
+
+    :param base: the configured disturbance
+    """
+
+    def __init__(self, base: Disturbance) -> None:
+        self.base = base
+        self.push = (0.0, 0.0)  # (force along the heading [N], yaw torque [N m])
+
+    @property
+    def depends_on_state(self) -> bool:
+        """Return whether the configured load depends on the state (the push does not)."""
+        return self.base.depends_on_state
+
+    @property
+    def onset(self) -> float:
+        """Return the configured disturbance's onset [s]."""
+        return self.base.onset
+
+    def __call__(self, t: float, state: RobotState):
+        """Return (force, torque): the configured load plus the push."""
+        force, torque = self.base(t, state)
+        return force + self.push[0], torque + self.push[1]
+
+
 KINDS: Dict[str, type] = {
     'none': Disturbance,
     'step': StepDisturbance,

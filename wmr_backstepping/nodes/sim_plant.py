@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 
 from wmr_backstepping.config import scenario
 from wmr_backstepping.config.specs import SIM_PLANT
-from wmr_backstepping.core.disturbance import Disturbance
+from wmr_backstepping.core.disturbance import PushedLoad
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.messages.conversions import (
     command_velocities, fill_odometry, from_seconds, joint_state, odometry_message, to_seconds,
@@ -105,37 +105,6 @@ def check_plant(values: Dict[str, Any]) -> None:
         raise ValueError('robots must not name a robot twice: {}'.format(robots))
     robot_poses(values)
     scenario.plant_config(values)
-
-
-class PushedLoad(Disturbance):
-    """
-    The configured disturbance plus a push set at run time (the ``push`` topic).
-
-    The plant reads its load at every integration substep, so a push set between two
-    control periods (a callback of the plant's single-threaded executor) acts from the next
-    integration step on, and ``disturbance`` (the measured load) includes it.
-
-    :param base: the configured disturbance
-    """
-
-    def __init__(self, base: Disturbance) -> None:
-        self.base = base
-        self.push = (0.0, 0.0)  # (force along the heading [N], yaw torque [N m])
-
-    @property
-    def depends_on_state(self) -> bool:
-        """Return whether the configured load depends on the state (the push does not)."""
-        return self.base.depends_on_state
-
-    @property
-    def onset(self) -> float:
-        """Return the configured disturbance's onset [s]."""
-        return self.base.onset
-
-    def __call__(self, t: float, state: RobotState):
-        """Return (force, torque): the configured load plus the push."""
-        force, torque = self.base(t, state)
-        return force + self.push[0], torque + self.push[1]
 
 
 class RobotChannel:
