@@ -47,6 +47,8 @@ setup(
     extras_require={
         # Standalone (no ROS install): real Jazzy rclpy and messages from PyPI.
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+        # The physics-engine plant (runtime/engine.py).
+        'engine': ['mujoco'],
     },
     zip_safe=True,
     maintainer='wmr_backstepping maintainers',

@@ -53,7 +53,7 @@ TIERS = {
         'test_bag_reader', 'test_bag_writer', 'test_controllers', 'test_link',
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
-        'test_watchdog', 'test_schedule', 'test_web_protocol',
+        'test_watchdog', 'test_schedule', 'test_web_protocol', 'test_engine_plant',
         'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
         'test_clock', 'test_supervision'),
     # The package as delivered: ament_flake8 and ament_pep257 over the sources, package.xml

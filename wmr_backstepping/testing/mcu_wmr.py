@@ -11,10 +11,11 @@ import math
 import random
 from typing import Callable, Dict, List, Set, Tuple
 
+from wmr_backstepping.core.wheel_pid import WheelLoop
 from wmr_backstepping.hardware import protocol
 from wmr_backstepping.hardware.protocol import AckResult, StatusFlag
-from wmr_backstepping.testing.emulated_robot import EmulatedRobot, MAX_PWM
-from wmr_backstepping.testing.mcu_common import Pid, wrap_int32
+from wmr_backstepping.testing.emulated_robot import EmulatedRobot
+from wmr_backstepping.testing.mcu_common import wrap_int32
 
 FIRMWARE_VERSION = (1, 0)
 
@@ -45,7 +46,7 @@ class WmrMcu:
         self.pid_period = pid_period
         self.gains = robot.params.default_gains()
         self.parser = protocol.FrameParser()
-        self.pids = (Pid(), Pid())
+        self.pids = (WheelLoop(), WheelLoop())
         self._clock_start_us = clock_start_us
         self._counter_start = counter_start
         self.answer_hello = True  # fault injection: False ignores HELLO (not greeted)
@@ -226,25 +227,10 @@ class WmrMcu:
         pwm = []
         saturated = False
         for index, pid in enumerate(self.pids):
-            target = float(self.targets[index])
             measured = (counts[index] - self.last_counts[index]) / self.pid_period
-            if target == 0.0:
-                pid.reset()
-                pid.last_measured = measured
-                pwm.append(0.0)
-                continue
-            error = target - measured
-            derivative = (measured - pid.last_measured) / self.pid_period
-            pid.last_measured = measured
-            unclamped = (gains.kf * target + gains.kp * error + pid.integral
-                         - gains.kd * derivative)
-            output = max(-MAX_PWM, min(MAX_PWM, unclamped))
-            if output == unclamped or (output > 0) != (error > 0):
-                # Integrate only when not pushing further into saturation.
-                integral = pid.integral + gains.ki * error * self.pid_period
-                pid.integral = max(-MAX_PWM, min(MAX_PWM, integral))
-            else:
-                saturated = True
+            output, wheel_saturated = pid.step(float(self.targets[index]), measured,
+                                               self.pid_period, gains)
+            saturated = saturated or wheel_saturated
             pwm.append(output)
         self.last_counts = counts
         self.saturated = saturated

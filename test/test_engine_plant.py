@@ -1,0 +1,151 @@
+"""
+The physics-engine plant (MuJoCo), ROS-free: at rest, commanded, pushed, deterministic.
+
+The engine's robot is not the model the controllers assume: wheels on a floor under the
+firmware's speed loop. These tests hold it to what a robot on a floor does, measured on
+its ground truth (the chassis' pose and velocity in the engine) and on what its encoders
+report.
+"""
+
+import builtins
+import math
+from pathlib import Path
+import re
+
+import numpy as np
+import pytest
+
+from wmr_backstepping.core.disturbance import make_disturbance
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.wheel_pid import PID_PERIOD, WheelGains
+from wmr_backstepping.runtime import engine
+from wmr_backstepping.runtime.engine import EngineConfig, EnginePlant, EngineUnavailable
+
+ROOT = Path(__file__).resolve().parents[1]
+PERIOD = 0.02  # [s] the hardware scenario's control period
+
+
+def drive(plant: EnginePlant, command, seconds: float):
+    """Command (u, w) every period for ``seconds``; return the truths and measurements."""
+    truths, measurements = [], []
+    for _ in range(int(round(seconds / PERIOD))):
+        plant.command(command)
+        plant.advance(PERIOD)
+        truths.append(plant.truth())
+        measurements.append(plant.measure())
+    return truths, measurements
+
+
+def test_the_firmware_loop_constants_are_the_c_firmwares():
+    source = (ROOT / 'firmware' / 'wmr_firmware' / 'wmr_firmware.ino').read_text()
+    period = re.search(r'PID_PERIOD_US = (\d+)UL', source)
+    gains = re.search(r'wmr_set_pid_t gains = \{([^}]*)\}', source)
+    assert int(period.group(1)) * 1e-6 == pytest.approx(PID_PERIOD)
+    values = [float(text.strip().rstrip('f')) for text in gains.group(1).split(',')]
+    defaults = WheelGains()
+    assert values == pytest.approx([defaults.kp, defaults.ki, defaults.kd, defaults.kf])
+
+
+def test_the_robot_at_rest_stays_at_rest():
+    plant = EnginePlant(EngineConfig(initial_state=RobotState(2.0, 3.0, 0.5)))
+    truths, measurements = drive(plant, (0.0, 0.0), 4.0)
+    settled = truths[-1]
+    # The contacts settle within a fraction of a millimetre; nothing moves after.
+    assert math.hypot(settled.x - 2.0, settled.y - 3.0) < 5e-4
+    assert abs(settled.yaw - 0.5) < 1e-6
+    assert abs(settled.u) < 1e-6 and abs(settled.w) < 1e-6
+    assert math.hypot(truths[-1].x - truths[50].x, truths[-1].y - truths[50].y) < 1e-6
+    assert plant.pwm == (0.0, 0.0)  # a zero target switches the motors off
+    odometry = measurements[-1].state
+    assert (odometry.x, odometry.y, odometry.yaw) == (2.0, 3.0, 0.5)
+
+
+def test_a_constant_command_settles_and_drives_its_circle():
+    plant = EnginePlant(EngineConfig())
+    truths, _ = drive(plant, (0.3, 0.3), 14.0)
+    targets = plant.kinematics.body_to_wheels(0.3, 0.3)
+    wheel_speeds = [plant.data.qvel[index] for index in plant._wheel_qvel]
+    # The firmware's loop holds each wheel at its target (counts/s within a count a period).
+    for speed, target in zip(wheel_speeds, targets):
+        assert speed == pytest.approx(target, rel=0.02)
+    late = truths[int(3.0 / PERIOD):]
+    u = np.array([state.u for state in late])
+    w = np.array([state.w for state in late])
+    assert np.mean(u) == pytest.approx(0.3, rel=0.01)
+    # The body turns a little less than its wheels say: the tyres scrub and the caster drags.
+    assert 0.9 * 0.3 < np.mean(w) < 0.3
+    # The circle it drives: radius u / w, from the positions (a least-squares circle).
+    x = np.array([state.x for state in late])
+    y = np.array([state.y for state in late])
+    a = np.column_stack([x, y, np.ones_like(x)])
+    cx, cy, c = np.linalg.lstsq(a, x * x + y * y, rcond=None)[0]
+    radius = math.sqrt(c + 0.25 * (cx * cx + cy * cy))
+    assert radius == pytest.approx(np.mean(u) / np.mean(w), rel=0.01)
+    assert radius == pytest.approx(1.0, rel=0.1)
+
+
+def test_the_odometry_is_the_encoders_quantized_and_follows_the_wheels():
+    plant = EnginePlant(EngineConfig())
+    truths, measurements = drive(plant, (0.3, 0.0), 3.0)
+    per_rad = plant.kinematics.counts_per_rad
+    for angle in measurements[-1].wheel_angles:
+        assert angle * per_rad == pytest.approx(round(angle * per_rad), abs=1e-9)
+    odometry, truth = measurements[-1].state, truths[-1]
+    assert math.hypot(odometry.x - truth.x, odometry.y - truth.y) < 0.005
+    assert odometry.u == pytest.approx(0.3, abs=0.01)
+
+
+def test_a_push_on_the_chassis_is_taken_by_the_wheel_loop():
+    push = make_disturbance('step', start_time=3.1, force=-0.5, torque=0.02)
+    plant = EnginePlant(EngineConfig(disturbance=push))
+    truths, measurements = drive(plant, (0.3, 0.0), 3.0)
+    before = sum(plant.pwm) / 2.0
+    assert measurements[-1].load == (0.0, 0.0)
+    truths, measurements = drive(plant, (0.3, 0.0), 4.0)
+    assert measurements[-1].load == (-0.5, 0.02)
+    # More duty against the push, the speed held; the torque turns the robot a little.
+    assert sum(plant.pwm) / 2.0 > before + 1.0
+    assert truths[-1].u == pytest.approx(0.3, rel=0.02)
+    assert truths[-1].yaw > 1e-3
+
+
+def test_two_runs_are_equal():
+    def run():
+        plant = EnginePlant(EngineConfig(initial_state=RobotState(2.0, 3.0, 0.0)))
+        truths, _ = drive(plant, (0.4, -0.5), 3.0)
+        return [(state.x, state.y, state.yaw) for state in truths]
+
+    assert np.max(np.abs(np.array(run()) - np.array(run()))) <= 1e-9
+
+
+def test_no_command_for_the_timeout_brings_the_wheels_to_rest():
+    plant = EnginePlant(EngineConfig(cmd_vel_timeout=0.5))
+    drive(plant, (0.3, 0.0), 2.0)
+    for _ in range(int(round(2.0 / PERIOD))):
+        plant.advance(PERIOD)  # no command
+    assert plant.braking and plant.pwm == (0.0, 0.0)
+    assert abs(plant.truth().u) < 0.01
+
+
+def test_without_the_engine_the_refusal_names_the_install(monkeypatch):
+    real_import = builtins.__import__
+
+    def no_mujoco(name, *args, **kwargs):
+        if name == 'mujoco':
+            raise ImportError('No module named mujoco')
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, '__import__', no_mujoco)
+    with pytest.raises(EngineUnavailable, match=r'pip install mujoco$'):
+        EnginePlant(EngineConfig())
+    assert engine.INSTALL == 'pip install mujoco'
+
+
+@pytest.mark.parametrize('fields,message', [
+    ({'timestep': 0.003}, 'pid_period 0.01 s must be a whole number of timestep'),
+    ({'caster_radius': 0.2}, 'caster_radius must be below wheel_radius'),
+    ({'resistance': 0.0}, 'resistance must be > 0'),
+])
+def test_a_configuration_the_engine_cannot_run_is_refused(fields, message):
+    with pytest.raises(ValueError, match=message):
+        EngineConfig(**fields)

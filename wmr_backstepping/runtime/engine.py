@@ -1,0 +1,368 @@
+"""
+A robot the model does not describe: the differential drive in the MuJoCo physics engine.
+
+The body is the package's URDF geometry (``urdf/wmr.urdf``: the chassis, two driven wheels
+on the axle, a ball caster at the rear) on a floor with friction, free in the plane. Each
+wheel is driven by a DC motor (back EMF, winding resistance, supply voltage, a torque
+limit) whose PWM duty comes from the wmr firmware's wheel speed loop
+(:mod:`wmr_backstepping.core.wheel_pid`, at its rate and with its gains), so a command goes
+as on the robot: ``(u, w)`` -> wheel targets in encoder counts per second -> PWM -> voltage
+-> torque at the wheels -> contact forces on the floor. The encoders are the wheel joints'
+angles quantized at ``ticks_per_turn`` x ``quadrature_factor``, and odometry comes from
+them as the bridge computes it (:class:`~wmr_backstepping.core.odometry.DiffDriveOdometry`).
+The disturbance is a force along the heading and a yaw torque applied to the chassis in the
+engine. Nothing here knows the De La Cruz model: the controllers meet wheels, slip, a
+caster and a speed loop between their command and the motion.
+
+:class:`EnginePlant` has the interface of :class:`~wmr_backstepping.runtime.plant.Plant`
+(``command``, ``advance``, ``measure``, ``time``, ``braking``), so the simulator and
+``sim_plant`` step either. Time is the engine's own: whole engine steps of
+``timestep``, the wheel loop every ``pid_period`` of them; a run is deterministic.
+
+``mujoco`` is an optional dependency (``pip install mujoco``); without it building an
+:class:`EnginePlant` raises :class:`EngineUnavailable` with that command.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Any, Optional, Tuple
+
+from wmr_backstepping.core.disturbance import Disturbance
+from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
+from wmr_backstepping.core.wheel_pid import MAX_PWM, PID_PERIOD, WheelGains, WheelLoop
+from wmr_backstepping.runtime.plant import Measurement
+
+Command = Tuple[float, float]
+
+#: What to run when the engine is missing.
+INSTALL = 'pip install mujoco'
+
+
+class EngineUnavailable(RuntimeError):
+    """The physics engine is not installed (the message names the install command)."""
+
+
+def load_mujoco() -> Any:
+    """
+    Import the engine.
+
+    :returns: the ``mujoco`` module
+    :raises EngineUnavailable: it is not installed
+    """
+    try:
+        import mujoco
+    except ImportError:
+        raise EngineUnavailable('the mujoco plant needs the MuJoCo physics engine: '
+                                '{}'.format(INSTALL)) from None
+    return mujoco
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """
+    The robot in the engine: geometry and masses, motors, wheel loop, encoders, floor.
+
+    Geometry and masses default to ``urdf/wmr.urdf``'s; the motors to a 12 V gear motor
+    whose no-load wheel speed (25 rad/s) the firmware's feed-forward gain is tuned for.
+
+    :param wheel_radius: [m]
+    :param wheel_separation: distance between the wheel centres [m]
+    :param wheel_width: [m]
+    :param wheel_mass: each [kg]
+    :param mass: the chassis [kg]
+    :param inertia: the chassis' principal moments (roll, pitch, yaw) [kg m^2]
+    :param mass_offset: the chassis' centre of mass behind the axle [m], towards the caster
+        (with none it would balance on the axle and tip forward when braking)
+    :param caster_offset: the caster's distance behind the axle [m]
+    :param caster_radius: [m]
+    :param friction: wheel-floor sliding friction coefficient
+    :param caster_friction: caster-floor sliding friction coefficient
+    :param supply_voltage: the motor driver's voltage at full PWM [V]
+    :param back_emf: motor constant at the wheel, back EMF per wheel speed [V s/rad]
+        (equal to the torque constant [N m/A])
+    :param resistance: winding resistance [ohm]
+    :param max_torque: the driver's torque limit at the wheel [N m]
+    :param wheel_damping: viscous friction in each wheel's bearing and gear [N m s/rad]
+    :param ticks_per_turn: encoder pulses per wheel turn
+    :param quadrature_factor: counts per pulse
+    :param gains: the wheel loop's gains
+    :param pid_period: the wheel loop's period [s], a whole number of engine steps
+    :param timestep: the engine's step [s]
+    :param initial_state: the pose at t = 0 (at rest)
+    :param disturbance: the external load on the chassis
+    :param max_linear: limit on u_ref [m/s]; 0 = none
+    :param max_angular: limit on w_ref [rad/s]; 0 = none
+    :param cmd_vel_timeout: the last command acts at most this long, then the wheels are
+        commanded to rest [s]
+    """
+
+    wheel_radius: float = 0.0975
+    wheel_separation: float = 0.33
+    wheel_width: float = 0.047
+    wheel_mass: float = 0.1
+    mass: float = 1.5
+    inertia: Tuple[float, float, float] = (0.0125, 0.0261, 0.03)
+    mass_offset: float = 0.05
+    caster_offset: float = 0.2
+    caster_radius: float = 0.03
+    friction: float = 1.0
+    caster_friction: float = 0.02
+    supply_voltage: float = 12.0
+    back_emf: float = 0.48
+    resistance: float = 2.0
+    max_torque: float = 2.0
+    wheel_damping: float = 0.001
+    ticks_per_turn: int = 600
+    quadrature_factor: int = 4
+    gains: WheelGains = field(default_factory=WheelGains)
+    pid_period: float = PID_PERIOD
+    timestep: float = 0.001
+    initial_state: RobotState = field(default_factory=RobotState)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    max_linear: float = 0.0
+    max_angular: float = 0.0
+    cmd_vel_timeout: float = 0.5
+
+    def __post_init__(self) -> None:
+        """Refuse a configuration the engine cannot run, naming the field."""
+        for name in ('wheel_radius', 'wheel_separation', 'wheel_width', 'wheel_mass', 'mass',
+                     'mass_offset', 'caster_offset', 'caster_radius', 'supply_voltage',
+                     'back_emf', 'resistance', 'max_torque', 'pid_period', 'timestep',
+                     'cmd_vel_timeout'):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError('{} must be > 0 (got {!r})'.format(name, value))
+        if self.caster_radius >= self.wheel_radius:
+            raise ValueError('caster_radius must be below wheel_radius {:g} m (got {:g})'
+                             .format(self.wheel_radius, self.caster_radius))
+        steps = self.pid_period / self.timestep
+        if abs(steps - round(steps)) > 1e-9:
+            raise ValueError('pid_period {:g} s must be a whole number of timestep {:g} s'
+                             .format(self.pid_period, self.timestep))
+
+    @property
+    def steps_per_pid(self) -> int:
+        """Return the engine steps per wheel-loop period."""
+        return int(round(self.pid_period / self.timestep))
+
+
+def mjcf(config: EngineConfig) -> str:
+    """
+    Return the robot and its floor as an MJCF model.
+
+    The chassis frame is the axle centre at wheel-centre height (``base_link``); the wheels
+    turn about +y (a positive angle rolls forward), driven by torque motors; the caster is
+    a ball on a ball joint. Only the wheels and the caster touch the floor.
+
+    :param config: the robot
+    :returns: the model's XML
+    """
+    r, half = config.wheel_radius, 0.5 * config.wheel_separation
+    caster_z = config.caster_radius - r  # its ball touches the floor with the wheels
+    ixx, iyy, izz = config.inertia
+    wheel_axial = 0.5 * config.wheel_mass * r * r
+    wheel_radial = config.wheel_mass * (3.0 * r * r + config.wheel_width ** 2) / 12.0
+
+    def wheel(name: str, side: float) -> str:
+        return (
+            '<body name="{n}" pos="0 {y!r} 0">'
+            '<joint name="{n}_joint" type="hinge" axis="0 1 0" damping="{d!r}"/>'
+            '<inertial pos="0 0 0" mass="{m!r}" diaginertia="{a!r} {b!r} {a!r}"/>'
+            '<geom name="{n}_tyre" type="cylinder" size="{r!r} {w!r}" euler="90 0 0" '
+            'friction="{f!r} 0.005 0.0001" contype="1" conaffinity="1"/>'
+            '</body>').format(n=name, y=side * half, d=config.wheel_damping,
+                              m=config.wheel_mass, a=wheel_radial, b=wheel_axial, r=r,
+                              w=0.5 * config.wheel_width, f=config.friction)
+
+    return (
+        '<mujoco model="wmr">'
+        '<option timestep="{dt!r}" integrator="implicitfast"/>'
+        '<worldbody>'
+        '<geom name="floor" type="plane" size="100 100 0.1" friction="1 0.005 0.0001" '
+        'contype="1" conaffinity="1"/>'
+        '<body name="base_link" pos="0 0 {r!r}">'
+        '<freejoint name="base"/>'
+        '<inertial pos="{gx!r} 0 0" mass="{m!r}" diaginertia="{ixx!r} {iyy!r} {izz!r}"/>'
+        '<geom name="chassis" type="box" pos="-0.05 0 0.06" size="0.21 0.13 0.09" '
+        'contype="0" conaffinity="0" mass="0"/>'
+        '{left}{right}'
+        '<body name="caster" pos="{cx!r} 0 {cz!r}">'
+        '<joint name="caster_joint" type="ball" damping="1e-5"/>'
+        '<geom name="caster_ball" type="sphere" size="{cr!r}" mass="0.02" '
+        'friction="{cf!r} 0.005 0.0001" contype="1" conaffinity="1"/>'
+        '</body>'
+        '</body>'
+        '</worldbody>'
+        '<actuator>'
+        '<motor name="left_motor" joint="left_wheel_joint"/>'
+        '<motor name="right_motor" joint="right_wheel_joint"/>'
+        '</actuator>'
+        '</mujoco>').format(
+            dt=config.timestep, r=r, m=config.mass, gx=-config.mass_offset, ixx=ixx, iyy=iyy,
+            izz=izz,
+            left=wheel('left_wheel', 1.0), right=wheel('right_wheel', -1.0),
+            cx=-config.caster_offset, cz=caster_z, cr=config.caster_radius,
+            cf=config.caster_friction)
+
+
+class EnginePlant:
+    """
+    The robot in the physics engine, stepped by its caller.
+
+    :param config: what it is
+    :raises EngineUnavailable: the engine is not installed
+    """
+
+    def __init__(self, config: EngineConfig) -> None:
+        mujoco = load_mujoco()
+        self.config = config
+        self._mujoco = mujoco
+        self.model = mujoco.MjModel.from_xml_string(mjcf(config))
+        self.data = mujoco.MjData(self.model)
+        self._body = self.model.body('base_link').id
+        self._wheel_qpos = [self.model.joint(name).qposadr[0]
+                            for name in ('left_wheel_joint', 'right_wheel_joint')]
+        self._wheel_qvel = [self.model.joint(name).dofadr[0]
+                            for name in ('left_wheel_joint', 'right_wheel_joint')]
+        start = config.initial_state
+        self.data.qpos[0:3] = (start.x, start.y, config.wheel_radius)
+        self.data.qpos[3:7] = (math.cos(0.5 * start.yaw), 0.0, 0.0, math.sin(0.5 * start.yaw))
+        mujoco.mj_forward(self.model, self.data)
+        self.kinematics = DiffDriveKinematics(config.wheel_radius, config.wheel_separation,
+                                              config.ticks_per_turn, config.quadrature_factor)
+        self.odometry = DiffDriveOdometry(self.kinematics)
+        self.odometry.reset_pose(start.x, start.y, start.yaw)
+        self.loops = (WheelLoop(), WheelLoop())
+        self.pwm = (0.0, 0.0)
+        self.saturated = False
+        self._steps = 0  # engine steps taken: the plant's time, exact
+        self._targets = (0, 0)  # [counts/s], as the bridge sends them
+        self._last_counts = self.counts()
+        self._command: Command = (0.0, 0.0)
+        self._command_at: Optional[float] = None
+        self.braking = False
+
+    @property
+    def time(self) -> float:
+        """Return the plant's time [s]."""
+        return self._steps * self.config.timestep
+
+    # -- commands -------------------------------------------------------------------------
+
+    def limit(self, command: Command) -> Command:
+        """
+        Clamp a command to the limits.
+
+        :param command: (u_ref [m/s], w_ref [rad/s])
+        :returns: the command the wheels are given
+        """
+        limits = (self.config.max_linear, self.config.max_angular)
+        return tuple(max(-lim, min(lim, c)) if lim > 0.0 else c
+                     for c, lim in zip(command, limits))
+
+    def command(self, command: Command) -> Optional[Command]:
+        """
+        Take a command now: the wheel targets from the next wheel-loop period on.
+
+        :param command: (u_ref [m/s], w_ref [rad/s])
+        :returns: the command as the wheels get it (clamped), or None when it is refused
+            because it is not finite (the last one goes on acting)
+        """
+        if not all(math.isfinite(value) for value in command):
+            return None
+        self._command = self.limit((float(command[0]), float(command[1])))
+        self._command_at = self.time
+        self.braking = False
+        self._targets = tuple(int(round(target)) for target in
+                              self.kinematics.body_to_counts_per_s(*self._command))
+        return self._command
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def counts(self) -> Tuple[int, int]:
+        """Return the encoders' counts now (floor of the wheel angle in counts)."""
+        per_rad = self.kinematics.counts_per_rad
+        return tuple(int(math.floor(self.data.qpos[index] * per_rad))
+                     for index in self._wheel_qpos)
+
+    def _wheel_loop(self) -> None:
+        if self._command_at is not None and not self.braking and \
+                self.time - self._command_at > self.config.cmd_vel_timeout:
+            self.braking = True  # as the firmware's watchdog: targets to zero
+            self._targets = (0, 0)
+        counts = self.counts()
+        period = self.config.pid_period
+        outputs, saturated = [], False
+        for index, loop in enumerate(self.loops):
+            measured = (counts[index] - self._last_counts[index]) / period
+            output, wheel_saturated = loop.step(float(self._targets[index]), measured, period,
+                                                self.config.gains)
+            outputs.append(output)
+            saturated = saturated or wheel_saturated
+        self._last_counts = counts
+        self.pwm = (outputs[0], outputs[1])
+        self.saturated = saturated
+
+    def _motor_torques(self) -> Tuple[float, float]:
+        config = self.config
+        torques = []
+        for pwm, index in zip(self.pwm, self._wheel_qvel):
+            voltage = config.supply_voltage * pwm / MAX_PWM
+            current = (voltage - config.back_emf * self.data.qvel[index]) / config.resistance
+            torques.append(max(-config.max_torque,
+                               min(config.max_torque, config.back_emf * current)))
+        return torques[0], torques[1]
+
+    def _apply_load(self) -> Tuple[float, float]:
+        state = self.truth()
+        force, torque = self.config.disturbance(self.time, state)
+        load = self.data.xfrc_applied[self._body]
+        load[0] = force * math.cos(state.yaw)
+        load[1] = force * math.sin(state.yaw)
+        load[5] = torque
+        return force, torque
+
+    def advance(self, dt: float) -> None:
+        """
+        Advance the engine by ``dt`` (whole engine steps; the wheel loop at its period).
+
+        :param dt: [s], a whole number of engine steps
+        """
+        steps = int(round(dt / self.config.timestep))
+        per_pid = self.config.steps_per_pid
+        mujoco, model, data = self._mujoco, self.model, self.data
+        for _ in range(steps):
+            if self._steps % per_pid == 0:
+                self._wheel_loop()
+            data.ctrl[0:2] = self._motor_torques()
+            self._apply_load()
+            mujoco.mj_step(model, data)
+            self._steps += 1
+
+    # -- sensors --------------------------------------------------------------------------
+
+    def truth(self) -> RobotState:
+        """Return the chassis' true pose and body velocities (ground truth)."""
+        w_, x_, y_, z_ = self.data.qpos[3:7]
+        yaw = math.atan2(2.0 * (w_ * z_ + x_ * y_), 1.0 - 2.0 * (y_ * y_ + z_ * z_))
+        vx, vy = self.data.qvel[0], self.data.qvel[1]
+        return RobotState(float(self.data.qpos[0]), float(self.data.qpos[1]), yaw,
+                          vx * math.cos(yaw) + vy * math.sin(yaw), float(self.data.qvel[5]))
+
+    def measure(self) -> Measurement:
+        """
+        Read the encoders now and update the odometry from them.
+
+        :returns: the odometry (pose and velocities from the counts), the quantized wheel
+            angles, their speeds and the true load
+        """
+        per_rad = self.kinematics.counts_per_rad
+        left, right = (count / per_rad for count in self.counts())
+        self.odometry.update(self.time, left, right)
+        odometry = self.odometry
+        state = RobotState(odometry.x, odometry.y, odometry.yaw, odometry.linear,
+                           odometry.angular)
+        return Measurement(self.time, state, (left, right),
+                           self.kinematics.body_to_wheels(state.u, state.w),
+                           self.config.disturbance(self.time, self.truth()))
