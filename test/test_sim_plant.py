@@ -1,5 +1,6 @@
 """The sim_plant node's wiring in-process: refused configurations, publication grids."""
 
+import math
 import subprocess
 import sys
 import types
@@ -210,3 +211,38 @@ def test_a_push_adds_to_the_configured_load_from_the_next_step_on_its_own_robot(
     first._on_push(_push(0.0, 0.0))  # removed
     plant.advance()
     assert loads['robot1'][-1] == pytest.approx((0.1, 0.0))
+
+
+def test_the_engine_plant_drives_from_the_nodes_parameters(make_plant):
+    from wmr_backstepping.runtime.engine import EnginePlant
+
+    plant = make_plant(engine='mujoco', control_period=0.02, initial_x=2.0, initial_y=3.0,
+                       initial_yaw=0.5, disturbance='step', disturbance_start=0.5,
+                       disturbance_force=-0.5, disturbance_torque=0.0)
+    channel = plant.channels[0]
+    assert isinstance(channel.plant, EnginePlant)
+    sent = []
+    channel.odom_pub.publish = lambda msg: sent.append(msg.pose.pose.position.x)
+    plant.publish_measurement()
+    for _ in range(100):  # 2 s
+        plant._take(channel, (0.3, 0.0))
+        plant.advance()
+    truth = channel.plant.truth()
+    # The pose it started from, the heading it drives along, the node's odometry from its
+    # encoders, the configured push (with the page's on top) in the engine.
+    distance = math.hypot(truth.x - 2.0, truth.y - 3.0)
+    assert 0.5 < distance < 0.6  # 0.3 m/s for 2 s, less the wheel loop's start
+    assert math.atan2(truth.y - 3.0, truth.x - 2.0) == pytest.approx(0.5, abs=0.01)
+    assert truth.yaw == pytest.approx(0.5, abs=0.01)
+    assert sent[-1] == pytest.approx(truth.x, abs=0.005)
+    assert channel.plant.measure().load == (-0.5, 0.0)
+
+
+@pytest.mark.parametrize('fields,message', [
+    ({'velocity_noise': [0.01, 0.0]}, 'engine mujoco has no velocity_noise of its own'),
+    ({'command_latency': 0.01}, 'engine mujoco has no command_latency of its own'),
+    ({'encoder_ticks': 100}, "engine mujoco has the firmware's encoders"),
+])
+def test_the_engine_plant_refuses_what_only_the_model_has(make_plant, fields, message):
+    with pytest.raises(ConfigError, match=message):
+        make_plant(engine='mujoco', **fields)

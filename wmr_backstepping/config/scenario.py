@@ -20,9 +20,14 @@ from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import (
     DynamicParameters, preset, RobotParameters, RobotState)
 from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
-from wmr_backstepping.runtime.plant import PlantConfig
+from wmr_backstepping.runtime.engine import (
+    EngineConfig, EnginePlant, EngineUnavailable, load_mujoco)
+from wmr_backstepping.runtime.plant import Plant, PlantConfig
 from wmr_backstepping.runtime.simulator import Scenario, stability_path
 import yaml
+
+#: The engine's encoders: the firmware's pulses per wheel turn (x 4 counts).
+ENGINE_TICKS = EngineConfig().ticks_per_turn
 
 Values = Mapping[str, Any]
 
@@ -123,6 +128,50 @@ def plant_config(values: Values) -> PlantConfig:
         values, robot=robot_parameters(values), initial_state=initial_state(values),
         disturbance=disturbance(values), max_linear=values['linear.x.max_velocity'],
         max_angular=values['angular.z.max_velocity']))
+
+
+def make_plant(values: Values, config: PlantConfig) -> Union[Plant, EnginePlant]:
+    """
+    Build what ``sim_plant`` simulates: the model, or the robot in the physics engine.
+
+    The engine's robot takes the configuration's geometry, mass, pose, load, limits and
+    command timeout; it has its own encoders (the firmware's 600 pulses x 4 per turn),
+    wheel loop and motors instead of the model's dynamics, noise and latency.
+
+    :param values: ``sim_plant``'s parameter values (``engine``)
+    :param config: the simulated robot
+    :returns: the plant
+    :raises EngineUnavailable: ``engine`` is mujoco and MuJoCo is not installed
+    """
+    if values['engine'] != 'mujoco':
+        return Plant(config)
+    return EnginePlant(EngineConfig(
+        wheel_radius=config.wheel_radius, wheel_separation=config.wheel_separation,
+        mass=config.robot.mass, initial_state=config.initial_state,
+        disturbance=config.disturbance, max_linear=config.max_linear,
+        max_angular=config.max_angular, cmd_vel_timeout=config.cmd_vel_timeout))
+
+
+def check_engine(values: Values) -> None:
+    """
+    Refuse what the physics engine's robot cannot be given.
+
+    :param values: ``sim_plant``'s parameter values
+    :raises ValueError: the engine is missing, or a model-only parameter is set
+    """
+    if values['engine'] != 'mujoco':
+        return
+    try:
+        load_mujoco()
+    except EngineUnavailable as exc:
+        raise ValueError('engine mujoco: {}'.format(exc)) from None
+    if values['encoder_ticks'] not in (0, ENGINE_TICKS):
+        raise ValueError("engine mujoco has the firmware's encoders ({} pulses per turn): "
+                         'encoder_ticks must be 0 or {}'.format(ENGINE_TICKS, ENGINE_TICKS))
+    for name in ('command_latency', 'velocity_noise'):
+        if any(values[name]) if isinstance(values[name], list) else values[name]:
+            raise ValueError('engine mujoco has no {} of its own (its sensors are the '
+                             'encoders, its delay the wheel loop): leave it 0'.format(name))
 
 
 def initial_state(values: Values) -> RobotState:

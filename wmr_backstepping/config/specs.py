@@ -67,6 +67,9 @@ CONTROL_PERIOD = ParamSpec(
     '(reference, odom and control rate)',
     min_value=1e-4, max_value=1.0, read_only=True)
 
+#: What sim_plant simulates (runtime/plant.py, runtime/engine.py).
+ENGINES = ('model', 'mujoco')
+
 #: How a node process waits for work. ``single_threaded`` is rclpy's standard executor;
 #: ``events`` is rclpy's experimental C++ EventsExecutor, about three times cheaper per
 #: delivered message here (docs/performance.md), which lock-step scenarios need.
@@ -315,6 +318,10 @@ SIM_PLANT: List[ParamSpec] = [
               '[rad/s]; 0 = none', min_value=0.0, read_only=True),
     ParamSpec('seed', _plant('seed'), 'random seed of the sensor noise', min_value=0,
               read_only=True),
+    ParamSpec('engine', 'model', 'what is simulated: model (the De La Cruz model the '
+              'controllers assume, RK4) or mujoco (the robot in the MuJoCo physics engine: '
+              "wheels on a floor under the firmware's wheel loop, runtime/engine.py; pip "
+              'install mujoco)', choices=ENGINES, read_only=True),
     CMD_VEL_STAMPED,
     ParamSpec('clock_period', field_default(Scenario, 'clock_period'), 'publish /clock every '
               "this much simulated time [s], like a simulator's clock rate; node clocks "

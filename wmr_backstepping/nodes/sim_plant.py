@@ -2,7 +2,9 @@
 ``sim_plant``: the simulated robots, ``cmd_vel`` -> ``odom``, ``joint_states``, ``disturbance``.
 
 An adapter around :class:`~wmr_backstepping.runtime.plant.Plant` (the pure simulator's
-plant), one per robot. With ``robots`` empty it simulates one robot on ``odom``,
+plant), or with ``engine: mujoco`` around
+:class:`~wmr_backstepping.runtime.engine.EnginePlant` (the robot in the MuJoCo physics
+engine), one per robot. With ``robots`` empty it simulates one robot on ``odom``,
 ``cmd_vel``, ...; with ``robots: [robot1, robot2, ...]`` each robot has its own topics
 ``<robot>/odom``, ``<robot>/cmd_vel``, ... and frames ``<robot>/odom``,
 ``<robot>/base_link``, like one simulator serving many robots. It can own time
@@ -41,7 +43,7 @@ from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
-from wmr_backstepping.runtime.plant import Measurement, Plant, PlantConfig, PlantDiverged
+from wmr_backstepping.runtime.plant import Measurement, PlantConfig, PlantDiverged
 
 
 #: odom keeps its last 1000 messages (5 s at 200 Hz) for late readers: a recorder or viewer
@@ -105,6 +107,7 @@ def check_plant(values: Dict[str, Any]) -> None:
         raise ValueError('robots must not name a robot twice: {}'.format(robots))
     robot_poses(values)
     scenario.plant_config(values)
+    scenario.check_engine(values)
 
 
 class RobotChannel:
@@ -124,7 +127,8 @@ class RobotChannel:
         self.odom_tf = odom_tf
         prefix = name + '/' if name else ''
         self.load = PushedLoad(config.disturbance)
-        self.plant = Plant(dataclasses.replace(config, disturbance=self.load))
+        self.plant = scenario.make_plant(values, dataclasses.replace(config,
+                                                                     disturbance=self.load))
         self.lock_step: Optional[LockStep] = None
         if values['lock_step']:
             self.lock_step = LockStep(values['lock_step_timeout'])

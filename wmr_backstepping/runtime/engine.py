@@ -342,6 +342,11 @@ class EnginePlant:
 
     # -- sensors --------------------------------------------------------------------------
 
+    @property
+    def state(self) -> RobotState:
+        """Return the true state, as :attr:`Plant.state <.plant.Plant>` is."""
+        return self.truth()
+
     def truth(self) -> RobotState:
         """Return the chassis' true pose and body velocities (ground truth)."""
         w_, x_, y_, z_ = self.data.qpos[3:7]
