@@ -31,7 +31,7 @@ from wmr_backstepping.core.disturbance import Disturbance
 from wmr_backstepping.core.model import RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.core.wheel_pid import MAX_PWM, PID_PERIOD, WheelGains, WheelLoop
-from wmr_backstepping.runtime.plant import Measurement
+from wmr_backstepping.runtime.plant import clamp, Measurement
 
 Command = Tuple[float, float]
 
@@ -257,9 +257,7 @@ class EnginePlant:
         :param command: (u_ref [m/s], w_ref [rad/s])
         :returns: the command the wheels are given
         """
-        limits = (self.config.max_linear, self.config.max_angular)
-        return tuple(max(-lim, min(lim, c)) if lim > 0.0 else c
-                     for c, lim in zip(command, limits))
+        return clamp(command, self.config.max_linear, self.config.max_angular)
 
     def command(self, command: Command) -> Optional[Command]:
         """

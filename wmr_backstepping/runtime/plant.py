@@ -29,6 +29,19 @@ _DUE = 1e-12
 NORMALS_BLOCK = 512
 
 
+def clamp(command: Command, max_linear: float, max_angular: float) -> Command:
+    """
+    Clamp a command to actuator limits.
+
+    :param command: (u_ref [m/s], w_ref [rad/s])
+    :param max_linear: limit on u_ref [m/s]; 0 = none
+    :param max_angular: limit on w_ref [rad/s]; 0 = none
+    :returns: the command the actuators can follow
+    """
+    return tuple(max(-limit, min(limit, value)) if limit > 0.0 else value
+                 for value, limit in zip(command, (max_linear, max_angular)))
+
+
 class PlantDiverged(ArithmeticError):
     """The model's state left the finite numbers: the run cannot go on."""
 
@@ -128,9 +141,7 @@ class Plant:
         :param command: (u_ref [m/s], w_ref [rad/s])
         :returns: the command the actuators can follow
         """
-        limits = (self.config.max_linear, self.config.max_angular)
-        return tuple(max(-lim, min(lim, c)) if lim > 0.0 else c
-                     for c, lim in zip(command, limits))
+        return clamp(command, self.config.max_linear, self.config.max_angular)
 
     def command(self, command: Command) -> Optional[Command]:
         """

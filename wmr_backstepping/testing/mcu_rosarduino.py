@@ -12,9 +12,10 @@ import math
 import random
 from typing import Callable, Dict, List, Optional, Tuple
 
+from wmr_backstepping.core.wheel_pid import WheelLoop
 from wmr_backstepping.hardware import rosarduino
 from wmr_backstepping.testing.emulated_robot import EmulatedRobot, MAX_PWM
-from wmr_backstepping.testing.mcu_common import Pid, wrap_int32
+from wmr_backstepping.testing.mcu_common import wrap_int32
 
 #: After a reboot (not the power-on one) the bootloader ignores the host this long [s].
 BOOT_SILENCE = 0.5
@@ -37,7 +38,8 @@ class RosArduinoMcu:
         self.robot = robot
         self.pid_period = 1.0 / rosarduino.PID_RATE
         self.gains = (20, 12, 0, 50)  # Kp, Kd, Ki, Ko: that firmware's defaults
-        self.pids = (Pid(), Pid())
+        # The wheels' memory; this firmware's own law below, not WheelLoop.step's.
+        self.pids = (WheelLoop(), WheelLoop())
         self._counter_start = counter_start
         self.boot(0.0, first=True)
         self.drop_replies = 0
