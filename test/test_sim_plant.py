@@ -246,3 +246,20 @@ def test_the_engine_plant_drives_from_the_nodes_parameters(make_plant):
 def test_the_engine_plant_refuses_what_only_the_model_has(make_plant, fields, message):
     with pytest.raises(ConfigError, match=message):
         make_plant(engine='mujoco', **fields)
+
+
+def test_lock_step_waits_until_every_clock_reader_shown_is_matched(make_plant, monkeypatch):
+    plant = make_plant(lock_step=True, cmd_vel_stamped=True)
+    channel = plant.channels[0]
+    reader = types.SimpleNamespace(node_name='observer')
+    shown = {channel.odom_topic: [reader], '/clock': [reader]}
+    monkeypatch.setattr(plant, 'get_subscriptions_info_by_topic',
+                        lambda topic: shown.get(topic, []))
+    monkeypatch.setattr(plant, 'count_publishers', lambda topic: 1)
+    monkeypatch.setattr(channel.odom_pub, 'get_subscription_count', lambda: 1)
+    clock_matched = [0]
+    monkeypatch.setattr(plant.clock_pub, 'get_subscription_count', lambda: clock_matched[0])
+    # The observer's odom reader is matched, its /clock reader only shown: not yet.
+    assert not plant._ready()
+    clock_matched[0] = 1
+    assert plant._ready()

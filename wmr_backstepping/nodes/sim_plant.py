@@ -455,6 +455,11 @@ class SimPlant(Node):
 
     def _ready(self) -> bool:
         """Whether every robot's controllers (and ``wait_for_nodes``) are connected."""
+        if self.clock_pub is not None and self.clock_pub.get_subscription_count() < len(
+                self.get_subscriptions_info_by_topic('/clock')):
+            # As for odom: a /clock reader the graph shows but this writer has not matched
+            # yet would miss the first instants (a recorder or an observer from t = 0).
+            return False
         return all(self._connected(channel) for channel in self.channels)
 
     def _lock_step_watch(self) -> None:
