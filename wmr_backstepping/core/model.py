@@ -193,6 +193,19 @@ def phi_jacobian(p: DynamicParameters, u: float, w: float) -> Tuple[Vector2, Vec
             (-p.theta5 * w / p.theta2, -(p.theta5 * u + p.theta6) / p.theta2))
 
 
+def quaternion_yaw(w: float, x: float, y: float, z: float) -> float:
+    """
+    Return the yaw of a rotation quaternion (about z, as REP-103 has it).
+
+    :param w: scalar part
+    :param x: vector part, x
+    :param y: vector part, y
+    :param z: vector part, z
+    :returns: yaw [rad] in (-pi, pi]
+    """
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 @dataclass(frozen=True)
 class RobotState:
     """

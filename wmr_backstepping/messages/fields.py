@@ -6,9 +6,9 @@ no message package, so the bag analysis needs no ROS install. The nodes use thes
 :mod:`wmr_backstepping.messages.conversions`, where messages are also built.
 """
 
-import math
 from typing import Any, List, Tuple
 
+from wmr_backstepping.core.model import quaternion_yaw
 from wmr_backstepping.core.trajectory import TrajectorySample
 
 
@@ -61,7 +61,7 @@ def quaternion_to_yaw(q: Any) -> float:
     :param q: the quaternion
     :returns: yaw [rad] in (-pi, pi]
     """
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return quaternion_yaw(q.w, q.x, q.y, q.z)
 
 
 def _point_sample(stamp: float, point: Any) -> TrajectorySample:

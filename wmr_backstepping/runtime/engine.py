@@ -28,7 +28,7 @@ import math
 from typing import Any, Optional, Tuple
 
 from wmr_backstepping.core.disturbance import Disturbance
-from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.model import quaternion_yaw, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.core.wheel_pid import MAX_PWM, PID_PERIOD, WheelGains, WheelLoop
 from wmr_backstepping.runtime.plant import clamp, Measurement
@@ -347,8 +347,7 @@ class EnginePlant:
 
     def truth(self) -> RobotState:
         """Return the chassis' true pose and body velocities (ground truth)."""
-        w_, x_, y_, z_ = self.data.qpos[3:7]
-        yaw = math.atan2(2.0 * (w_ * z_ + x_ * y_), 1.0 - 2.0 * (y_ * y_ + z_ * z_))
+        yaw = quaternion_yaw(*self.data.qpos[3:7])
         vx, vy = self.data.qvel[0], self.data.qvel[1]
         return RobotState(float(self.data.qpos[0]), float(self.data.qpos[1]), yaw,
                           vx * math.cos(yaw) + vy * math.sin(yaw), float(self.data.qvel[5]))
