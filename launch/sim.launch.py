@@ -1,14 +1,18 @@
 """
 Start the simulated closed loop: trajectory, both controllers and the plant.
 
-``ros2 launch wmr_backstepping sim.launch.py [params_file:=FILE] [mode:=MODE]
-[namespace:=NS] [robots:=N] [record:=true] [bag:=DIR] [robot_description:=false]``.
+``ros2 launch wmr_backstepping sim.launch.py [params_file:=FILE] [engine:=model|mujoco]
+[mode:=MODE] [namespace:=NS] [robots:=N] [record:=true] [bag:=DIR]
+[robot_description:=false]``.
 
-Every node reads the same parameter file; the plant owns time (``/clock``, global in any
-namespace) and the others use sim time, as the file says. ``mode`` and ``bag`` override
-the file only when given (a parameter file of their own, keyed by the node's full name,
-after the file); left empty, the file's value stands. ``namespace`` puts every node in that
-namespace (the shipped files' ``/**/<node>:`` sections match in any). With
+``engine:=mujoco`` simulates the robot in the MuJoCo physics engine instead of the model
+and, with no ``params_file``, runs ``config/mujoco_circle.yaml`` (else
+``config/paper_circle.yaml``). Every node reads the same parameter file; the plant owns
+time (``/clock``, global in any namespace) and the others use sim time, as the file says.
+``mode``, ``engine`` and ``bag`` override the file only when given (a parameter file of
+their own, keyed by the node's full name, after the file); left empty, the file's value
+stands. ``namespace`` puts every node in that namespace (the shipped files'
+``/**/<node>:`` sections match in any). With
 ``robot_description`` (default true) ``robot_state_publisher`` publishes ``urdf/wmr.urdf``
 when that package is installed; otherwise one info line says it is skipped.
 
@@ -24,21 +28,27 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
 from wmr_backstepping.config.graphs import GRAPHS
 from wmr_backstepping.launch_graph import (
-    default_params_file, graph_actions, parameter_file_argument, shared_arguments)
+    engine_argument, engine_params_file, graph_actions, shared_arguments)
 
 GRAPH = GRAPHS['sim']
 #: launch argument -> (node, parameter) it overrides when given (not empty).
-OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output')}
+OVERRIDES = {'mode': ('dynamic_controller', 'mode'), 'bag': ('recorder', 'output'),
+             'engine': ('sim_plant', 'engine')}
 
 
 def _actions(context) -> list:
+    engine_params_file(context, GRAPH)
     return graph_actions(context, GRAPH, OVERRIDES)
 
 
 def generate_launch_description() -> LaunchDescription:
     """Build the launch description."""
     return LaunchDescription([
-        *parameter_file_argument(default_params_file(GRAPH)),
+        DeclareLaunchArgument('params_file', default_value='',
+                              description='ROS 2 parameter file configuring every node; '
+                              'empty: {} ({} with engine:=mujoco)'.format(
+                                  GRAPH.scenario_file(), GRAPH.scenario_file('mujoco'))),
+        *engine_argument(),
         *shared_arguments(),
         DeclareLaunchArgument('robots', default_value='1',
                               description='robots to simulate: one plant for all under one '

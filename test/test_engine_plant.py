@@ -56,8 +56,11 @@ def test_the_robot_at_rest_stays_at_rest():
     assert abs(settled.u) < 1e-6 and abs(settled.w) < 1e-6
     assert math.hypot(truths[-1].x - truths[50].x, truths[-1].y - truths[50].y) < 1e-6
     assert plant.pwm == (0.0, 0.0)  # a zero target switches the motors off
-    odometry = measurements[-1].state
-    assert (odometry.x, odometry.y, odometry.yaw) == (2.0, 3.0, 0.5)
+    # The wheels turn at most a count as the robot settles on its contacts.
+    odometry, count = measurements[-1].state, 1.0 / plant.kinematics.counts_per_rad
+    assert math.hypot(odometry.x - 2.0, odometry.y - 3.0) <= plant.config.wheel_radius * count
+    assert abs(odometry.yaw - 0.5) <= 2.0 * plant.config.wheel_radius * count / 0.33
+    assert measurements[-1].state == measurements[50].state
 
 
 def test_a_constant_command_settles_and_drives_its_circle():
@@ -72,8 +75,8 @@ def test_a_constant_command_settles_and_drives_its_circle():
     u = np.array([state.u for state in late])
     w = np.array([state.w for state in late])
     assert np.mean(u) == pytest.approx(0.3, rel=0.01)
-    # The body turns a little less than its wheels say: the tyres scrub and the caster drags.
-    assert 0.9 * 0.3 < np.mean(w) < 0.3
+    # The tyres touch the floor at their mid-planes: the body turns as its wheels say.
+    assert np.mean(w) == pytest.approx(0.3, rel=0.01)
     # The circle it drives: radius u / w, from the positions (a least-squares circle).
     x = np.array([state.x for state in late])
     y = np.array([state.y for state in late])

@@ -23,6 +23,8 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from wmr_backstepping.config.graphs import Graph
+from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.runtime.engine import ENGINES
 import yaml
 
 PACKAGE = 'wmr_backstepping'
@@ -183,9 +185,34 @@ def _group_overrides(context, names: Sequence[str], namespace: str,
     return [path]
 
 
-def default_params_file(graph: Graph) -> str:
-    """Return the installed path of a graph's default parameter file."""
-    return os.path.join(get_package_share_directory(PACKAGE), 'config', graph.default_file)
+def default_params_file(graph: Graph, engine: str = '') -> str:
+    """Return the installed path of a graph's default parameter file (for an engine)."""
+    return os.path.join(get_package_share_directory(PACKAGE), 'config',
+                        graph.scenario_file(engine))
+
+
+def engine_params_file(context, graph: Graph) -> None:
+    """
+    Give ``params_file`` its default when it is empty: the graph's file for ``engine``.
+
+    :raises RuntimeError: the graph has no file for that engine
+    """
+    if LaunchConfiguration('params_file').perform(context):
+        return
+    try:
+        path = default_params_file(graph, LaunchConfiguration('engine').perform(context))
+    except ConfigError as exc:
+        raise RuntimeError(str(exc)) from None
+    context.launch_configurations['params_file'] = path
+
+
+def engine_argument() -> list:
+    """Declare ``engine``: what sim_plant simulates."""
+    return [DeclareLaunchArgument(
+        'engine', default_value='', choices=['', *ENGINES],
+        description="sim_plant's engine: model (the De La Cruz model) or mujoco (the robot "
+        "in the MuJoCo physics engine); with no params_file it picks the engine's "
+        "scenario file; empty: the parameter file's")]
 
 
 def graph_actions(context, graph: Graph, overrides: Dict[str, Tuple[str, str]],

@@ -31,12 +31,33 @@ class Graph:
     :param default_file: the parameter file (``config/``) it runs when given none
     :param robots: it runs several robots under its one plant (``--robots``, ``robots:=``)
     :param robot_description: its launch file offers ``robot_state_publisher``
+    :param engine_files: (engine, the file it runs given none) for each engine of
+        ``sim_plant`` but the model (``--engine``, ``engine:=``)
     """
 
     nodes: Tuple[str, ...]
     default_file: str
     robots: bool = False
     robot_description: bool = False
+    engine_files: Tuple[Tuple[str, str], ...] = ()
+
+    def scenario_file(self, engine: str = '') -> str:
+        """
+        Return the parameter file (``config/``) it runs when given none.
+
+        :param engine: sim_plant's engine; '' or ``model``: the graph's own file
+        :returns: the file's name
+        :raises ConfigError: the graph has no file for that engine
+        """
+        if engine in ('', 'model'):
+            return self.default_file
+        files = dict(self.engine_files)
+        if engine not in files:
+            raise ConfigError('engine {} runs the graphs {} (or give a parameter file of '
+                              'your own)'.format(engine, ', '.join(
+                                  name for name, graph in GRAPHS.items()
+                                  if engine in dict(graph.engine_files))))
+        return files[engine]
 
     @property
     def ends_run(self) -> str:
@@ -57,10 +78,11 @@ _TRACKING = ('trajectory_generator', 'kinematic_controller', 'dynamic_controller
 
 GRAPHS: Dict[str, Graph] = {
     'sim': Graph(_TRACKING + ('sim_plant',), 'paper_circle.yaml', robots=True,
-                 robot_description=True),
+                 robot_description=True, engine_files=(('mujoco', 'mujoco_circle.yaml'),)),
     'hardware': Graph(_TRACKING + ('arduino_bridge',), 'hardware.yaml'),
     'planner': Graph(_TRACKING + ('web_planner', 'sim_plant'), 'planner.yaml'),
-    'excite': Graph(('sim_plant', 'excitation'), 'excite_sim.yaml'),
+    'excite': Graph(('sim_plant', 'excitation'), 'excite_sim.yaml',
+                    engine_files=(('mujoco', 'excite_mujoco.yaml'),)),
     'excite-hardware': Graph(('arduino_bridge', 'excitation'), 'hardware.yaml'),
 }
 

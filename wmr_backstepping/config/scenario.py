@@ -20,9 +20,8 @@ from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import (
     DynamicParameters, preset, RobotParameters, RobotState)
 from wmr_backstepping.core.trajectory import make_trajectory, Trajectory
-from wmr_backstepping.runtime.engine import (
-    EngineConfig, EnginePlant, EngineUnavailable, load_mujoco)
-from wmr_backstepping.runtime.plant import Plant, PlantConfig
+from wmr_backstepping.runtime.engine import EngineConfig, EngineUnavailable, load_mujoco
+from wmr_backstepping.runtime.plant import PlantConfig
 from wmr_backstepping.runtime.simulator import Scenario, stability_path
 import yaml
 
@@ -130,28 +129,6 @@ def plant_config(values: Values) -> PlantConfig:
         max_angular=values['angular.z.max_velocity']))
 
 
-def make_plant(values: Values, config: PlantConfig) -> Union[Plant, EnginePlant]:
-    """
-    Build what ``sim_plant`` simulates: the model, or the robot in the physics engine.
-
-    The engine's robot takes the configuration's geometry, mass, pose, load, limits and
-    command timeout; it has its own encoders (the firmware's 600 pulses x 4 per turn),
-    wheel loop and motors instead of the model's dynamics, noise and latency.
-
-    :param values: ``sim_plant``'s parameter values (``engine``)
-    :param config: the simulated robot
-    :returns: the plant
-    :raises EngineUnavailable: ``engine`` is mujoco and MuJoCo is not installed
-    """
-    if values['engine'] != 'mujoco':
-        return Plant(config)
-    return EnginePlant(EngineConfig(
-        wheel_radius=config.wheel_radius, wheel_separation=config.wheel_separation,
-        mass=config.robot.mass, initial_state=config.initial_state,
-        disturbance=config.disturbance, max_linear=config.max_linear,
-        max_angular=config.max_angular, cmd_vel_timeout=config.cmd_vel_timeout))
-
-
 def check_engine(values: Values) -> None:
     """
     Refuse what the physics engine's robot cannot be given.
@@ -245,23 +222,26 @@ def node_values(document: Mapping[str, Any], node_name: str, specs) -> Dict[str,
         raise ConfigError('{}: {}'.format(node_name, exc)) from None
 
 
-def check_stability_path(document: Mapping[str, Any], plant: PlantConfig) -> None:
+def check_stability_path(document: Mapping[str, Any], plant: PlantConfig,
+                         engine: str = 'model') -> None:
     """
     Refuse a file whose dynamic controller is told another path than its plant has.
 
     The pure simulator's gain/rate check takes the command latency and the measurement path
-    from the plant itself; the dynamic controller node only knows what its
+    from the plant itself (the engine's robot: its encoders, and the latency the file tells,
+    its wheel loop's delay being no parameter); the dynamic controller node only knows what its
     ``stability_command_latency`` and ``stability_measurement`` say. When the file sets them
     they must agree with ``sim_plant``, or the graph and the simulator would check different
     loops. (Left unset, the node checks without them: the simulator is then the stricter.)
 
     :param document: parsed parameter file
     :param plant: the file's plant
+    :param engine: what simulates it (``sim_plant``'s ``engine``)
     :raises ConfigError: a disagreement, saying what to set
     """
     given = node_parameters(document, 'dynamic_controller')
-    latency, measurement = stability_path(plant)
     told = given.get('stability_command_latency')
+    latency, measurement = stability_path(plant, engine, float(told or 0.0))
     if told is not None and abs(float(told) - latency) > 1e-9:
         raise ConfigError(
             'dynamic_controller: stability_command_latency {:g} s but sim_plant has '
@@ -271,9 +251,10 @@ def check_stability_path(document: Mapping[str, Any], plant: PlantConfig) -> Non
     if told is not None and told != measurement:
         raise ConfigError(
             'dynamic_controller: stability_measurement {} but sim_plant measures {} '
-            '(encoder_ticks {}): set stability_measurement: {}'.format(
+            '({}): set stability_measurement: {}'.format(
                 told, 'through its encoders' if measurement == 'encoder' else 'exactly',
-                plant.encoder_ticks, measurement))
+                'engine mujoco' if engine == 'mujoco' else
+                'encoder_ticks {}'.format(plant.encoder_ticks), measurement))
 
 
 def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
@@ -300,10 +281,14 @@ def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
         robot = plant_config(plant)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    check_stability_path(document, robot)
+    try:
+        check_engine(plant)
+    except ValueError as exc:
+        raise ConfigError('sim_plant: {}'.format(exc)) from None
+    check_stability_path(document, robot, plant['engine'])
     try:
         return Scenario(
-            plant=robot, trajectory=trajectory(generator),
+            plant=robot, engine=plant['engine'], trajectory=trajectory(generator),
             controller_robot=robot_parameters(dynamic),
             kinematic=kinematic_gains(kinematic), dynamic=dynamic_gains(dynamic),
             mode=dynamic['mode'], duration=plant['duration'],
@@ -312,6 +297,7 @@ def load_scenario(source: Union[str, Path, Mapping[str, Any]]) -> Scenario:
             trajectory_start=generator['start_time'],
             kinematic_timeout=kinematic['input_timeout'],
             dynamic_timeout=dynamic['input_timeout'],
-            stability_velocity_range=tuple(dynamic['stability_velocity_range']))
+            stability_velocity_range=tuple(dynamic['stability_velocity_range']),
+            stability_command_latency=dynamic['stability_command_latency'])
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

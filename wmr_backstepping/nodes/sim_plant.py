@@ -42,6 +42,7 @@ from wmr_backstepping.nodes.clocks import SteadyClock
 from wmr_backstepping.nodes.odom_tf import OdomBroadcaster
 from wmr_backstepping.nodes.parameters import builds, declare_parameters
 from wmr_backstepping.nodes.process import run_node
+from wmr_backstepping.runtime.engine import make_plant
 from wmr_backstepping.runtime.lockstep import crossed, LockStep, percentiles
 from wmr_backstepping.runtime.plant import Measurement, PlantConfig, PlantDiverged
 
@@ -127,8 +128,8 @@ class RobotChannel:
         self.odom_tf = odom_tf
         prefix = name + '/' if name else ''
         self.load = PushedLoad(config.disturbance)
-        self.plant = scenario.make_plant(values, dataclasses.replace(config,
-                                                                     disturbance=self.load))
+        self.plant = make_plant(dataclasses.replace(config, disturbance=self.load),
+                                values['engine'])
         self.lock_step: Optional[LockStep] = None
         if values['lock_step']:
             self.lock_step = LockStep(values['lock_step_timeout'])

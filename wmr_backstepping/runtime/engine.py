@@ -25,18 +25,22 @@ caster and a speed loop between their command and the motion.
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Optional, Tuple
+from typing import Any, Optional, Tuple, Union
+
+import numpy as np
 
 from wmr_backstepping.core.disturbance import Disturbance
 from wmr_backstepping.core.model import quaternion_yaw, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.core.wheel_pid import MAX_PWM, PID_PERIOD, WheelGains, WheelLoop
-from wmr_backstepping.runtime.plant import clamp, Measurement
+from wmr_backstepping.runtime.plant import clamp, Measurement, Plant, PlantConfig, PlantDiverged
 
 Command = Tuple[float, float]
 
 #: What to run when the engine is missing.
 INSTALL = 'pip install mujoco'
+#: What a simulated robot can be: the model the controllers assume, or the engine's robot.
+ENGINES = ('model', 'mujoco')
 
 
 class EngineUnavailable(RuntimeError):
@@ -153,7 +157,10 @@ def mjcf(config: EngineConfig) -> str:
 
     The chassis frame is the axle centre at wheel-centre height (``base_link``); the wheels
     turn about +y (a positive angle rolls forward), driven by torque motors; the caster is
-    a ball on a ball joint. Only the wheels and the caster touch the floor.
+    a ball on a ball joint. Only the wheels and the caster touch the floor. A tyre touches
+    it at its mid-plane, as a rounded tyre's contact patch does: its contact shape is a
+    sphere of the wheel's radius (the cylinder, the wheel's shape, would touch at both rims
+    and scrub, turning the body 2 % less than its wheels say, a robot with no tyre).
 
     :param config: the robot
     :returns: the model's XML
@@ -169,20 +176,37 @@ def mjcf(config: EngineConfig) -> str:
             '<body name="{n}" pos="0 {y!r} 0">'
             '<joint name="{n}_joint" type="hinge" axis="0 1 0" damping="{d!r}"/>'
             '<inertial pos="0 0 0" mass="{m!r}" diaginertia="{a!r} {b!r} {a!r}"/>'
-            '<geom name="{n}_tyre" type="cylinder" size="{r!r} {w!r}" euler="90 0 0" '
-            'friction="{f!r} 0.005 0.0001" contype="1" conaffinity="1"/>'
+            '<geom name="{n}_rim" type="cylinder" size="{r!r} {w!r}" euler="90 0 0" '
+            'contype="0" conaffinity="0" mass="0"/>'
+            '<geom name="{n}_tyre" type="sphere" size="{r!r}" '
+            'friction="{f!r} 0.005 0.0001" contype="1" conaffinity="1" mass="0"/>'
             '</body>').format(n=name, y=side * half, d=config.wheel_damping,
                               m=config.wheel_mass, a=wheel_radial, b=wheel_axial, r=r,
                               w=0.5 * config.wheel_width, f=config.friction)
 
+    # The DC motor at the wheel: torque = k (V pwm / MAX_PWM - k speed) / R, an affine
+    # actuator of the PWM duty (gain k V / (R MAX_PWM), bias -k^2 / R times the joint's
+    # speed), clipped at the driver's limit.
+    gain = config.back_emf * config.supply_voltage / (config.resistance * MAX_PWM)
+    damping = -config.back_emf ** 2 / config.resistance
+
+    def motor(side: str) -> str:
+        return (
+            '<general name="{s}_motor" joint="{s}_wheel_joint" ctrllimited="true" '
+            'ctrlrange="{lo!r} {hi!r}" forcelimited="true" forcerange="{tlo!r} {thi!r}" '
+            'gainprm="{g!r}" biastype="affine" biasprm="0 0 {b!r}"/>').format(
+                s=side, lo=-float(MAX_PWM), hi=float(MAX_PWM), tlo=-config.max_torque,
+                thi=config.max_torque, g=gain, b=damping)
+
     return (
         '<mujoco model="wmr">'
-        '<option timestep="{dt!r}" integrator="implicitfast"/>'
+        '<option timestep="{dt!r}" integrator="implicitfast" impratio="10"/>'
         '<worldbody>'
         '<geom name="floor" type="plane" size="100 100 0.1" friction="1 0.005 0.0001" '
         'contype="1" conaffinity="1"/>'
         '<body name="base_link" pos="0 0 {r!r}">'
         '<freejoint name="base"/>'
+        '<site name="load" pos="0 0 0"/>'
         '<inertial pos="{gx!r} 0 0" mass="{m!r}" diaginertia="{ixx!r} {iyy!r} {izz!r}"/>'
         '<geom name="chassis" type="box" pos="-0.05 0 0.06" size="0.21 0.13 0.09" '
         'contype="0" conaffinity="0" mass="0"/>'
@@ -194,14 +218,15 @@ def mjcf(config: EngineConfig) -> str:
         '</body>'
         '</body>'
         '</worldbody>'
-        '<actuator>'
-        '<motor name="left_motor" joint="left_wheel_joint"/>'
-        '<motor name="right_motor" joint="right_wheel_joint"/>'
+        '<actuator>{left_motor}{right_motor}'
+        '<general name="push" site="load" gear="1 0 0 0 0 0"/>'
+        '<general name="twist" site="load" gear="0 0 0 0 0 1"/>'
         '</actuator>'
         '</mujoco>').format(
             dt=config.timestep, r=r, m=config.mass, gx=-config.mass_offset, ixx=ixx, iyy=iyy,
             izz=izz,
             left=wheel('left_wheel', 1.0), right=wheel('right_wheel', -1.0),
+            left_motor=motor('left'), right_motor=motor('right'),
             cx=-config.caster_offset, cz=caster_z, cr=config.caster_radius,
             cf=config.caster_friction)
 
@@ -302,41 +327,50 @@ class EnginePlant:
         self.pwm = (outputs[0], outputs[1])
         self.saturated = saturated
 
-    def _motor_torques(self) -> Tuple[float, float]:
-        config = self.config
-        torques = []
-        for pwm, index in zip(self.pwm, self._wheel_qvel):
-            voltage = config.supply_voltage * pwm / MAX_PWM
-            current = (voltage - config.back_emf * self.data.qvel[index]) / config.resistance
-            torques.append(max(-config.max_torque,
-                               min(config.max_torque, config.back_emf * current)))
-        return torques[0], torques[1]
-
-    def _apply_load(self) -> Tuple[float, float]:
-        state = self.truth()
-        force, torque = self.config.disturbance(self.time, state)
-        load = self.data.xfrc_applied[self._body]
-        load[0] = force * math.cos(state.yaw)
-        load[1] = force * math.sin(state.yaw)
-        load[5] = torque
-        return force, torque
+    def _apply_load(self) -> None:
+        force, torque = self.config.disturbance(self.time, self.truth())
+        self.data.ctrl[2:4] = (force, torque)  # along the heading, about the vertical
 
     def advance(self, dt: float) -> None:
         """
         Advance the engine by ``dt`` (whole engine steps; the wheel loop at its period).
 
+        The wheel loop's duty and the load are held between the loop's instants (the
+        engine steps the motors' back EMF and the contacts in between), so the engine
+        takes each period's steps in one call.
+
         :param dt: [s], a whole number of engine steps
+        :raises PlantDiverged: the engine's state is no longer finite
         """
-        steps = int(round(dt / self.config.timestep))
+        remaining = int(round(dt / self.config.timestep))
         per_pid = self.config.steps_per_pid
-        mujoco, model, data = self._mujoco, self.model, self.data
-        for _ in range(steps):
-            if self._steps % per_pid == 0:
+        while remaining > 0:
+            phase = self._steps % per_pid
+            if phase == 0:
                 self._wheel_loop()
-            data.ctrl[0:2] = self._motor_torques()
-            self._apply_load()
-            mujoco.mj_step(model, data)
-            self._steps += 1
+                self.data.ctrl[0:2] = self.pwm
+                self._apply_load()
+            steps = min(remaining, per_pid - phase)
+            self._mujoco.mj_step(self.model, self.data, nstep=steps)
+            self._steps += steps
+            remaining -= steps
+        # MuJoCo resets an unstable simulation to its start by itself (and counts it):
+        # that is a divergence, not a fresh start.
+        if self.data.warning[self._mujoco.mjtWarning.mjWARN_BADQACC].number or \
+                not np.all(np.isfinite(self.data.qpos)):
+            raise PlantDiverged('the engine diverged at t = {:.3f} s'.format(self.time))
+
+    def step(self, command: Command, dt: float) -> Measurement:
+        """
+        Take a command, advance by ``dt`` and measure, as :meth:`Plant.step <.plant.Plant>`.
+
+        :param command: (u_ref [m/s], w_ref [rad/s]); a non-finite one is refused
+        :param dt: [s], a whole number of engine steps
+        :returns: the measurement at the end of the step
+        """
+        self.command(command)
+        self.advance(dt)
+        return self.measure()
 
     # -- sensors --------------------------------------------------------------------------
 
@@ -368,3 +402,36 @@ class EnginePlant:
         return Measurement(self.time, state, (left, right),
                            self.kinematics.body_to_wheels(state.u, state.w),
                            self.config.disturbance(self.time, self.truth()))
+
+
+def engine_config(plant: PlantConfig) -> EngineConfig:
+    """
+    Return the engine's robot of a simulated robot's configuration.
+
+    It takes the geometry, mass, start pose, load, limits and command timeout; the engine
+    has its own encoders (the firmware's 600 pulses x 4 per turn), wheel loop and motors
+    instead of the model's dynamics, noise and latency.
+
+    :param plant: the simulated robot
+    :returns: its configuration in the engine
+    """
+    return EngineConfig(
+        wheel_radius=plant.wheel_radius, wheel_separation=plant.wheel_separation,
+        mass=plant.robot.mass, initial_state=plant.initial_state,
+        disturbance=plant.disturbance, max_linear=plant.max_linear,
+        max_angular=plant.max_angular, cmd_vel_timeout=plant.cmd_vel_timeout)
+
+
+def make_plant(plant: PlantConfig, engine: str = 'model') -> Union[Plant, EnginePlant]:
+    """
+    Build a simulated robot: the model, or the robot in the physics engine.
+
+    :param plant: the simulated robot
+    :param engine: one of :data:`ENGINES`
+    :returns: the plant, stepped by its caller
+    :raises EngineUnavailable: ``engine`` is mujoco and MuJoCo is not installed
+    """
+    if engine not in ENGINES:
+        raise ValueError('engine must be one of {} (got {!r})'.format(
+            ', '.join(ENGINES), engine))
+    return Plant(plant) if engine == 'model' else EnginePlant(engine_config(plant))

@@ -23,8 +23,9 @@ from wmr_backstepping.core.model import require_positive, RobotParameters
 from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.fields import stamp_seconds
+from wmr_backstepping.runtime.engine import make_plant
 from wmr_backstepping.runtime.lockstep import crossed
-from wmr_backstepping.runtime.plant import Plant, PlantConfig
+from wmr_backstepping.runtime.plant import PlantConfig
 from wmr_backstepping.runtime.reference import reference_points
 from wmr_backstepping.runtime.stages import PositionStage, VelocityStage
 
@@ -51,6 +52,10 @@ class Scenario:
         gain/rate check evaluates the sampled loop (the dynamic controller's
         ``stability_velocity_range``); the check takes the command latency and the
         measurement path from ``plant`` (:func:`stability_path`)
+    :param engine: what simulates it, one of :data:`~.engine.ENGINES` (sim_plant's
+        ``engine``): the model itself, or the robot in the physics engine
+    :param stability_command_latency: the engine's robot's delay from command to wheels as
+        the check assumes it (the dynamic controller's ``stability_command_latency``) [s]
     """
 
     plant: PlantConfig
@@ -67,6 +72,8 @@ class Scenario:
     kinematic_timeout: float = 0.5
     dynamic_timeout: float = 0.1
     stability_velocity_range: Tuple[float, float] = (0.75, 1.745)
+    engine: str = 'model'
+    stability_command_latency: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate the timing."""
@@ -114,14 +121,21 @@ class SimulationResult:
                         self.signals['hdy'] - self.signals['hy'])
 
 
-def stability_path(plant: PlantConfig) -> Tuple[float, str]:
+def stability_path(plant: PlantConfig, engine: str = 'model',
+                   engine_latency: float = 0.0) -> Tuple[float, str]:
     """
     Return what the gain/rate check must know of a plant's actuation and measurement path.
 
     :param plant: the simulated robot
+    :param engine: what simulates it; the engine's robot measures through its encoders, and
+        its delay is its wheel loop's, a property of the robot no parameter sets
+    :param engine_latency: that delay as the dynamic controller is told it
+        (``stability_command_latency``: the identified dead time) [s]
     :returns: (command latency [s], ``'encoder'`` when its velocity is the encoder mean over
         the last period, else ``'exact'``)
     """
+    if engine == 'mujoco':
+        return engine_latency, 'encoder'
     return plant.command_latency, 'encoder' if plant.encoder_ticks > 0 else 'exact'
 
 
@@ -133,7 +147,8 @@ def check_scenario(scenario: Scenario) -> float:
     :returns: the worst spectral radius of the sampled loop
     :raises ValueError: the check refuses the gains at this period and path
     """
-    latency, measurement = stability_path(scenario.plant)
+    latency, measurement = stability_path(scenario.plant, scenario.engine,
+                                          scenario.stability_command_latency)
     linear, angular = scenario.stability_velocity_range
     return check_gain_rate(scenario.mode, scenario.controller_robot.dynamics,
                            scenario.dynamic, scenario.control_period, linear, angular,
@@ -166,7 +181,7 @@ def simulate(scenario: Scenario, check_stability: bool = True) -> SimulationResu
     if check_stability:
         check_scenario(scenario)
     period = scenario.control_period
-    plant = Plant(scenario.plant)
+    plant = make_plant(scenario.plant, scenario.engine)
     position = PositionStage(scenario.kinematic, scenario.kinematic_timeout, lock_step=True)
     controller = make_controller(scenario.mode, believed.dynamics, scenario.dynamic)
     velocity = VelocityStage(controller, believed, period, scenario.dynamic_timeout)

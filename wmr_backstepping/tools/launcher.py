@@ -7,7 +7,10 @@ plant or bridge exits; in the excitation graphs, the excitation node once it is 
 leaves no process behind. ``sim`` and ``hardware`` are the closed loop (``sim.launch.py``,
 ``hardware.launch.py``); ``excite`` and ``excite-hardware`` drive the simulated or the real
 robot open-loop for identification (``excite.launch.py``); ``planner`` is the simulated
-robot in real time with the ``web_planner`` page (``config/planner.yaml``). ``--record
+robot in real time with the ``web_planner`` page (``config/planner.yaml``). ``--engine
+mujoco`` simulates the robot in the MuJoCo physics engine (``sim`` and ``excite`` then run
+``config/mujoco_circle.yaml`` and ``config/excite_mujoco.yaml`` unless ``--params``
+names a file). ``--record
 BAG`` records the run's topics with the ``recorder`` node. ``--single-process`` runs the
 nodes in one process (``node_group``: one context, one DDS participant) instead.
 ``--robots N`` runs N robots: one ``sim_plant`` simulating them all (one ``/clock``,
@@ -37,6 +40,7 @@ from wmr_backstepping.config.parameters import (
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import node_values, read_parameter_file
 from wmr_backstepping.config.specs import NODE_SPECS
+from wmr_backstepping.runtime.engine import ENGINES
 import yaml
 
 #: The node through which the recorder subscribes (see nodes/recorder.py): a lock-step
@@ -399,6 +403,12 @@ def main(args: Optional[List[str]] = None) -> int:
     parser.add_argument('--extra-params', action='append', default=[], metavar='FILE',
                         help='a parameter file applied after --params (repeatable), e.g. '
                         'wifi_qos.yaml: the QoS profile for a Wi-Fi link')
+    parser.add_argument('--engine', choices=ENGINES,
+                        help='what sim_plant simulates: model (the De La Cruz model) or '
+                        'mujoco (the robot in the MuJoCo physics engine); without --params '
+                        "it runs the engine's file ({})".format(', '.join(
+                            '{} for {}'.format(graph.scenario_file('mujoco'), name)
+                            for name, graph in sorted(GRAPHS.items()) if graph.engine_files)))
     parser.add_argument('--mode', help='dynamic_controller mode')
     parser.add_argument('--duration', type=float, help='run length [s] (of the plant, the '
                         'bridge or the excitation: the last node of the graph)')
@@ -441,8 +451,12 @@ def main(args: Optional[List[str]] = None) -> int:
     if options.record and os.path.exists(options.record):
         parser.error('--record {}: exists already (the recorder never overwrites a '
                      'bag)'.format(options.record))
+    if options.engine and 'sim_plant' not in graph.nodes:
+        parser.error('--engine is what sim_plant simulates: the {} graph has none'.format(
+            options.graph))
     try:
-        params_file = options.params or str(find_config(graph.default_file))
+        params_file = options.params or str(find_config(graph.scenario_file(
+            options.engine or '')))
         extra_files = [path if os.path.exists(path) else str(find_config(path))
                        for path in options.extra_params]
         for path in [params_file] + extra_files:  # one clear line for a bad file
@@ -453,6 +467,8 @@ def main(args: Optional[List[str]] = None) -> int:
     overrides: Dict[str, Dict[str, object]] = {}
     if options.mode:
         overrides.setdefault('dynamic_controller', {})['mode'] = options.mode
+    if options.engine:
+        overrides.setdefault('sim_plant', {})['engine'] = options.engine
     if options.duration is not None:
         if graph.ends_run not in names:
             parser.error('--duration is the run length of {}, which --host {} does not '
