@@ -54,6 +54,7 @@ TIERS = {
         'test_model', 'test_odometry', 'test_paper_scenario', 'test_protocol',
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
         'test_watchdog', 'test_schedule', 'test_web_protocol', 'test_engine_plant',
+        'test_engine_bringup',
         'test_identification', 'test_realistic', 'test_sweep', 'test_plan', 'test_split',
         'test_clock', 'test_supervision'),
     # The package as delivered: ament_flake8 and ament_pep257 over the sources, package.xml
@@ -230,6 +231,24 @@ def _group(item) -> str:
     if item.path.stem not in SPLIT:
         return item.path.stem
     return item.nodeid if item.cls is None else item.nodeid.rsplit('::', 1)[0]
+
+
+def pytest_ignore_collect(collection_path, config):
+    """
+    Leave the other tiers' modules uncollected when only the core tier runs (``-m core``).
+
+    Their imports need what the core tier does not install (tf2_msgs is built by
+    ``make test``'s tf2-msgs step, with a C toolchain).
+
+    :param collection_path: a path pytest would collect
+    :param config: the pytest configuration (its ``-m``)
+    :returns: True to skip collecting it, None to let pytest decide
+    """
+    stem = collection_path.stem
+    if config.getoption('markexpr') == 'core' and collection_path.suffix == '.py' and \
+            stem.startswith('test_') and MODULE_TIER.get(stem, 'core') != 'core':
+        return True
+    return None
 
 
 @pytest.hookimpl(tryfirst=True)

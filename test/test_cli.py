@@ -304,12 +304,13 @@ class TestDefaultArguments:
 
 # -- launch arguments ----------------------------------------------------------------------
 
-def test_mode_argument_reaches_the_dynamic_controller(tmp_path):
+def test_mode_and_engine_arguments_reach_their_nodes(tmp_path):
     env = cli_environment(61, tmp_path)
     params = scenario_file(tmp_path, duration=120.0)
     with Daemon(env), Launch(['sim.launch.py', 'params_file:={}'.format(params),
-                              'mode:=kinematic'], env) as launch:
+                              'mode:=kinematic', 'engine:=mujoco'], env) as launch:
         assert param_get(env, '/dynamic_controller', 'mode') == 'kinematic', launch.output
+        assert param_get(env, '/sim_plant', 'engine') == 'mujoco', launch.output
         # Only the given argument: the rest of the file stands.
         assert float(param_get(env, '/kinematic_controller', 'kx')) == 1.0
         assert launch.stop() == 0, launch.output

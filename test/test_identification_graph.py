@@ -91,3 +91,30 @@ def test_a_preset_is_identified_through_the_lock_step_graph(tmp_path):
     exact = _error_after_step(preset, true)
     identified = _error_after_step(preset, result.theta)
     assert identified <= 1.2 * exact, (identified, exact)
+
+
+def test_the_engine_robot_is_brought_up_through_the_graph(tmp_path):
+    # wmr_launch excite --engine mujoco --record BAG, then identify BAG --base: the robot in
+    # the physics engine (config/excite_mujoco.yaml), identified as a real one would be.
+    bag = tmp_path / 'bag'
+    launch_excitation(
+        python_module('wmr_backstepping.tools.launcher', 'excite', '--engine', 'mujoco',
+                      '--record', str(bag)),
+        domain_id(73), tmp_path, 240.0)
+    result = identified_model(bag)
+    assert min(result.fit) >= 85.0, result.fit
+    assert 0.02 <= result.dead_time <= 0.06, result.dead_time
+    # The circle's file holds th3..th6 as found here (test_engine_bringup: and tracks with
+    # them), within three of their standard errors.
+    circle = node_values(read_parameter_file('mujoco_circle.yaml'), 'dynamic_controller',
+                         DYNAMIC_CONTROLLER)
+    for index in range(2, 6):
+        assert abs(circle['theta'][index] - result.theta[index]) <= \
+            3.0 * result.robust_errors[index], (index, circle['theta'], result.theta)
+    out = tmp_path / 'circle.yaml'
+    assert identify_tool.main([str(bag), '--out', str(out), '--base', 'mujoco_circle.yaml',
+                               '--figure', str(tmp_path / 'validation.png')]) == 0
+    written = load_scenario(out)
+    assert written.engine == 'mujoco'
+    assert written.controller_robot.dynamics.as_tuple() == pytest.approx(result.theta,
+                                                                         rel=1e-6)

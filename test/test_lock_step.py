@@ -4,10 +4,12 @@ The lock-step graph is the pure simulator, bit for bit, under any CPU load.
 The four nodes of sensors_circle.yaml (encoder quantization, velocity noise, a command
 latency: every source of a difference a schedule could cause) run in separate processes
 over DDS while two busy processes keep both cores loaded; an observer in this process
-records every ``odom``. The plant starts once the observer subscribes
-(``wait_for_nodes``), so the recording starts at t = 0, and the recorded odometry must
-equal ``simulate``'s measured odometry of the same scenario file to 1e-9 m at every instant
-of the whole run. (The paper circle's graph against the simulator: test_nodes.)
+records every ``odom``. The plant starts once the observer subscribes (``wait_for_nodes``),
+so the recording starts at t = 0, and the recorded odometry must equal ``simulate``'s
+measured odometry of the same scenario file to 1e-9 m at every instant of the whole run.
+The robot in the physics engine (mujoco_circle.yaml) runs twice, quiet and beside the busy
+processes, and both runs are that simulator's too. (The paper circle's graph against the
+simulator: test_nodes.)
 """
 
 from contextlib import contextmanager
@@ -55,8 +57,8 @@ def cpu_hog(count: int = 2):
             hog.wait()
 
 
-def run_graph(params_file: str, duration: float, offset: int):
-    """Run the graph (5 ms period) with an observer of odom; return the (t, x, y, yaw, u)."""
+def run_graph(params_file: str, duration: float, offset: int, period: float = 0.005):
+    """Run the graph with an observer of odom; return the (t, x, y, yaw, u) and its log."""
     domain = domain_id(offset)
     observer = Observer(domain, OBSERVER, events=True)
     received = []
@@ -80,7 +82,7 @@ def run_graph(params_file: str, duration: float, offset: int):
             '--set', 'sim_plant:wait_for_nodes:=[{}]'.format(OBSERVER)]
     process = subprocess.Popen(argv, env=environment(domain), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    steps = int(round(duration / 0.005))
+    steps = int(round(duration / period))
     try:
         output, _ = process.communicate(timeout=duration * 10 + 120)
         # Under load this process takes what the middleware queued after the graph ended.
@@ -95,15 +97,8 @@ def run_graph(params_file: str, duration: float, offset: int):
     return np.array([(stamp, *values) for stamp, values in rows]), output
 
 
-def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
-    name = 'sensors_circle.yaml'
-    params = SCENARIOS / name if (SCENARIOS / name).exists() else find_config(name)
-    scenario = load_scenario(params)
-    duration = scenario.duration
-    expected = simulate(scenario)
-    with cpu_hog():
-        rows, output = run_graph(str(params), duration, offset=20 + len(name))
-    steps = int(round(duration / scenario.control_period))
+def assert_equal_to_the_simulator(rows: np.ndarray, expected, steps: int) -> None:
+    """Check that the observed odometry is the simulator's at every instant, to 1e-9."""
     missing = sorted(set(np.round(expected['t'][:steps], 3)) - set(np.round(rows[:, 0], 3)))
     assert len(rows) == steps, 'odom messages received: {} of {}, missing t = {}'.format(
         len(rows), steps, missing[:10])
@@ -116,6 +111,37 @@ def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
     heading = rows[:, 3] - expected['odom_yaw'][:steps]  # odom's quaternion wraps the yaw
     assert np.abs(np.arctan2(np.sin(heading), np.cos(heading))).max() < 1e-9
     assert np.abs(rows[:, 4] - expected['odom_u'][:steps]).max() < 1e-9
+
+
+def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
+    name = 'sensors_circle.yaml'
+    params = SCENARIOS / name if (SCENARIOS / name).exists() else find_config(name)
+    scenario = load_scenario(params)
+    duration = scenario.duration
+    expected = simulate(scenario)
+    with cpu_hog():
+        rows, output = run_graph(str(params), duration, offset=20 + len(name))
+    assert_equal_to_the_simulator(rows, expected,
+                                  int(round(duration / scenario.control_period)))
+
+
+def test_the_engine_graph_is_deterministic_quiet_and_beside_a_cpu_hog():
+    # The robot in the physics engine (mujoco_circle.yaml, 50 Hz) through the push: its
+    # encoders' quantization turns a difference in the last bit into a count, so two runs
+    # agree only if every instant is answered by the same command from the same inputs.
+    params = find_config('mujoco_circle.yaml')
+    scenario = load_scenario(params)
+    duration = scenario.duration = 60.0
+    expected = simulate(scenario)
+    steps = int(round(duration / scenario.control_period))
+    quiet, _ = run_graph(str(params), duration, offset=52, period=scenario.control_period)
+    with cpu_hog():
+        busy, _ = run_graph(str(params), duration, offset=53, period=scenario.control_period)
+    assert quiet.shape == busy.shape
+    assert np.abs(quiet - busy).max() <= 1e-9
+    for rows in (quiet, busy):
+        assert_equal_to_the_simulator(rows, expected, steps)
+    assert np.ptp(expected['force'][:steps]) == 0.5  # the push acted within the runs
 
 
 def test_a_lost_answer_makes_the_plant_send_the_same_odom_again(tmp_path):

@@ -130,6 +130,24 @@ def test_launcher_refuses_a_split_it_cannot_make(capsys, argv, expected):
     assert expected in capsys.readouterr().err
 
 
+def test_the_engine_picks_its_files_and_is_refused_where_the_graph_has_none(capsys):
+    assert GRAPHS['sim'].scenario_file() == 'paper_circle.yaml'
+    assert GRAPHS['sim'].scenario_file('model') == 'paper_circle.yaml'
+    assert GRAPHS['sim'].scenario_file('mujoco') == 'mujoco_circle.yaml'
+    assert GRAPHS['excite'].scenario_file('mujoco') == 'excite_mujoco.yaml'
+    for name in ('mujoco_circle.yaml', 'excite_mujoco.yaml'):
+        section = node_parameters(read_parameter_file(name), 'sim_plant')
+        assert section['engine'] == 'mujoco', name
+    with pytest.raises(ConfigError, match='engine mujoco runs the graphs excite, sim'):
+        GRAPHS['planner'].scenario_file('mujoco')
+    assert main(['planner', '--engine', 'mujoco']) == 2
+    assert 'engine mujoco runs the graphs excite, sim' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(['hardware', '--engine', 'mujoco'])
+    assert exit_info.value.code == 2
+    assert 'the hardware graph has none' in capsys.readouterr().err
+
+
 def test_the_pcs_nodes_start_as_one_process_without_a_rename():
     argv = group_command(['trajectory_generator', 'recorder'], ['a.yaml', 'b.yaml'], '/r1')
     start = argv.index('node_group')

@@ -54,9 +54,9 @@ class Graph:
         files = dict(self.engine_files)
         if engine not in files:
             raise ConfigError('engine {} runs the graphs {} (or give a parameter file of '
-                              'your own)'.format(engine, ', '.join(
+                              'your own)'.format(engine, ', '.join(sorted(
                                   name for name, graph in GRAPHS.items()
-                                  if engine in dict(graph.engine_files))))
+                                  if engine in dict(graph.engine_files)))))
         return files[engine]
 
     @property

@@ -193,6 +193,29 @@ def phi_jacobian(p: DynamicParameters, u: float, w: float) -> Tuple[Vector2, Vec
             (-p.theta5 * w / p.theta2, -(p.theta5 * u + p.theta6) / p.theta2))
 
 
+def yaw_quaternion(yaw: float) -> Tuple[float, float, float, float]:
+    """
+    Return the quaternion of a rotation about z.
+
+    :param yaw: [rad]
+    :returns: (w, x, y, z)
+    """
+    return math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+
+
+def carried_yaw(yaw: float) -> float:
+    """
+    Return a yaw as a reader of ``odom`` gets it back: through its quaternion.
+
+    The round trip changes the last bits; the pure simulator passes the controllers what
+    the message would, so that its runs and the graph's are the same to the bit.
+
+    :param yaw: [rad]
+    :returns: yaw [rad] in (-pi, pi]
+    """
+    return quaternion_yaw(*yaw_quaternion(yaw))
+
+
 def quaternion_yaw(w: float, x: float, y: float, z: float) -> float:
     """
     Return the yaw of a rotation quaternion (about z, as REP-103 has it).

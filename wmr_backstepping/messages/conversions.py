@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.model import RobotState, yaw_quaternion
 from wmr_backstepping.core.trajectory import TrajectorySample
 # The readers work on any message object; the nodes take them from here with the builders.
 from wmr_backstepping.messages.fields import (  # noqa: F401
@@ -55,7 +55,8 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     :param yaw: [rad]
     :returns: the quaternion
     """
-    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+    w, x, y, z = yaw_quaternion(yaw)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 #: Odometry covariance diagonals (x, y, z, roll, pitch, yaw): the unobserved planar
@@ -109,9 +110,7 @@ def fill_odometry(msg: Odometry, stamp: Time, state: RobotState) -> Odometry:
     pose = msg.pose.pose
     pose.position.x = state.x
     pose.position.y = state.y
-    half = 0.5 * state.yaw
-    pose.orientation.z = math.sin(half)
-    pose.orientation.w = math.cos(half)
+    pose.orientation.w, _, _, pose.orientation.z = yaw_quaternion(state.yaw)
     velocity = msg.twist.twist
     velocity.linear.x = state.u
     velocity.angular.z = state.w

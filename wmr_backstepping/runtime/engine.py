@@ -30,7 +30,7 @@ from typing import Any, Optional, Tuple, Union
 import numpy as np
 
 from wmr_backstepping.core.disturbance import Disturbance
-from wmr_backstepping.core.model import quaternion_yaw, RobotState
+from wmr_backstepping.core.model import quaternion_yaw, RobotState, yaw_quaternion
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 from wmr_backstepping.core.wheel_pid import MAX_PWM, PID_PERIOD, WheelGains, WheelLoop
 from wmr_backstepping.runtime.plant import clamp, Measurement, Plant, PlantConfig, PlantDiverged
@@ -252,7 +252,7 @@ class EnginePlant:
                             for name in ('left_wheel_joint', 'right_wheel_joint')]
         start = config.initial_state
         self.data.qpos[0:3] = (start.x, start.y, config.wheel_radius)
-        self.data.qpos[3:7] = (math.cos(0.5 * start.yaw), 0.0, 0.0, math.sin(0.5 * start.yaw))
+        self.data.qpos[3:7] = yaw_quaternion(start.yaw)
         mujoco.mj_forward(self.model, self.data)
         self.kinematics = DiffDriveKinematics(config.wheel_radius, config.wheel_separation,
                                               config.ticks_per_turn, config.quadrature_factor)

@@ -11,6 +11,7 @@ model over one period. Times pass through message stamps as in the graph, so a s
 file gives the same numbers here and through the ROS graph.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 from typing import Dict, List, Tuple
@@ -19,7 +20,7 @@ import numpy as np
 
 from wmr_backstepping.core.dynamic import DynamicGains, make_controller
 from wmr_backstepping.core.kinematic import KinematicGains
-from wmr_backstepping.core.model import require_positive, RobotParameters
+from wmr_backstepping.core.model import carried_yaw, require_positive, RobotParameters
 from wmr_backstepping.core.stability import check_gain_rate
 from wmr_backstepping.core.trajectory import Trajectory
 from wmr_backstepping.messages.fields import stamp_seconds
@@ -199,7 +200,7 @@ def simulate(scenario: Scenario, check_stability: bool = True) -> SimulationResu
     rows: List[tuple] = []
     for k in range(steps + 1):
         t = stamp_seconds(measurement.time)
-        state = measurement.state
+        state = dataclasses.replace(measurement.state, yaw=carried_yaw(measurement.state.yaw))
         (v_c,) = position.add_odom(t, state)
         velocity.add_odom(t, (state.u, state.w))
         (command,) = velocity.add_velocity_reference(t, v_c.command)
