@@ -84,13 +84,16 @@ def source_environment(domain: int) -> dict:
     return env
 
 
-def graph_run(duration: float, executor: str, domain: int) -> dict:
+def graph_run(duration: float, executor: str, domain: int,
+              params: str = 'paper_circle.yaml', settings: tuple = ()) -> dict:
     """
-    Run the paper scenario through the four node processes in lock-step.
+    Run a scenario (the paper's) through the four node processes in lock-step.
 
     :param duration: simulated time [s]
     :param executor: executor of every node (``single_threaded`` or ``events``)
     :param domain: ROS_DOMAIN_ID of the run
+    :param params: the scenario file of this source tree's ``config/``
+    :param settings: more ``wmr_launch`` arguments
     :returns: the plant's timing statistics
     :raises RuntimeError: the graph failed
     """
@@ -98,7 +101,7 @@ def graph_run(duration: float, executor: str, domain: int) -> dict:
 
     with tempfile.TemporaryDirectory() as folder:
         stats = os.path.join(folder, 'stats.json')
-        settings = ['--set', 'sim_plant:stats_file:=' + stats]
+        settings = list(settings) + ['--set', 'sim_plant:stats_file:=' + stats]
         for node in NODES:
             settings += ['--set', '{}:executor:={}'.format(node, executor)]
         # The launcher in its own session: it stops its nodes on SIGINT (stop_all), and
@@ -107,7 +110,7 @@ def graph_run(duration: float, executor: str, domain: int) -> dict:
         with open(log_path, 'w', encoding='utf-8') as log:
             launcher = subprocess.Popen(
                 [sys.executable, '-m', 'wmr_backstepping.tools.launcher', 'sim',
-                 '--params', str(ROOT / 'config' / 'paper_circle.yaml'),
+                 '--params', str(ROOT / 'config' / params),
                  '--duration', str(duration)] + settings,
                 env=source_environment(domain), stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True)

@@ -47,7 +47,7 @@
     # told, and with lags that short behind that dead time the gain/rate check refuses
     # every gain at 50 Hz. Told lags of 0.1 s, as hardware.yaml tells a wheel-PID robot's,
     # it accepts these gains with the dead time below.
-    theta: [0.1, 0.1, -0.00248, 0.99779, -0.07486, 1.00888]
+    theta: [0.1, 0.1, -0.00243, 0.99782, -0.07527, 1.00907]
     mass: 1.72                   # [kg] the chassis, both wheels and the caster
     inertia: 0.03
     k1: [5.0, 2.5]

@@ -150,12 +150,11 @@ def test_backstepping_tracks_within_a_centimetre_and_best_of_every_mode(runs):
     for mode in MODES:
         if mode != 'backstepping':
             assert truth['backstepping'] < truth[mode], truth
-    # The ground truth departs from the odometry by the tyres' slip under the push: what
-    # no controller that reads the odometry can correct.
+    # The ground truth departs from the odometry by the tyres' slip (the start's turns, the
+    # push): what no controller that reads the odometry can correct.
     result, _ = runs['backstepping']
     drift = np.hypot(result['x'] - result['odom_x'], result['y'] - result['odom_y'])
-    assert drift[result['t'] < PUSH[2]].max() < 0.01
-    assert drift.max() < 0.02
+    assert drift.max() < 0.006
 
 
 def test_the_wheel_loop_takes_the_push_and_the_estimator_sees_what_it_leaves(runs):

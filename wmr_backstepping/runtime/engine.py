@@ -92,7 +92,8 @@ class EngineConfig:
     :param quadrature_factor: counts per pulse
     :param gains: the wheel loop's gains
     :param pid_period: the wheel loop's period [s], a whole number of engine steps
-    :param timestep: the engine's step [s]
+    :param timestep: the engine's step [s] (2 ms: the contacts' and the motors' time
+        constants are ten and more of them)
     :param initial_state: the pose at t = 0 (at rest)
     :param disturbance: the external load on the chassis
     :param max_linear: limit on u_ref [m/s]; 0 = none
@@ -121,7 +122,7 @@ class EngineConfig:
     quadrature_factor: int = 4
     gains: WheelGains = field(default_factory=WheelGains)
     pid_period: float = PID_PERIOD
-    timestep: float = 0.001
+    timestep: float = 0.002
     initial_state: RobotState = field(default_factory=RobotState)
     disturbance: Disturbance = field(default_factory=Disturbance)
     max_linear: float = 0.0
@@ -161,6 +162,10 @@ def mjcf(config: EngineConfig) -> str:
     it at its mid-plane, as a rounded tyre's contact patch does: its contact shape is a
     sphere of the wheel's radius (the cylinder, the wheel's shape, would touch at both rims
     and scrub, turning the body 2 % less than its wheels say, a robot with no tyre).
+    MuJoCo's contacts are soft: under a sustained force a tyre creeps where rubber on a
+    floor holds (the push's 0.5 N against some 8 N of friction). Contacts with a time
+    constant of 10 ms (five steps) and friction fifty times as stiff as the normal force
+    (``impratio``) keep the odometry within 4 mm of the truth over the paper's run.
 
     :param config: the robot
     :returns: the model's XML
@@ -200,7 +205,8 @@ def mjcf(config: EngineConfig) -> str:
 
     return (
         '<mujoco model="wmr">'
-        '<option timestep="{dt!r}" integrator="implicitfast" impratio="10"/>'
+        '<option timestep="{dt!r}" integrator="implicitfast" impratio="50"/>'
+        '<default><geom solref="0.01 1"/></default>'
         '<worldbody>'
         '<geom name="floor" type="plane" size="100 100 0.1" friction="1 0.005 0.0001" '
         'contype="1" conaffinity="1"/>'
@@ -383,8 +389,9 @@ class EnginePlant:
         """Return the chassis' true pose and body velocities (ground truth)."""
         yaw = quaternion_yaw(*self.data.qpos[3:7])
         vx, vy = self.data.qvel[0], self.data.qvel[1]
-        return RobotState(float(self.data.qpos[0]), float(self.data.qpos[1]), yaw,
-                          vx * math.cos(yaw) + vy * math.sin(yaw), float(self.data.qvel[5]))
+        u = float(vx * math.cos(yaw) + vy * math.sin(yaw))
+        return RobotState(float(self.data.qpos[0]), float(self.data.qpos[1]), yaw, u,
+                          float(self.data.qvel[5]))
 
     def measure(self) -> Measurement:
         """
