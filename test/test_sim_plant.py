@@ -238,6 +238,21 @@ def test_the_engine_plant_drives_from_the_nodes_parameters(make_plant):
     assert channel.plant.measure().load == (-0.5, 0.0)
 
 
+def test_each_robot_of_the_engine_plant_is_its_own_engine(make_plant):
+    plant = make_plant(engine='mujoco', robots=['robot1', 'robot2'], control_period=0.02,
+                       initial_poses=[1.0, 2.0, 0.5, -1.0, -2.0, 0.0])
+    first, second = plant.channels
+    assert first.plant.model is not second.plant.model
+    plant.publish_measurement()
+    for _ in range(50):  # 1 s: only the first robot is commanded
+        plant._take(first, (0.3, 0.0))
+        plant._take(second, (0.0, 0.0))
+        plant.advance()
+    moved, still = first.plant.truth(), second.plant.truth()
+    assert math.hypot(moved.x - 1.0, moved.y - 2.0) > 0.2
+    assert math.hypot(still.x + 1.0, still.y + 2.0) < 1e-3 and abs(still.yaw) < 1e-6
+
+
 @pytest.mark.parametrize('fields,message', [
     ({'velocity_noise': [0.01, 0.0]}, 'engine mujoco has no velocity_noise of its own'),
     ({'command_latency': 0.01}, 'engine mujoco has no command_latency of its own'),
