@@ -41,21 +41,21 @@
   ros__parameters:
     mode: backstepping
     robot: custom
-    # th3..th6 as `identify` found them on this robot (fit u 92 %, w 88 % on held-out data).
+    # th3..th6 as `identify` found them on this robot (fit u 92 %, w 87 % on held-out data).
     # Its lags th1, th2 it held at their floor (half a period: the wheel loop answers within
-    # a sample), with a dead time of 0.036 s: the backstepping law inverts the lags it is
+    # a sample), with a dead time of 0.037 s: the backstepping law inverts the lags it is
     # told, and with lags that short behind that dead time the gain/rate check refuses
     # every gain at 50 Hz. Told lags of 0.1 s, as hardware.yaml tells a wheel-PID robot's,
     # it accepts these gains with the dead time below.
-    theta: [0.1, 0.1, -0.00243, 0.99782, -0.07527, 1.00907]
+    theta: [0.1, 0.1, -0.00255, 0.99773, -0.07961, 1.0097]
     mass: 1.72                   # [kg] the chassis, both wheels and the caster
     inertia: 0.03
     k1: [5.0, 2.5]
     k2: [10.0, 5.0]
-    gamma: [1.0, 1.0]
+    gamma: [0.8, 0.8]
     filter_frequency: 20.0
     stability_measurement: encoder   # odom velocities are encoder differences over a period
-    stability_command_latency: 0.036  # [s] the identified dead time: the wheel loop's delay
+    stability_command_latency: 0.037  # [s] the identified dead time: the wheel loop's delay
 
 /**/sim_plant:
   ros__parameters:

@@ -11,6 +11,7 @@ import builtins
 import math
 from pathlib import Path
 import re
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -44,6 +45,42 @@ def test_the_firmware_loop_constants_are_the_c_firmwares():
     values = [float(text.strip().rstrip('f')) for text in gains.group(1).split(',')]
     defaults = WheelGains()
     assert values == pytest.approx([defaults.kp, defaults.ki, defaults.kd, defaults.kf])
+
+
+def test_the_engines_robot_is_the_urdfs():
+    robot = ElementTree.parse(ROOT / 'urdf' / 'wmr.urdf').getroot()
+    links = {link.get('name'): link for link in robot.findall('link')}
+    joints = {joint.get('name'): joint for joint in robot.findall('joint')}
+
+    def numbers(element, attribute):
+        return [float(value) for value in element.get(attribute).split()]
+
+    config = EngineConfig()
+    wheel = links['left_wheel']
+    assert float(wheel.find('visual/geometry/cylinder').get('radius')) == config.wheel_radius
+    assert float(wheel.find('visual/geometry/cylinder').get('length')) == config.wheel_width
+    assert float(wheel.find('inertial/mass').get('value')) == config.wheel_mass
+    left = numbers(joints['left_wheel_joint'].find('origin'), 'xyz')[1]
+    right = numbers(joints['right_wheel_joint'].find('origin'), 'xyz')[1]
+    assert left - right == pytest.approx(config.wheel_separation)
+    base = links['base_link']
+    assert float(base.find('inertial/mass').get('value')) == config.mass
+    inertia = base.find('inertial/inertia')
+    assert tuple(float(inertia.get(name)) for name in ('ixx', 'iyy', 'izz')) == config.inertia
+    assert numbers(base.find('inertial/origin'), 'xyz') == [-config.mass_offset, 0.0, 0.0]
+    caster = links['caster']
+    assert float(caster.find('visual/geometry/sphere').get('radius')) == config.caster_radius
+    assert float(caster.find('inertial/mass').get('value')) == config.caster_mass
+    # The engine's bodies where the URDF has them: the caster's centre and the chassis box.
+    plant = EnginePlant(config)
+    x, y, z = numbers(joints['caster_joint'].find('origin'), 'xyz')
+    assert list(plant.model.body('caster').pos) == pytest.approx([x, y, z])
+    box = plant.model.geom('chassis')
+    assert list(2.0 * box.size) == pytest.approx(numbers(base.find('visual/geometry/box'),
+                                                         'size'))
+    assert list(box.pos) == pytest.approx(numbers(base.find('visual/origin'), 'xyz'))
+    for name, side in (('left_wheel', left), ('right_wheel', right)):
+        assert list(plant.model.body(name).pos) == pytest.approx([0.0, side, 0.0])
 
 
 def test_the_robot_at_rest_stays_at_rest():

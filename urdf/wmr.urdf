@@ -7,7 +7,9 @@
   not from this file), the model's mass 1.5 kg and yaw inertia 0.03 kg m^2. Both wheel
   joints turn about +y: a positive angle rolls the robot forward. A passive caster at the
   rear carries the chassis. robot_state_publisher (sim.launch.py robot_description:=true)
-  publishes it; test/test_cli.py checks it against sim_plant's parameters.
+  publishes it; test/test_cli.py checks it against sim_plant's parameters. The physics
+  engine's robot (runtime/engine.py) has its geometry, masses and inertias
+  (test/test_engine_plant.py checks them).
 -->
 <robot name="wmr">
   <link name="base_link">
@@ -24,7 +26,8 @@
       </geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <!-- The centre of mass behind the axle, towards the caster: the chassis rests on it. -->
+      <origin xyz="-0.05 0 0" rpy="0 0 0"/>
       <mass value="1.5"/>
       <inertia ixx="0.0125" ixy="0" ixz="0" iyy="0.0261" iyz="0" izz="0.03"/>
     </inertial>

@@ -80,6 +80,7 @@ class EngineConfig:
         (with none it would balance on the axle and tip forward when braking)
     :param caster_offset: the caster's distance behind the axle [m]
     :param caster_radius: [m]
+    :param caster_mass: the caster's ball [kg]
     :param friction: wheel-floor sliding friction coefficient
     :param caster_friction: caster-floor sliding friction coefficient
     :param supply_voltage: the motor driver's voltage at full PWM [V]
@@ -110,7 +111,8 @@ class EngineConfig:
     inertia: Tuple[float, float, float] = (0.0125, 0.0261, 0.03)
     mass_offset: float = 0.05
     caster_offset: float = 0.2
-    caster_radius: float = 0.03
+    caster_radius: float = 0.0375
+    caster_mass: float = 0.05
     friction: float = 1.0
     caster_friction: float = 0.02
     supply_voltage: float = 12.0
@@ -132,7 +134,8 @@ class EngineConfig:
     def __post_init__(self) -> None:
         """Refuse a configuration the engine cannot run, naming the field."""
         for name in ('wheel_radius', 'wheel_separation', 'wheel_width', 'wheel_mass', 'mass',
-                     'mass_offset', 'caster_offset', 'caster_radius', 'supply_voltage',
+                     'mass_offset', 'caster_offset', 'caster_radius', 'caster_mass',
+                     'supply_voltage',
                      'back_emf', 'resistance', 'max_torque', 'pid_period', 'timestep',
                      'cmd_vel_timeout'):
             value = getattr(self, name)
@@ -165,7 +168,7 @@ def mjcf(config: EngineConfig) -> str:
     MuJoCo's contacts are soft: under a sustained force a tyre creeps where rubber on a
     floor holds (the push's 0.5 N against some 8 N of friction). Contacts with a time
     constant of 10 ms (five steps) and friction fifty times as stiff as the normal force
-    (``impratio``) keep the odometry within 4 mm of the truth over the paper's run.
+    (``impratio``) keep the odometry within 5 mm of the truth over the paper's run.
 
     :param config: the robot
     :returns: the model's XML
@@ -219,7 +222,7 @@ def mjcf(config: EngineConfig) -> str:
         '{left}{right}'
         '<body name="caster" pos="{cx!r} 0 {cz!r}">'
         '<joint name="caster_joint" type="ball" damping="1e-5"/>'
-        '<geom name="caster_ball" type="sphere" size="{cr!r}" mass="0.02" '
+        '<geom name="caster_ball" type="sphere" size="{cr!r}" mass="{cm!r}" '
         'friction="{cf!r} 0.005 0.0001" contype="1" conaffinity="1"/>'
         '</body>'
         '</body>'
@@ -234,7 +237,7 @@ def mjcf(config: EngineConfig) -> str:
             left=wheel('left_wheel', 1.0), right=wheel('right_wheel', -1.0),
             left_motor=motor('left'), right_motor=motor('right'),
             cx=-config.caster_offset, cz=caster_z, cr=config.caster_radius,
-            cf=config.caster_friction)
+            cm=config.caster_mass, cf=config.caster_friction)
 
 
 class EnginePlant:
@@ -415,16 +418,19 @@ def engine_config(plant: PlantConfig) -> EngineConfig:
     """
     Return the engine's robot of a simulated robot's configuration.
 
-    It takes the geometry, mass, start pose, load, limits and command timeout; the engine
+    It takes the geometry, mass, yaw inertia, start pose, load, limits and command timeout
+    (the chassis' roll and pitch inertia and the rest of the URDF are the engine's); the engine
     has its own encoders (the firmware's 600 pulses x 4 per turn), wheel loop and motors
     instead of the model's dynamics, noise and latency.
 
     :param plant: the simulated robot
     :returns: its configuration in the engine
     """
+    roll, pitch, _ = EngineConfig().inertia
     return EngineConfig(
         wheel_radius=plant.wheel_radius, wheel_separation=plant.wheel_separation,
-        mass=plant.robot.mass, initial_state=plant.initial_state,
+        mass=plant.robot.mass, inertia=(roll, pitch, plant.robot.inertia),
+        initial_state=plant.initial_state,
         disturbance=plant.disturbance, max_linear=plant.max_linear,
         max_angular=plant.max_angular, cmd_vel_timeout=plant.cmd_vel_timeout)
 
