@@ -317,6 +317,30 @@ def test_mode_and_engine_arguments_reach_their_nodes(tmp_path):
     assert 'mode kinematic' in launch.output
 
 
+def test_the_engine_argument_picks_the_engines_file_when_none_is_given():
+    from launch import LaunchContext
+
+    from wmr_backstepping.config.graphs import GRAPHS
+    from wmr_backstepping.launch_graph import engine_params_file
+
+    for graph, engine, expected in (('sim', '', 'paper_circle.yaml'),
+                                    ('sim', 'model', 'paper_circle.yaml'),
+                                    ('sim', 'mujoco', 'mujoco_circle.yaml'),
+                                    ('excite', 'mujoco', 'excite_mujoco.yaml')):
+        context = LaunchContext()
+        context.launch_configurations.update(params_file='', engine=engine)
+        engine_params_file(context, GRAPHS[graph])
+        chosen = Path(context.launch_configurations['params_file'])
+        assert chosen.name == expected and chosen.is_file(), (graph, engine, chosen)
+    context = LaunchContext()
+    context.launch_configurations.update(params_file='mine.yaml', engine='mujoco')
+    engine_params_file(context, GRAPHS['sim'])
+    assert context.launch_configurations['params_file'] == 'mine.yaml'  # given: it stands
+    context.launch_configurations.update(params_file='')
+    with pytest.raises(RuntimeError, match='engine mujoco runs the graphs excite, sim'):
+        engine_params_file(context, GRAPHS['planner'])
+
+
 def test_hardware_port_argument_reaches_the_bridge_and_its_end_ends_the_launch(tmp_path):
     # loop:// opens but no MCU answers: the bridge keeps reconnecting until its duration,
     # then says the run never connected and exits 1, which ends the launch non-zero.
