@@ -15,6 +15,7 @@ from wmr_backstepping.core.excitation import ExcitationConfig, SIGNALS
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import PRESETS, RobotParameters
 from wmr_backstepping.core.plan import PlanLimits
+from wmr_backstepping.runtime.engine import ENGINES
 from wmr_backstepping.runtime.plant import PlantConfig
 from wmr_backstepping.runtime.simulator import Scenario
 
@@ -66,9 +67,6 @@ CONTROL_PERIOD = ParamSpec(
     'control_period', field_default(Scenario, 'control_period'), 'control sample period [s] '
     '(reference, odom and control rate)',
     min_value=1e-4, max_value=1.0, read_only=True)
-
-#: What sim_plant simulates (runtime/plant.py, runtime/engine.py).
-ENGINES = ('model', 'mujoco')
 
 #: How a node process waits for work. ``single_threaded`` is rclpy's standard executor;
 #: ``events`` is rclpy's experimental C++ EventsExecutor, about three times cheaper per
