@@ -45,7 +45,7 @@ def identified() -> IdentificationResult:
     excitation = node_values(document, 'excitation', EXCITATION)
     config = build_from(ExcitationConfig, excitation)
     values = node_values(document, 'sim_plant', SIM_PLANT)
-    plant = make_plant(plant_config(values), values['engine'])
+    plant = make_plant(plant_config(values), values['engine'], values['control_period'])
     period = values['control_period']
     t = period * np.arange(int(round((config.duration + excitation['settle_time']) / period)) + 1)
     u_ref, w_ref = Excitation(config).commands(t)
@@ -78,9 +78,9 @@ def runs() -> Dict[str, tuple]:
     with pytest.MonkeyPatch.context() as patch:
         probes = []
 
-        def probed(config, engine):
+        def probed(config, engine, period):
             assert engine == 'mujoco'
-            probes.append(TractionProbe(engine_config(config)))
+            probes.append(TractionProbe(engine_config(config, period)))
             return probes[-1]
 
         patch.setattr(simulator, 'make_plant', probed)

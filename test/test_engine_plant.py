@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 
 from wmr_backstepping.core.disturbance import make_disturbance
-from wmr_backstepping.core.model import RobotState
+from wmr_backstepping.core.model import preset, RobotParameters, RobotState
 from wmr_backstepping.core.wheel_pid import PID_PERIOD, WheelGains
 from wmr_backstepping.runtime import engine
 from wmr_backstepping.runtime.engine import EngineConfig, EnginePlant, EngineUnavailable
+from wmr_backstepping.runtime.plant import PlantConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD = 0.02  # [s] the hardware scenario's control period
@@ -179,6 +180,23 @@ def test_without_the_engine_the_refusal_names_the_install(monkeypatch):
     with pytest.raises(EngineUnavailable, match=r'pip install mujoco$'):
         EnginePlant(EngineConfig())
     assert engine.INSTALL == 'pip install mujoco'
+
+
+def test_the_engine_step_fits_the_control_period():
+    assert engine.engine_timestep(0.02) == pytest.approx(0.002)
+    assert engine.engine_timestep(0.004) == pytest.approx(0.002)
+    assert engine.engine_timestep(0.005) == pytest.approx(0.005 / 3)  # and 6 a wheel loop
+    assert engine.engine_timestep(0.003) == pytest.approx(0.001)
+    # The paper's 5 ms period: the engine keeps the caller's time to the step.
+    plant = engine.make_plant(PlantConfig(robot=RobotParameters(preset('pioneer3dx'))),
+                              'mujoco', 0.005)
+    for _ in range(200):
+        plant.command((0.3, 0.0))
+        plant.advance(0.005)
+    assert plant.time == pytest.approx(1.0, abs=1e-9)
+    assert plant.truth().u == pytest.approx(0.3, rel=0.02)
+    with pytest.raises(ValueError, match='whole steps of 0.002 s, not 0.005 s'):
+        EnginePlant(EngineConfig()).advance(0.005)
 
 
 @pytest.mark.parametrize('fields,message', [

@@ -129,7 +129,7 @@ class RobotChannel:
         prefix = name + '/' if name else ''
         self.load = PushedLoad(config.disturbance)
         self.plant = make_plant(dataclasses.replace(config, disturbance=self.load),
-                                values['engine'])
+                                values['engine'], values['control_period'])
         self.lock_step: Optional[LockStep] = None
         if values['lock_step']:
             self.lock_step = LockStep(values['lock_step_timeout'])

@@ -41,6 +41,8 @@ Command = Tuple[float, float]
 INSTALL = 'pip install mujoco'
 #: What a simulated robot can be: the model the controllers assume, or the engine's robot.
 ENGINES = ('model', 'mujoco')
+#: The engine's longest step [s]: the contacts' time constant (10 ms) is five of them.
+MAX_TIMESTEP = 0.002
 
 
 class EngineUnavailable(RuntimeError):
@@ -93,8 +95,8 @@ class EngineConfig:
     :param quadrature_factor: counts per pulse
     :param gains: the wheel loop's gains
     :param pid_period: the wheel loop's period [s], a whole number of engine steps
-    :param timestep: the engine's step [s] (2 ms: the contacts' and the motors' time
-        constants are ten and more of them)
+    :param timestep: the engine's step [s], at most :data:`MAX_TIMESTEP` (the contacts'
+        time constant is five of them); :func:`engine_timestep` fits it to a control period
     :param initial_state: the pose at t = 0 (at rest)
     :param disturbance: the external load on the chassis
     :param max_linear: limit on u_ref [m/s]; 0 = none
@@ -124,7 +126,7 @@ class EngineConfig:
     quadrature_factor: int = 4
     gains: WheelGains = field(default_factory=WheelGains)
     pid_period: float = PID_PERIOD
-    timestep: float = 0.002
+    timestep: float = MAX_TIMESTEP
     initial_state: RobotState = field(default_factory=RobotState)
     disturbance: Disturbance = field(default_factory=Disturbance)
     max_linear: float = 0.0
@@ -352,6 +354,10 @@ class EnginePlant:
         :raises PlantDiverged: the engine's state is no longer finite
         """
         remaining = int(round(dt / self.config.timestep))
+        if abs(remaining * self.config.timestep - dt) > 1e-9:
+            raise ValueError('the engine advances whole steps of {:g} s, not {:g} s (build '
+                             'it with engine_timestep of its period)'.format(
+                                 self.config.timestep, dt))
         per_pid = self.config.steps_per_pid
         while remaining > 0:
             phase = self._steps % per_pid
@@ -414,7 +420,22 @@ class EnginePlant:
                            self.config.disturbance(self.time, self.truth()))
 
 
-def engine_config(plant: PlantConfig) -> EngineConfig:
+def engine_timestep(period: float, pid_period: float = PID_PERIOD) -> float:
+    """
+    Return the engine step for a control period.
+
+    It is the longest step of at most :data:`MAX_TIMESTEP` that both the period and the
+    wheel loop's are whole numbers of.
+
+    :param period: the control period (the plant advances by it) [s]
+    :param pid_period: the wheel loop's period [s]
+    :returns: the step [s]
+    """
+    common = math.gcd(int(round(period * 1e6)), int(round(pid_period * 1e6))) * 1e-6
+    return common / math.ceil(common / MAX_TIMESTEP - 1e-9)
+
+
+def engine_config(plant: PlantConfig, period: float) -> EngineConfig:
     """
     Return the engine's robot of a simulated robot's configuration.
 
@@ -424,6 +445,7 @@ def engine_config(plant: PlantConfig) -> EngineConfig:
     instead of the model's dynamics, noise and latency.
 
     :param plant: the simulated robot
+    :param period: the control period it is advanced by [s]
     :returns: its configuration in the engine
     """
     roll, pitch, _ = EngineConfig().inertia
@@ -432,19 +454,22 @@ def engine_config(plant: PlantConfig) -> EngineConfig:
         mass=plant.robot.mass, inertia=(roll, pitch, plant.robot.inertia),
         initial_state=plant.initial_state,
         disturbance=plant.disturbance, max_linear=plant.max_linear,
-        max_angular=plant.max_angular, cmd_vel_timeout=plant.cmd_vel_timeout)
+        max_angular=plant.max_angular, cmd_vel_timeout=plant.cmd_vel_timeout,
+        timestep=engine_timestep(period))
 
 
-def make_plant(plant: PlantConfig, engine: str = 'model') -> Union[Plant, EnginePlant]:
+def make_plant(plant: PlantConfig, engine: str = 'model',
+               period: float = 0.02) -> Union[Plant, EnginePlant]:
     """
     Build a simulated robot: the model, or the robot in the physics engine.
 
     :param plant: the simulated robot
     :param engine: one of :data:`ENGINES`
+    :param period: the control period it is advanced by [s] (the engine's step fits it)
     :returns: the plant, stepped by its caller
     :raises EngineUnavailable: ``engine`` is mujoco and MuJoCo is not installed
     """
     if engine not in ENGINES:
         raise ValueError('engine must be one of {} (got {!r})'.format(
             ', '.join(ENGINES), engine))
-    return Plant(plant) if engine == 'model' else EnginePlant(engine_config(plant))
+    return Plant(plant) if engine == 'model' else EnginePlant(engine_config(plant, period))

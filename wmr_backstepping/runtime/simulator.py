@@ -182,7 +182,7 @@ def simulate(scenario: Scenario, check_stability: bool = True) -> SimulationResu
     if check_stability:
         check_scenario(scenario)
     period = scenario.control_period
-    plant = make_plant(scenario.plant, scenario.engine)
+    plant = make_plant(scenario.plant, scenario.engine, scenario.control_period)
     position = PositionStage(scenario.kinematic, scenario.kinematic_timeout, lock_step=True)
     controller = make_controller(scenario.mode, believed.dynamics, scenario.dynamic)
     velocity = VelocityStage(controller, believed, period, scenario.dynamic_timeout)
