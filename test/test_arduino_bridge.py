@@ -110,6 +110,10 @@ def test_bridge_drives_the_emulator_and_reports_link_loss(tmp_path):
         expected = (0.2 - 0.5 * 0.1) / 0.035, (0.2 + 0.5 * 0.1) / 0.035
         assert left == pytest.approx(expected[0], rel=0.1)
         assert right == pytest.approx(expected[1], rel=0.1)
+        # Enough echoes and transforms to judge before the commands stop: how many came by
+        # now depends on the load (0.5 s of driving gives ten echoes).
+        assert observer.wait_for(lambda: watch.applied_count() > 10, 5.0)
+        assert observer.wait_for(lambda: len(watch.transforms) > 10, 5.0)
         command['on'] = False
         stopped_at = time.monotonic()
         with watch.lock:
