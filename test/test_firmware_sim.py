@@ -389,8 +389,10 @@ def test_the_swap_on_the_real_firmware_tracks_the_paper_circle_and_recovers_from
     late = times >= times.max() - 15.0
     assert within('firmware.swap_late_rms_m', float(np.sqrt(np.mean(errors[late] ** 2))),
                   0.07), output[-3000:]
-    assert within('firmware.swap_last_5_s_max_m', errors[times >= times.max() - 5.0].max(),
-                  0.15)
+    last = times >= times.max() - 5.0
+    assert within('firmware.swap_last_5_s_max_m', errors[last].max(), 0.15), (
+        'largest error {:.3f} m at t = {:.2f} s'.format(
+            errors[last].max(), times[last][np.argmax(errors[last])]), output[-3000:])
     # The robot went round the circle (the firmware drove the wheel model, not a stub):
     # any point of the circle is >= 1.6 m from the start (2, 3) (odometry's frame).
     assert math.hypot(truth['x'], truth['y']) > 1.0
