@@ -108,12 +108,13 @@ LOOP_PRIORITY = 10
 NICE_SIM_TIME = 5
 
 #: Rough seconds of one test (SPLIT) or of the whole module (a lane: the sum of its
-#: modules), measured on two cores (2026-12-24): the order in which groups are handed out.
+#: modules), measured on two cores (2026-12-24; test_lock_step's engine runs 2026-12-25): the
+#: order in which groups are handed out.
 #: Modules not listed come after, in file order.
 COST = {
     'test_two_hosts': 225, 'test_arduino_bridge': 110, 'test_firmware_sim': 80,
     'test_web_planner': 65, 'test_bridge_faults': 15, 'test_link_transports': 15,
-    'test_netlab': 26, 'test_multi_robot': 70, 'test_nodes': 110, 'test_lock_step': 15,
+    'test_netlab': 26, 'test_multi_robot': 70, 'test_nodes': 110, 'test_lock_step': 45,
     'test_sweep': 45, 'test_analysis': 50, 'test_identification_graph': 30,
     'test_realistic': 40, 'test_paper_scenario': 30, 'test_cli': 10, 'test_recorder': 13,
     'test_identification': 9, 'test_signals': 5,

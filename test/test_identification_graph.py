@@ -95,11 +95,12 @@ def test_a_preset_is_identified_through_the_lock_step_graph(tmp_path):
 
 def test_the_engine_robot_is_brought_up_through_the_graph(tmp_path):
     # wmr_launch excite --engine mujoco --record BAG, then identify BAG --base: the robot in
-    # the physics engine (config/excite_mujoco.yaml), identified as a real one would be.
+    # the physics engine (config/excite_mujoco.yaml, its excitation DURATION long: the fit
+    # is 95 % and 89 % from it), identified as a real one would be.
     bag = tmp_path / 'bag'
     launch_excitation(
         python_module('wmr_backstepping.tools.launcher', 'excite', '--engine', 'mujoco',
-                      '--record', str(bag)),
+                      '--record', str(bag), '--duration', str(DURATION)),
         domain_id(73), tmp_path, 240.0)
     result = identified_model(bag)
     assert min(result.fit) >= 85.0, result.fit

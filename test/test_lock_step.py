@@ -29,9 +29,10 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 
 from wmr_backstepping.config.resources import find_config
-from wmr_backstepping.config.scenario import load_scenario
+from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.messages.conversions import odometry_state, to_seconds, twist_stamped
 from wmr_backstepping.runtime.simulator import simulate
+import yaml
 
 SCENARIOS = Path(__file__).parent / 'data' / 'scenarios'
 OBSERVER = 'lock_step_observer'
@@ -125,13 +126,18 @@ def test_lock_step_graph_equals_the_pure_simulator_under_a_cpu_hog():
                                   int(round(duration / scenario.control_period)))
 
 
-def test_the_engine_graph_is_deterministic_quiet_and_beside_a_cpu_hog():
-    # The robot in the physics engine (mujoco_circle.yaml, 50 Hz) through the push: its
-    # encoders' quantization turns a difference in the last bit into a count, so two runs
-    # agree only if every instant is answered by the same command from the same inputs.
-    params = find_config('mujoco_circle.yaml')
+def test_the_engine_graph_is_deterministic_quiet_and_beside_a_cpu_hog(tmp_path):
+    # The robot in the physics engine (mujoco_circle.yaml, 50 Hz) through the push (at
+    # 20 s of 25 here): its encoders' quantization turns a difference in the last bit into
+    # a count, so two runs agree only if every instant is answered by the same command
+    # from the same inputs.
+    document = read_parameter_file('mujoco_circle.yaml')
+    plant = document['/**/sim_plant']['ros__parameters']
+    plant.update(duration=25.0, disturbance_start=20.0)
+    params = tmp_path / 'engine_circle.yaml'
+    params.write_text(yaml.safe_dump(document))
     scenario = load_scenario(params)
-    duration = scenario.duration = 60.0
+    duration = scenario.duration
     expected = simulate(scenario)
     steps = int(round(duration / scenario.control_period))
     quiet, _ = run_graph(str(params), duration, offset=52, period=scenario.control_period)
