@@ -256,7 +256,6 @@ class EnginePlant:
         self._mujoco = mujoco
         self.model = mujoco.MjModel.from_xml_string(mjcf(config))
         self.data = mujoco.MjData(self.model)
-        self._body = self.model.body('base_link').id
         self._wheel_qpos = [self.model.joint(name).qposadr[0]
                             for name in ('left_wheel_joint', 'right_wheel_joint')]
         self._wheel_qvel = [self.model.joint(name).dofadr[0]
@@ -375,17 +374,8 @@ class EnginePlant:
                 not np.all(np.isfinite(self.data.qpos)):
             raise PlantDiverged('the engine diverged at t = {:.3f} s'.format(self.time))
 
-    def step(self, command: Command, dt: float) -> Measurement:
-        """
-        Take a command, advance by ``dt`` and measure, as :meth:`Plant.step <.plant.Plant>`.
-
-        :param command: (u_ref [m/s], w_ref [rad/s]); a non-finite one is refused
-        :param dt: [s], a whole number of engine steps
-        :returns: the measurement at the end of the step
-        """
-        self.command(command)
-        self.advance(dt)
-        return self.measure()
+    #: Take a command, advance by ``dt`` and measure: the model plant's sequence, shared.
+    step = Plant.step
 
     # -- sensors --------------------------------------------------------------------------
 
@@ -458,8 +448,7 @@ def engine_config(plant: PlantConfig, period: float) -> EngineConfig:
         timestep=engine_timestep(period))
 
 
-def make_plant(plant: PlantConfig, engine: str = 'model',
-               period: float = 0.02) -> Union[Plant, EnginePlant]:
+def make_plant(plant: PlantConfig, engine: str, period: float) -> Union[Plant, EnginePlant]:
     """
     Build a simulated robot: the model, or the robot in the physics engine.
 
