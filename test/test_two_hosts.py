@@ -39,6 +39,8 @@ RECOVER_TIME = 1.0
 #: the robot converges over the bag's first 18 s at worst, then the 15 s the RMS is taken
 #: over.
 RUN = 36.0
+#: What a tracking run judges after the robot's convergence: the last 15 s' RMS [s].
+JUDGED = 15.0
 
 
 def build_lab(**options) -> TwoHosts:
@@ -185,7 +187,11 @@ def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate
                     during=truth_at(duration - 8.0))
     _check_run(run)
     _, t, _ = run.errors()
-    assert t.max() - t.min() >= duration - 5.0
+    # The bag starts once the PC has found the robot (later under loss: discovery's packets
+    # are lost too); the robot moves from then on, so the bag needs only cover its
+    # convergence and the 15 s judged after it.
+    assert within(case + '.bag_shortfall_s', duration - (t.max() - t.min()),
+                  duration - (CONVERGED + JUDGED)), (t.min(), t.max())
     excursion = run.corridor(0.5, since=CONVERGED)
     assert excursion is not None and within(case + '.corridor_m', excursion, 0.5), excursion
     loop = run.loop()
@@ -198,7 +204,7 @@ def test_the_circle_tracks_across_two_hosts(request, tmp_path, lab_factory, rate
         stops, _ = run.stops()
         assert stops > 0, run.robot_log.text()[-3000:]  # said each time: the stops are read
     else:
-        rms = run.late_rms()
+        rms = run.late_rms(JUDGED)
         assert within(case + '.late_rms_m', rms, 0.02), rms
         assert within(case + '.loop_p50_ms', loop['p50'], 35.0), loop
         assert within(case + '.unanswered', 1.0 - loop['answered'] / loop['sent'], 0.08), loop
