@@ -25,8 +25,10 @@ from dataclasses import dataclass
 import math
 from typing import Dict, Optional, Tuple
 
+from wmr_backstepping.core.kernel import kernel
 from wmr_backstepping.core.model import (
-    DynamicParameters, phi, phi_jacobian, require_finite, require_positive, RobotParameters)
+    drift, drift_jacobian, DynamicParameters, require_finite, require_positive,
+    RobotParameters)
 
 Vector2 = Tuple[float, float]
 
@@ -139,15 +141,30 @@ class CommandFilter:
         if self._state is None:
             self._state = [command[0], 0.0, command[1], 0.0]
         f11, f12, f21, f22 = self._transition(dt)
-        wn = self.frequency
         s = self._state
-        out = []
-        for i, r in enumerate(command):
-            p, q = s[2 * i] - r, s[2 * i + 1]
-            p, q = f11 * p + f12 * q, f21 * p + f22 * q
-            s[2 * i], s[2 * i + 1] = p + r, q
-            out.append((p + r, q, -wn * wn * p - 2.0 * wn * q))
-        return ((out[0][0], out[1][0]), (out[0][1], out[1][1]), (out[0][2], out[1][2]))
+        s[0], s[1], u, u_dot, u_ddot = filter_step(f11, f12, f21, f22, self.frequency, s[0],
+                                                   s[1], command[0])
+        s[2], s[3], w, w_dot, w_ddot = filter_step(f11, f12, f21, f22, self.frequency, s[2],
+                                                   s[3], command[1])
+        return (u, w), (u_dot, w_dot), (u_ddot, w_ddot)
+
+
+@kernel
+def filter_step(f11: float, f12: float, f21: float, f22: float, frequency: float,
+                value: float, rate: float,
+                command: float) -> Tuple[float, float, float, float, float]:
+    """
+    Advance one channel of the command filter by one sample, from plain floats.
+
+    :param f11: the sample's transition matrix, row by row (f12, f21, f22)
+    :param frequency: natural frequency wn [rad/s]
+    :param value: the filter's output before the sample (rate: its derivative)
+    :param command: the input, held over the sample
+    :returns: (value, rate) after the sample, then the output and its two derivatives
+    """
+    p, q = value - command, rate
+    p, q = f11 * p + f12 * q, f21 * p + f22 * q
+    return p + command, q, p + command, q, -frequency * frequency * p - 2.0 * frequency * q
 
 
 class VelocityController:
@@ -260,15 +277,43 @@ class InverseDynamics(VelocityController):
         g = self.gains
         self._start_filter(v)
         vf, vf_dot, _ = self.filter.update(v_c, dt)
-        drift = phi(p, v[0], v[1])
-        e1 = (vf[0] - v[0], vf[1] - v[1])
+        gamma = g.gamma_id if self.adaptive else (0.0, 0.0)
         d_hat = self.d_hat if self.adaptive else (0.0, 0.0)
-        th = (p.theta1, p.theta2)
-        self.tau = tuple(th[i] * (vf_dot[i] + g.k_id[i] * e1[i] - drift[i] - d_hat[i])
-                         for i in range(2))
+        tau_u, tau_w, d_u, d_w = inverse_dynamics_law(
+            p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6, g.k_id[0], g.k_id[1],
+            gamma[0], gamma[1], vf[0], vf[1], vf_dot[0], vf_dot[1], v[0], v[1], d_hat[0],
+            d_hat[1], dt)
+        self.tau = (tau_u, tau_w)
         if self.adaptive:
-            self.d_hat = tuple(self.d_hat[i] - dt * g.gamma_id[i] * e1[i] for i in range(2))
+            self.d_hat = (d_u, d_w)
         return self.tau
+
+
+@kernel
+def inverse_dynamics_law(th1: float, th2: float, th3: float, th4: float, th5: float,
+                         th6: float, k_u: float, k_w: float, gamma_u: float, gamma_w: float,
+                         vf_u: float, vf_w: float, vf_dot_u: float, vf_dot_w: float, u: float,
+                         w: float, d_hat_u: float, d_hat_w: float,
+                         dt: float) -> Tuple[float, float, float, float]:
+    """
+    Return the inverse-dynamics command and the one-step estimate after a sample.
+
+    ``tau = Th (v_c' + K e1 - phi(v) - d_hat)`` with ``d_hat' = -G e1`` (forward Euler);
+    with G = 0 (the non-adaptive baseline, whose estimate stays 0) it is Martins' law.
+
+    :param k_u: error gain K [1/s] (k_w: angular)
+    :param gamma_u: estimator gain G (gamma_w: angular)
+    :param vf_u: filtered v_c (vf_w), vf_dot_u, vf_dot_w: its derivative
+    :param u: measured velocity [m/s] (w [rad/s])
+    :param d_hat_u: the estimate before the sample (d_hat_w)
+    :param dt: sample period [s]
+    :returns: (u_ref, w_ref, d_hat_u, d_hat_w)
+    """
+    drift_u, drift_w = drift(th1, th2, th3, th4, th5, th6, u, w)
+    e1u, e1w = vf_u - u, vf_w - w
+    tau_u = th1 * (vf_dot_u + k_u * e1u - drift_u - d_hat_u)
+    tau_w = th2 * (vf_dot_w + k_w * e1w - drift_w - d_hat_w)
+    return tau_u, tau_w, d_hat_u - dt * gamma_u * e1u, d_hat_w - dt * gamma_w * e1w
 
 
 class Backstepping(VelocityController):
@@ -301,25 +346,10 @@ class Backstepping(VelocityController):
         """
         p = self.dynamics
         k1, k2, gamma = self.gains.k1, self.gains.k2, self.gains.gamma
-        u, w = v
-        drift_u, drift_w = phi(p, u, w)
-        (j11, j12), (j21, j22) = phi_jacobian(p, u, w)
-        e1u, e1w = vf[0] - u, vf[1] - w
-        a_u = drift_u + tau[0] / p.theta1 + d_hat[0]
-        a_w = drift_w + tau[1] / p.theta2 + d_hat[1]
-        e2u = vf_dot[0] + k1[0] * e1u - a_u
-        e2w = vf_dot[1] + k1[1] * e1w - a_w
-        # (K1 + J)^T e2
-        m_u = (k1[0] + j11) * e2u + j21 * e2w
-        m_w = j12 * e2u + (k1[1] + j22) * e2w
-        dd_u = -gamma[0] * (e1u + m_u)
-        dd_w = -gamma[1] * (e1w + m_w)
-        ja_u = j11 * a_u + j12 * a_w
-        ja_w = j21 * a_u + j22 * a_w
-        tau_u = p.theta1 * (vf_ddot[0] + k1[0] * (e2u - k1[0] * e1u) - ja_u - dd_u
-                            + e1u + k2[0] * e2u)
-        tau_w = p.theta2 * (vf_ddot[1] + k1[1] * (e2w - k1[1] * e1w) - ja_w - dd_w
-                            + e1w + k2[1] * e2w)
+        tau_u, tau_w, dd_u, dd_w, e1u, e1w, e2u, e2w = backstepping_law(
+            p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6, k1[0], k1[1], k2[0],
+            k2[1], gamma[0], gamma[1], vf[0], vf[1], vf_dot[0], vf_dot[1], vf_ddot[0],
+            vf_ddot[1], v[0], v[1], tau[0], tau[1], d_hat[0], d_hat[1])
         return (tau_u, tau_w), (dd_u, dd_w), (e1u, e1w), (e2u, e2w)
 
     def step(self, v_c: Vector2, v: Vector2, dt: float) -> Vector2:
@@ -328,8 +358,8 @@ class Backstepping(VelocityController):
         vf, vf_dot, vf_ddot = self.filter.update(v_c, dt)
         tau_dot, d_dot, self.e1, self.e2 = self.derivatives(
             vf, vf_dot, vf_ddot, v, self.tau, self.d_hat)
-        self.tau = (self.tau[0] + dt * tau_dot[0], self.tau[1] + dt * tau_dot[1])
-        self.d_hat = (self.d_hat[0] + dt * d_dot[0], self.d_hat[1] + dt * d_dot[1])
+        self.tau = euler(self.tau, tau_dot, dt)
+        self.d_hat = euler(self.d_hat, d_dot, dt)
         return self.tau
 
     def lyapunov(self, d_true: Vector2) -> float:
@@ -344,6 +374,55 @@ class Backstepping(VelocityController):
             if self.gains.gamma[i] > 0.0:
                 value += 0.5 * (d_true[i] - self.d_hat[i]) ** 2 / self.gains.gamma[i]
         return value
+
+
+@kernel
+def euler(value: Vector2, rate: Vector2, dt: float) -> Vector2:
+    """
+    Return a pair advanced by one forward-Euler step.
+
+    :param value: the pair
+    :param rate: its derivative
+    :param dt: step [s]
+    :returns: ``value + dt rate``
+    """
+    return value[0] + dt * rate[0], value[1] + dt * rate[1]
+
+
+@kernel
+def backstepping_law(th1: float, th2: float, th3: float, th4: float, th5: float, th6: float,
+                     k1_u: float, k1_w: float, k2_u: float, k2_w: float, gamma_u: float,
+                     gamma_w: float, vf_u: float, vf_w: float, vf_dot_u: float,
+                     vf_dot_w: float, vf_ddot_u: float, vf_ddot_w: float, u: float, w: float,
+                     tau_u: float, tau_w: float, d_hat_u: float,
+                     d_hat_w: float) -> Tuple[float, ...]:
+    """
+    Evaluate the continuous-time backstepping law from plain floats.
+
+    :param k1_u: K1 [1/s] (k1_w: angular; k2_u, k2_w: K2; gamma_u, gamma_w: G)
+    :param vf_u: v_c (vf_w), its derivative (vf_dot_u, vf_dot_w) and second derivative
+    :param u: measured velocity [m/s] (w [rad/s])
+    :param tau_u: the command state (tau_w)
+    :param d_hat_u: the estimate [m/s^2] (d_hat_w [rad/s^2])
+    :returns: (tau_u', tau_w', d_hat_u', d_hat_w', e1_u, e1_w, e2_u, e2_w)
+    """
+    drift_u, drift_w = drift(th1, th2, th3, th4, th5, th6, u, w)
+    j11, j12, j21, j22 = drift_jacobian(th1, th2, th3, th4, th5, th6, u, w)
+    e1u, e1w = vf_u - u, vf_w - w
+    a_u = drift_u + tau_u / th1 + d_hat_u
+    a_w = drift_w + tau_w / th2 + d_hat_w
+    e2u = vf_dot_u + k1_u * e1u - a_u
+    e2w = vf_dot_w + k1_w * e1w - a_w
+    # (K1 + J)^T e2
+    m_u = (k1_u + j11) * e2u + j21 * e2w
+    m_w = j12 * e2u + (k1_w + j22) * e2w
+    dd_u = -gamma_u * (e1u + m_u)
+    dd_w = -gamma_w * (e1w + m_w)
+    ja_u = j11 * a_u + j12 * a_w
+    ja_w = j21 * a_u + j22 * a_w
+    tau_dot_u = th1 * (vf_ddot_u + k1_u * (e2u - k1_u * e1u) - ja_u - dd_u + e1u + k2_u * e2u)
+    tau_dot_w = th2 * (vf_ddot_w + k1_w * (e2w - k1_w * e1w) - ja_w - dd_w + e1w + k2_w * e2w)
+    return tau_dot_u, tau_dot_w, dd_u, dd_w, e1u, e1w, e2u, e2w
 
 
 def make_controller(mode: str, dynamics: DynamicParameters,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import math
 from typing import Tuple
 
+from wmr_backstepping.core.kernel import kernel
 from wmr_backstepping.core.model import require_finite, require_positive
 
 Vector2 = Tuple[float, float]
@@ -50,10 +51,58 @@ class KinematicGains:
                     name, getattr(self, name)))
 
 
-def _correction(gain: float, limit: float, error: float) -> float:
+@kernel
+def correction(gain: float, limit: float, error: float) -> float:
+    """
+    Return one axis' correction: ``limit tanh(gain / limit error)``, linear for no limit.
+
+    :param gain: error gain [1/s]
+    :param limit: saturation [m/s]; 0 = none
+    :param error: position error [m]
+    :returns: [m/s]
+    """
     if limit == 0.0:
         return gain * error
     return limit * math.tanh(gain / limit * error)
+
+
+@kernel
+def position_error(a: float, x: float, y: float, yaw: float, desired_x: float,
+                   desired_y: float) -> Vector2:
+    """
+    Return e = h_d - h from plain floats.
+
+    :param a: offset of h [m]
+    :param x: axle-centre x [m]
+    :param y: axle-centre y [m]
+    :param yaw: heading [rad]
+    :param desired_x: h_d, x [m]
+    :param desired_y: h_d, y [m]
+    :returns: e [m]
+    """
+    return desired_x - x - a * math.cos(yaw), desired_y - y - a * math.sin(yaw)
+
+
+@kernel
+def position_law(a: float, kx: float, ky: float, lx: float, ly: float, x: float, y: float,
+                 yaw: float, desired_x: float, desired_y: float, desired_vx: float,
+                 desired_vy: float) -> Vector2:
+    """
+    Return the velocity reference of the point h's law, from plain floats.
+
+    :param a: offset of h [m]; kx, ky [1/s] and lx, ly [m/s] as :class:`KinematicGains`
+    :param x: axle-centre x [m]
+    :param y: axle-centre y [m]
+    :param yaw: heading [rad]
+    :param desired_x: h_d, x [m] (desired_y: y)
+    :param desired_vx: h_d', x [m/s] (desired_vy: y)
+    :returns: (u_c [m/s], w_c [rad/s])
+    """
+    e_x, e_y = position_error(a, x, y, yaw, desired_x, desired_y)
+    rx = desired_vx + correction(kx, lx, e_x)
+    ry = desired_vy + correction(ky, ly, e_y)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return c * rx + s * ry, (-s * rx + c * ry) / a
 
 
 class KinematicController:
@@ -76,8 +125,7 @@ class KinematicController:
         :param desired: h_d [m]
         :returns: e = h_d - h [m]
         """
-        a = self.gains.a
-        return (desired[0] - x - a * math.cos(yaw), desired[1] - y - a * math.sin(yaw))
+        return position_error(self.gains.a, x, y, yaw, desired[0], desired[1])
 
     def compute(self, x: float, y: float, yaw: float, desired: Vector2,
                 desired_velocity: Vector2) -> Tuple[float, float]:
@@ -92,8 +140,5 @@ class KinematicController:
         :returns: (u_c [m/s], w_c [rad/s])
         """
         g = self.gains
-        e_x, e_y = self.error(x, y, yaw, desired)
-        rx = desired_velocity[0] + _correction(g.kx, g.lx, e_x)
-        ry = desired_velocity[1] + _correction(g.ky, g.ly, e_y)
-        c, s = math.cos(yaw), math.sin(yaw)
-        return c * rx + s * ry, (-s * rx + c * ry) / g.a
+        return position_law(g.a, g.kx, g.ky, g.lx, g.ly, x, y, yaw, desired[0], desired[1],
+                            desired_velocity[0], desired_velocity[1])

@@ -19,6 +19,8 @@ from dataclasses import dataclass, fields
 import math
 from typing import Callable, Dict, Optional, Tuple
 
+from wmr_backstepping.core.kernel import kernel
+
 Vector2 = Tuple[float, float]
 #: A state as plain floats: (x [m], y [m], yaw [rad], u [m/s], w [rad/s]).
 State5 = Tuple[float, float, float, float, float]
@@ -167,6 +169,19 @@ class RobotParameters:
         return d_u * self.mass, d_w * self.inertia
 
 
+@kernel
+def drift(th1: float, th2: float, th3: float, th4: float, th5: float, th6: float, u: float,
+          w: float) -> Vector2:
+    """
+    Return the drift term of the velocity dynamics, phi(v), from th1..th6.
+
+    :param u: linear velocity [m/s]
+    :param w: angular velocity [rad/s]
+    :returns: (phi_u [m/s^2], phi_w [rad/s^2])
+    """
+    return (th3 * w * w - th4 * u) / th1, (-th5 * u * w - th6 * w) / th2
+
+
 def phi(p: DynamicParameters, u: float, w: float) -> Vector2:
     """
     Return the drift term of the velocity dynamics.
@@ -176,8 +191,20 @@ def phi(p: DynamicParameters, u: float, w: float) -> Vector2:
     :param w: angular velocity [rad/s]
     :returns: (phi_u [m/s^2], phi_w [rad/s^2])
     """
-    return ((p.theta3 * w * w - p.theta4 * u) / p.theta1,
-            (-p.theta5 * u * w - p.theta6 * w) / p.theta2)
+    return drift(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6, u, w)
+
+
+@kernel
+def drift_jacobian(th1: float, th2: float, th3: float, th4: float, th5: float, th6: float,
+                   u: float, w: float) -> Tuple[float, float, float, float]:
+    """
+    Return J(v) = d phi / d v from th1..th6, row by row.
+
+    :param u: linear velocity [m/s]
+    :param w: angular velocity [rad/s]
+    :returns: (J11, J12, J21, J22)
+    """
+    return (-th4 / th1, 2.0 * th3 * w / th1, -th5 * w / th2, -(th5 * u + th6) / th2)
 
 
 def phi_jacobian(p: DynamicParameters, u: float, w: float) -> Tuple[Vector2, Vector2]:
@@ -189,10 +216,12 @@ def phi_jacobian(p: DynamicParameters, u: float, w: float) -> Tuple[Vector2, Vec
     :param w: angular velocity [rad/s]
     :returns: ((J11, J12), (J21, J22))
     """
-    return ((-p.theta4 / p.theta1, 2.0 * p.theta3 * w / p.theta1),
-            (-p.theta5 * w / p.theta2, -(p.theta5 * u + p.theta6) / p.theta2))
+    j11, j12, j21, j22 = drift_jacobian(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5,
+                                        p.theta6, u, w)
+    return (j11, j12), (j21, j22)
 
 
+@kernel
 def yaw_quaternion(yaw: float) -> Tuple[float, float, float, float]:
     """
     Return the quaternion of a rotation about z.
@@ -203,6 +232,7 @@ def yaw_quaternion(yaw: float) -> Tuple[float, float, float, float]:
     return math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
 
 
+@kernel
 def carried_yaw(yaw: float) -> float:
     """
     Return a yaw as a reader of ``odom`` gets it back: through its quaternion.
@@ -213,9 +243,11 @@ def carried_yaw(yaw: float) -> float:
     :param yaw: [rad]
     :returns: yaw [rad] in (-pi, pi]
     """
-    return quaternion_yaw(*yaw_quaternion(yaw))
+    w, x, y, z = yaw_quaternion(yaw)
+    return quaternion_yaw(w, x, y, z)
 
 
+@kernel
 def quaternion_yaw(w: float, x: float, y: float, z: float) -> float:
     """
     Return the yaw of a rotation quaternion (about z, as REP-103 has it).
@@ -254,11 +286,48 @@ class RobotState:
         :param a: offset [m]
         :returns: (x, y) [m]
         """
-        return self.x + a * math.cos(self.yaw), self.y + a * math.sin(self.yaw)
+        return point_ahead(self.x, self.y, self.yaw, a)
+
+
+@kernel
+def point_ahead(x: float, y: float, yaw: float, a: float) -> Vector2:
+    """
+    Return the point h at distance ``a`` ahead of the axle centre at (x, y, yaw).
+
+    :param x: [m]
+    :param y: [m]
+    :param yaw: heading [rad]
+    :param a: offset [m]
+    :returns: (x, y) of h [m]
+    """
+    return x + a * math.cos(yaw), y + a * math.sin(yaw)
 
 
 #: Disturbance as a function of time [s] and state: (force [N], torque [N m]).
 DisturbanceFunction = Callable[[float, RobotState], Vector2]
+
+
+@kernel
+def slope(th1: float, th2: float, th3: float, th4: float, th5: float, th6: float, mass: float,
+          inertia: float, yaw: float, u: float, w: float, input_u: float, input_w: float,
+          force: float, torque: float) -> State5:
+    """
+    Return the model's time derivative from plain floats.
+
+    :param mass: [kg]
+    :param inertia: [kg m^2]
+    :param yaw: heading [rad]
+    :param u: linear velocity [m/s]
+    :param w: angular velocity [rad/s]
+    :param input_u: u_ref / th1 [m/s^2]
+    :param input_w: w_ref / th2 [rad/s^2]
+    :param force: external force along the heading [N]
+    :param torque: external yaw torque [N m]
+    :returns: (x', y', yaw', u', w')
+    """
+    drift_u, drift_w = drift(th1, th2, th3, th4, th5, th6, u, w)
+    return (u * math.cos(yaw), u * math.sin(yaw), w, drift_u + input_u + force / mass,
+            drift_w + input_w + torque / inertia)
 
 
 def derivative(robot: RobotParameters, state: RobotState, command: Vector2,
@@ -273,11 +342,9 @@ def derivative(robot: RobotParameters, state: RobotState, command: Vector2,
     :returns: (x', y', yaw', u', w')
     """
     p = robot.dynamics
-    drift_u, drift_w = phi(p, state.u, state.w)
-    d_u, d_w = robot.force_to_acceleration(*force_torque)
-    return (state.u * math.cos(state.yaw), state.u * math.sin(state.yaw), state.w,
-            drift_u + command[0] / p.theta1 + d_u,
-            drift_w + command[1] / p.theta2 + d_w)
+    return slope(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6, robot.mass,
+                 robot.inertia, state.yaw, state.u, state.w, command[0] / p.theta1,
+                 command[1] / p.theta2, force_torque[0], force_torque[1])
 
 
 def rk4_step(robot: RobotParameters, state: RobotState, command: Vector2, dt: float,
@@ -303,55 +370,93 @@ def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: floa
     """
     Do what :func:`rk4_step` does, on a state of plain floats (x, y, yaw, u, w).
 
-    The same arithmetic as :func:`derivative` at each stage, without an object per stage:
-    the plant runs this several times per control period on the lock-step path. The four
-    stages are written out: with a function per stage the step costs 1.4 to 1.8 times as much.
-
     :param time_only_state: what a load of time alone (``depends_on_state`` false) is
         given as the state; None: ``state`` as a :class:`RobotState`
     """
     p = robot.dynamics
-    th1, th2, th3, th4, th5, th6 = p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6
-    input_u, input_w = command[0] / th1, command[1] / th2
-    x0, y0, yaw0, u0, w0 = state
+    th = (p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6)
+    body = (robot.mass, robot.inertia)
     half = 0.5 * dt
-    mass, inertia = robot.mass, robot.inertia
-    per_stage = disturbance is not None and getattr(disturbance, 'depends_on_state', True)
+    x0, y0, yaw0, u0, w0 = state
     if disturbance is None:
-        f1 = f2 = f3 = f4 = t1 = t2 = t3 = t4 = 0.0
-    elif not per_stage:  # a load of time alone: no state object per stage
+        return rk4_loaded(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6,
+                          robot.mass, robot.inertia, x0, y0, yaw0, u0, w0, command[0],
+                          command[1], dt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if not getattr(disturbance, 'depends_on_state', True):
         at_start = time_only_state or RobotState(x0, y0, yaw0, u0, w0)
         f1, t1 = disturbance(t, at_start)
-        f2, t2 = f3, t3 = disturbance(t + half, at_start)
+        f2, t2 = disturbance(t + half, at_start)
         f4, t4 = disturbance(t + dt, at_start)
-    else:
-        f1, t1 = disturbance(t, RobotState(x0, y0, yaw0, u0, w0))
-    # Stage 1 at the start.
+        return rk4_loaded(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6,
+                          robot.mass, robot.inertia, x0, y0, yaw0, u0, w0, command[0],
+                          command[1], dt, f1, t1, f2, t2, f2, t2, f4, t4)
+    # A load of the state: each stage's load at that stage's state.
+    input_u, input_w = command[0] / th[0], command[1] / th[1]
+    slopes = []
+    stage = state
+    for offset, weight in ((0.0, 0.0), (half, half), (half, half), (dt, dt)):
+        if slopes:
+            k = slopes[-1]
+            stage = (x0 + weight * k[0], y0 + weight * k[1], yaw0 + weight * k[2],
+                     u0 + weight * k[3], w0 + weight * k[4])
+        force, torque = disturbance(t + offset, RobotState(*stage))
+        slopes.append(slope(*th, *body, stage[2], stage[3], stage[4], input_u, input_w,
+                            force, torque))
+    return rk4_combine(state, slopes[0], slopes[1], slopes[2], slopes[3], dt)
+
+
+@kernel
+def rk4_combine(state: State5, k1: State5, k2: State5, k3: State5, k4: State5,
+                dt: float) -> State5:
+    """
+    Return RK4's step from the four stages' slopes.
+
+    :param state: the state at the start (x, y, yaw, u, w)
+    :param dt: step [s]
+    :returns: the state at the end
+    """
+    return (state[0] + dt * ((k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]) / 6.0),
+            state[1] + dt * ((k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]) / 6.0),
+            state[2] + dt * ((k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]) / 6.0),
+            state[3] + dt * ((k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]) / 6.0),
+            state[4] + dt * ((k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]) / 6.0))
+
+
+@kernel
+def rk4_loaded(th1: float, th2: float, th3: float, th4: float, th5: float, th6: float,
+               mass: float, inertia: float, x0: float, y0: float, yaw0: float, u0: float,
+               w0: float, u_ref: float, w_ref: float, dt: float, f1: float, t1: float,
+               f2: float, t2: float, f3: float, t3: float, f4: float, t4: float) -> State5:
+    """
+    Return one RK4 step of the model under given loads, from plain floats.
+
+    :param mass: [kg]
+    :param inertia: [kg m^2]
+    :param u_ref: commanded linear velocity, held [m/s]
+    :param w_ref: commanded angular velocity, held [rad/s]
+    :param dt: step [s]
+    :param f1: force at the start [N] (t1: torque [N m]); f2, t2 and f3, t3 at the two
+        middle stages, f4, t4 at the end
+    :returns: (x, y, yaw, u, w) at the end
+    """
+    # The four stages written out (the slope of :func:`slope` at each): with a function per
+    # stage the step costs 1.4 to 1.8 times as much in Python, where the plant runs it
+    # several times per control period.
+    input_u, input_w = u_ref / th1, w_ref / th2
+    half = 0.5 * dt
     cos, sin = math.cos(yaw0), math.sin(yaw0)
     kx1, ky1, kp1 = u0 * cos, u0 * sin, w0
     ku1 = (th3 * w0 * w0 - th4 * u0) / th1 + input_u + f1 / mass
     kw1 = (-th5 * u0 * w0 - th6 * w0) / th2 + input_w + t1 / inertia
-    # Stage 2 at the middle, from stage 1's slope.
-    x, y, yaw = x0 + half * kx1, y0 + half * ky1, yaw0 + half * kp1
-    u, w = u0 + half * ku1, w0 + half * kw1
-    if per_stage:
-        f2, t2 = disturbance(t + half, RobotState(x, y, yaw, u, w))
+    yaw, u, w = yaw0 + half * kp1, u0 + half * ku1, w0 + half * kw1
     kx2, ky2, kp2 = u * math.cos(yaw), u * math.sin(yaw), w
     ku2 = (th3 * w * w - th4 * u) / th1 + input_u + f2 / mass
     kw2 = (-th5 * u * w - th6 * w) / th2 + input_w + t2 / inertia
-    # Stage 3 at the middle, from stage 2's slope.
-    x, y, yaw = x0 + half * kx2, y0 + half * ky2, yaw0 + half * kp2
-    u, w = u0 + half * ku2, w0 + half * kw2
-    if per_stage:
-        f3, t3 = disturbance(t + half, RobotState(x, y, yaw, u, w))
+    yaw, u, w = yaw0 + half * kp2, u0 + half * ku2, w0 + half * kw2
     kx3, ky3, kp3 = u * math.cos(yaw), u * math.sin(yaw), w
     ku3 = (th3 * w * w - th4 * u) / th1 + input_u + f3 / mass
     kw3 = (-th5 * u * w - th6 * w) / th2 + input_w + t3 / inertia
-    # Stage 4 at the end, from stage 3's slope.
-    x, y, yaw = x0 + dt * kx3, y0 + dt * ky3, yaw0 + dt * kp3
-    u, w = u0 + dt * ku3, w0 + dt * kw3
-    if per_stage:
-        f4, t4 = disturbance(t + dt, RobotState(x, y, yaw, u, w))
+    yaw, u, w = yaw0 + dt * kp3, u0 + dt * ku3, w0 + dt * kw3
     kx4, ky4, kp4 = u * math.cos(yaw), u * math.sin(yaw), w
     ku4 = (th3 * w * w - th4 * u) / th1 + input_u + f4 / mass
     kw4 = (-th5 * u * w - th6 * w) / th2 + input_w + t4 / inertia

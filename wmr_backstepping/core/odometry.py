@@ -18,9 +18,50 @@ import collections
 import math
 from typing import Deque, Optional, Tuple
 
+from wmr_backstepping.core.kernel import kernel
+
 # Below this heading change [rad] the arc radius is ill-conditioned: use RK2.
 EXACT_ARC_MIN_DYAW = 1e-6
 QUADRATURE_FACTORS = (1, 2, 4)
+
+
+@kernel
+def wheels_to_body(left: float, right: float, radius: float, track: float) -> Tuple[float, float]:
+    """
+    Convert wheel quantities to the axle centre's: speeds to (u, w), or angles to (s, yaw).
+
+    :param left: left wheel speed [rad/s] (or angle increment [rad])
+    :param right: right wheel speed [rad/s] (or angle increment [rad])
+    :param radius: wheel radius [m]
+    :param track: distance between the wheels [m]
+    :returns: (u [m/s], w [rad/s]), or (arc length [m], heading change [rad])
+    """
+    return 0.5 * radius * (right + left), radius * (right - left) / track
+
+
+@kernel
+def arc_step(x: float, y: float, yaw: float, distance: float,
+             dyaw: float) -> Tuple[float, float, float]:
+    """
+    Move a pose along an arc (exact, or RK2 when the heading hardly changes).
+
+    :param x: [m]
+    :param y: [m]
+    :param yaw: heading [rad]
+    :param distance: arc length travelled by the axle centre [m]
+    :param dyaw: heading change [rad]
+    :returns: the new (x, y, yaw), yaw in [-pi, pi]
+    """
+    if abs(dyaw) < EXACT_ARC_MIN_DYAW:
+        mid = yaw + 0.5 * dyaw
+        x += distance * math.cos(mid)
+        y += distance * math.sin(mid)
+    else:
+        radius = distance / dyaw
+        new_yaw = yaw + dyaw
+        x += radius * (math.sin(new_yaw) - math.sin(yaw))
+        y -= radius * (math.cos(new_yaw) - math.cos(yaw))
+    return x, y, math.atan2(math.sin(yaw + dyaw), math.cos(yaw + dyaw))
 
 
 def _positive(name: str, value: float) -> float:
@@ -102,8 +143,7 @@ class DiffDriveKinematics:
         :param right: right wheel speed [rad/s]
         :returns: (u [m/s], w [rad/s])
         """
-        return (0.5 * self.wheel_radius * (right + left),
-                self.wheel_radius * (right - left) / self.track)
+        return wheels_to_body(left, right, self.wheel_radius, self.track)
 
     def body_to_counts_per_s(self, linear: float, angular: float) -> Tuple[float, float]:
         """
@@ -339,16 +379,7 @@ class DiffDriveOdometry:
         :param distance: arc length travelled by the axle centre [m]
         :param dyaw: heading change [rad]
         """
-        if abs(dyaw) < EXACT_ARC_MIN_DYAW:
-            mid = self.yaw + 0.5 * dyaw
-            self.x += distance * math.cos(mid)
-            self.y += distance * math.sin(mid)
-        else:
-            radius = distance / dyaw
-            new_yaw = self.yaw + dyaw
-            self.x += radius * (math.sin(new_yaw) - math.sin(self.yaw))
-            self.y -= radius * (math.cos(new_yaw) - math.cos(self.yaw))
-        self.yaw = math.atan2(math.sin(self.yaw + dyaw), math.cos(self.yaw + dyaw))
+        self.x, self.y, self.yaw = arc_step(self.x, self.y, self.yaw, distance, dyaw)
 
     def update(self, time: float, left: float, right: float) -> bool:
         """
@@ -371,9 +402,7 @@ class DiffDriveOdometry:
             return False
         d_left = float(left) - last_left
         d_right = float(right) - last_right
-        radius = self.kinematics.wheel_radius
-        distance = 0.5 * radius * (d_right + d_left)
-        dyaw = radius * (d_right - d_left) / self.kinematics.track
+        distance, dyaw = self.kinematics.wheels_to_body(d_left, d_right)
         self.integrate(distance, dyaw)
         self._window.append((dt, d_left, d_right))
         total_dt = sum(item[0] for item in self._window)

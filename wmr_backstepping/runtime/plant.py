@@ -17,6 +17,7 @@ from typing import Deque, List, Optional, Tuple
 import numpy as np
 
 from wmr_backstepping.core.disturbance import Disturbance
+from wmr_backstepping.core.kernel import kernel
 from wmr_backstepping.core.model import rk4_floats, RobotParameters, RobotState
 from wmr_backstepping.core.odometry import DiffDriveKinematics, DiffDriveOdometry
 
@@ -40,6 +41,36 @@ def clamp(command: Command, max_linear: float, max_angular: float) -> Command:
     """
     return tuple(max(-limit, min(limit, value)) if limit > 0.0 else value
                  for value, limit in zip(command, (max_linear, max_angular)))
+
+
+@kernel
+def wheel_advance(left: float, right: float, u0: float, w0: float, u1: float, w1: float,
+                  h: float, radius: float, half_track: float) -> Tuple[float, float]:
+    """
+    Advance the wheel angles over a substep, from the mean body velocities over it.
+
+    :param left: left wheel angle [rad] (right: the right one)
+    :param u0: body velocities at the substep's start [m/s] (w0 [rad/s]); u1, w1 at its end
+    :param h: substep [s]
+    :param radius: wheel radius [m]
+    :param half_track: half the distance between the wheels [m]
+    :returns: (left, right) [rad]
+    """
+    u = 0.5 * (u0 + u1)
+    w = 0.5 * (w0 + w1)
+    return left + h * (u - half_track * w) / radius, right + h * (u + half_track * w) / radius
+
+
+@kernel
+def quantize(angle: float, counts_per_rad: float) -> float:
+    """
+    Return the angle an encoder reports: its whole counts below ``angle``.
+
+    :param angle: the wheel's angle [rad]
+    :param counts_per_rad: encoder counts per radian
+    :returns: [rad]
+    """
+    return math.floor(angle * counts_per_rad) / counts_per_rad
 
 
 class PlantDiverged(ArithmeticError):
@@ -199,11 +230,8 @@ class Plant:
                 if not math.isfinite(sum(after)):
                     raise PlantDiverged('the model diverged at t = {:.3f} s (state {})'.format(
                         t, RobotState(*after)))
-                # Wheel angles from the mean body velocities over the substep.
-                u = 0.5 * (state[3] + after[3])
-                w = 0.5 * (state[4] + after[4])
-                left += h * (u - half_track * w) / r
-                right += h * (u + half_track * w) / r
+                left, right = wheel_advance(left, right, state[3], state[4], after[3],
+                                            after[4], h, r, half_track)
                 state = after
         finally:  # after a divergence: the last finite state and the wheels up to it
             self.state = RobotState(*state)
@@ -227,8 +255,7 @@ class Plant:
         x, y, yaw, u, w = true.x, true.y, true.yaw, true.u, true.w
         encoder = self._encoder
         if encoder is not None:
-            wheels = (math.floor(wheels[0] * per_rad) / per_rad,
-                      math.floor(wheels[1] * per_rad) / per_rad)
+            wheels = (quantize(wheels[0], per_rad), quantize(wheels[1], per_rad))
             encoder.update(self.time, wheels[0], wheels[1])
             x, y, yaw, u, w = encoder.x, encoder.y, encoder.yaw, encoder.linear, encoder.angular
         noise = self.config.velocity_noise
