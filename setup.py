@@ -49,6 +49,8 @@ setup(
         'standalone': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
         # The physics-engine plant (runtime/engine.py).
         'engine': ['mujoco'],
+        # The batch simulator of sweeps and tuning (runtime/batch.py).
+        'batch': ['numba'],
     },
     zip_safe=True,
     maintainer='wmr_backstepping maintainers',

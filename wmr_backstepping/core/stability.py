@@ -19,9 +19,9 @@ dynamics and are left out.
 """
 
 from dataclasses import replace
-import functools
+import collections
 import math
-from typing import Iterable, List, Tuple
+from typing import Iterable, List, Sequence, Tuple
 
 import numpy as np
 
@@ -133,31 +133,53 @@ def _jacobian(function, x0: np.ndarray) -> np.ndarray:
     return result
 
 
-@functools.lru_cache(maxsize=256)
-def _plant_jacobian(dynamics: DynamicParameters, period: float, operating_point: Vector2,
-                    fraction: float) -> np.ndarray:
+#: Plant Jacobians kept (each 4 x 6): the checks of one model's modes and the gain searches
+#: of the advice share them.
+_PLANT_CACHE_SIZE = 1024
+_PLANT_CACHE: 'collections.OrderedDict[tuple, np.ndarray]' = collections.OrderedDict()
+
+
+def _plant_jacobians(dynamics: DynamicParameters, period: float,
+                     operating_points: Sequence[Vector2], fraction: float) -> List[np.ndarray]:
     """
-    Return the Jacobian of the plant's one-period map at an equilibrium, read-only.
+    Return the Jacobian of the plant's one-period map at each equilibrium, read-only.
 
     The map takes (v_k, the older command, the newer command) to (v_(k+1), the mean of v
     over the period); the older command acts over the first ``fraction`` of the period. It
-    does not depend on the gains: the gain searches of the advice share it.
+    does not depend on the gains or the law. The points not kept yet are integrated
+    together, each row with the arithmetic it would get alone.
     """
-    v0 = np.array(operating_point, dtype=float)
-    drift = phi(dynamics, *v0)
-    tau0 = np.array([-dynamics.theta1 * drift[0], -dynamics.theta2 * drift[1]])
-    x0 = np.concatenate([v0, tau0, tau0])
-    steps = _central_steps(x0)
-    points = np.vstack([x0] + [x0 + step * np.eye(6)[i] for i, step in enumerate(steps)] +
-                       [x0 - step * np.eye(6)[i] for i, step in enumerate(steps)])
-    segments = [(fraction * period, points[:, 2:4]),
-                ((1.0 - fraction) * period, points[:, 4:6])]
-    substeps = max(4, int(math.ceil(period / 2.5e-4)))  # RK4 steps of at most 0.25 ms
-    values = _plant_velocities(dynamics, points[:, 0:2], segments, substeps)
-    values[:, 2:4] /= period
-    result = ((values[1:7] - values[7:13]) / (2.0 * steps[:, None])).T
-    result.flags.writeable = False
-    return result
+    keys = [(dynamics, period, (float(u), float(w)), fraction) for u, w in operating_points]
+    missing = [key for key in dict.fromkeys(keys) if key not in _PLANT_CACHE]
+    if missing:
+        rows, all_steps = [], []
+        for _, _, point, _ in missing:
+            v0 = np.array(point, dtype=float)
+            drift = phi(dynamics, *v0)
+            tau0 = np.array([-dynamics.theta1 * drift[0], -dynamics.theta2 * drift[1]])
+            x0 = np.concatenate([v0, tau0, tau0])
+            steps = _central_steps(x0)
+            rows += [x0] + [x0 + step * np.eye(6)[i] for i, step in enumerate(steps)] + \
+                [x0 - step * np.eye(6)[i] for i, step in enumerate(steps)]
+            all_steps.append(steps)
+        points = np.vstack(rows)
+        segments = [(fraction * period, points[:, 2:4]),
+                    ((1.0 - fraction) * period, points[:, 4:6])]
+        substeps = max(4, int(math.ceil(period / 2.5e-4)))  # RK4 steps of at most 0.25 ms
+        values = _plant_velocities(dynamics, points[:, 0:2], segments, substeps)
+        values[:, 2:4] /= period
+        for j, (key, steps) in enumerate(zip(missing, all_steps)):
+            block = values[13 * j:13 * (j + 1)]
+            result = ((block[1:7] - block[7:13]) / (2.0 * steps[:, None])).T
+            result.flags.writeable = False
+            _PLANT_CACHE[key] = result
+    found = []
+    for key in keys:
+        _PLANT_CACHE.move_to_end(key)
+        found.append(_PLANT_CACHE[key])
+    while len(_PLANT_CACHE) > _PLANT_CACHE_SIZE:
+        _PLANT_CACHE.popitem(last=False)
+    return found
 
 
 def loop_matrix(mode: str, dynamics: DynamicParameters, gains: DynamicGains, period: float,
@@ -201,8 +223,7 @@ def loop_matrix(mode: str, dynamics: DynamicParameters, gains: DynamicGains, per
         return np.concatenate([tau, controller.d_hat])
 
     c_jac = _jacobian(control, np.concatenate([v0, tau0, np.zeros(2)]))
-    p_jac = _plant_jacobian(dynamics, period, tuple(float(value) for value in operating_point),
-                            fraction)
+    (p_jac,) = _plant_jacobians(dynamics, period, [operating_point], fraction)
     estimates = mode != 'inverse_dynamics'  # that law holds d_hat constant: not a state
     encoder = measurement == 'encoder'
     # Past commands held: c[j] = tau_(k-j); c[1] is a state, c[2..m] the buffer.
@@ -280,7 +301,9 @@ def worst_spectral_radius(mode: str, dynamics: DynamicParameters, gains: Dynamic
     :param measurement: ``'exact'`` or ``'encoder'``
     :returns: the worst spectral radius
     """
+    _check_path(latency, measurement)
     candidates = _operating_points(max_linear, max_angular) + list(points)
+    _plant_jacobians(dynamics, period, candidates, _delay(latency, period)[1])  # at once
     return max(spectral_radius(mode, dynamics, gains, period, point, latency, measurement)
                for point in candidates)
 

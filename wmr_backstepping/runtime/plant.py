@@ -12,7 +12,7 @@ seeded generator). Time is the plant's own: it starts at 0 and moves by the ``dt
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Deque, List, Optional, Tuple
+from typing import Any, Deque, List, Optional, Tuple
 
 import numpy as np
 
@@ -39,8 +39,19 @@ def clamp(command: Command, max_linear: float, max_angular: float) -> Command:
     :param max_angular: limit on w_ref [rad/s]; 0 = none
     :returns: the command the actuators can follow
     """
-    return tuple(max(-limit, min(limit, value)) if limit > 0.0 else value
-                 for value, limit in zip(command, (max_linear, max_angular)))
+    return saturate(command[0], max_linear), saturate(command[1], max_angular)
+
+
+@kernel
+def saturate(value: float, limit: float) -> float:
+    """
+    Return a value within +-limit.
+
+    :param value: the value
+    :param limit: > 0; 0 = none
+    :returns: the value clamped
+    """
+    return max(-limit, min(limit, value)) if limit > 0.0 else value
 
 
 @kernel
@@ -71,6 +82,39 @@ def quantize(angle: float, counts_per_rad: float) -> float:
     :returns: [rad]
     """
     return math.floor(angle * counts_per_rad) / counts_per_rad
+
+
+class CommandQueue:
+    """
+    Commands in flight to the actuators: each is due ``latency`` after it is taken.
+
+    :param latency: delay between a command's arrival and its action [s]
+    """
+
+    def __init__(self, latency: float) -> None:
+        self.latency = latency
+        self._pending: Deque[Tuple[float, Any]] = deque()  # (due time, command)
+
+    def push(self, now: float, command: Any) -> None:
+        """
+        Take a command at ``now``.
+
+        :param now: [s]
+        :param command: what acts once it is due
+        """
+        self._pending.append((now + self.latency, command))
+
+    def due(self, t: float) -> List[Any]:
+        """
+        Return the commands that have become due by ``t``, in order, and forget them.
+
+        :param t: [s] (a command due within :data:`_DUE` after it counts)
+        :returns: the commands; the last one acts from ``t``
+        """
+        due = []
+        while self._pending and self._pending[0][0] <= t + _DUE:
+            due.append(self._pending.popleft()[1])
+        return due
 
 
 class PlantDiverged(ArithmeticError):
@@ -153,7 +197,7 @@ class Plant:
             self._encoder.reset_pose(self.state.x, self.state.y, self.state.yaw)
         self._rng = np.random.default_rng(config.seed)
         self._normals: List[float] = []  # standard normals drawn ahead, next one last
-        self._pending: Deque[Tuple[float, Command]] = deque()  # (due time, command)
+        self._pending = CommandQueue(config.command_latency)
         self._command: Command = (0.0, 0.0)
         self._command_since: Optional[float] = None  # when the acting command took effect
         self.braking = False
@@ -185,13 +229,13 @@ class Plant:
         if not all(math.isfinite(value) for value in command):
             return None
         limited = self.limit((float(command[0]), float(command[1])))
-        self._pending.append((self.time + self.config.command_latency, limited))
+        self._pending.push(self.time, limited)
         return limited
 
     def _acting(self, t: float) -> Command:
         """Return the command acting from ``t`` on (taking due commands, braking)."""
-        while self._pending and self._pending[0][0] <= t + _DUE:
-            _, self._command = self._pending.popleft()
+        for command in self._pending.due(t):
+            self._command = command
             self._command_since = t
         if self._command_since is None:
             return (0.0, 0.0)
@@ -207,8 +251,7 @@ class Plant:
         :param dt: time step [s], > 0
         :raises PlantDiverged: the state is no longer finite (it stays the last finite one)
         """
-        substeps = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
-        h = dt / substeps
+        substeps, h = self.substeps(dt)
         r = self.kinematics.wheel_radius
         half_track = 0.5 * self.kinematics.track
         robot, disturbance = self.config.robot, self.config.disturbance
@@ -237,6 +280,16 @@ class Plant:
             self.state = RobotState(*state)
             self._wheels = [left, right]
         self._time_ns += int(round(dt * 1e9))
+
+    def substeps(self, dt: float) -> Tuple[int, float]:
+        """
+        Return how :meth:`advance` divides a step: no substep longer than ``integration_step``.
+
+        :param dt: the step [s]
+        :returns: (number of substeps, their length [s])
+        """
+        count = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
+        return count, dt / count
 
     def measure(self) -> Measurement:
         """

@@ -16,6 +16,7 @@ from typing import Callable, List, Optional, Sequence, Tuple
 from wmr_backstepping.core.dynamic import VelocityController
 from wmr_backstepping.core.kinematic import KinematicController, KinematicGains
 from wmr_backstepping.core.model import RobotParameters, RobotState
+from wmr_backstepping.core.trajectory import TrajectorySample
 from wmr_backstepping.runtime.pairing import Held, SAME_INSTANT, StampedSeries
 from wmr_backstepping.runtime.reference import ReferenceBuffer, ReferencePoint
 
@@ -103,14 +104,25 @@ class PositionStage:
         return [self._answer(t, state) for t, state in self._held.expire(
             now, self.input_timeout)]
 
-    def _answer(self, time: float, state: RobotState) -> Answer:
+    def reference_at(self, time: float) -> Tuple[Optional[TrajectorySample], str]:
+        """
+        Return the reference an odometry instant is answered with, or why there is none.
+
+        :param time: the instant [s]
+        :returns: (the reference, ''), or (None, why the stage stops)
+        """
         found = self.references.desired(time)
         if found is None:
-            return Answer(time, (0.0, 0.0), 'no reference yet')
+            return None, 'no reference yet'
         instant, desired = found
         if time - instant > self.input_timeout:
-            return Answer(time, (0.0, 0.0), 'no reference for {:.2f} s'.format(
-                self.input_timeout))
+            return None, 'no reference for {:.2f} s'.format(self.input_timeout)
+        return desired, ''
+
+    def _answer(self, time: float, state: RobotState) -> Answer:
+        desired, reason = self.reference_at(time)
+        if desired is None:
+            return Answer(time, (0.0, 0.0), reason)
         return Answer(time, self.controller.compute(state.x, state.y, state.yaw,
                                                     desired.position, desired.velocity))
 

@@ -9,11 +9,12 @@ about 40 s here, and the graph follows it to 1e-6 m once started (``test/test_no
 ``comparison.md`` (a table of the metrics per mode), ``comparison.json`` and
 ``distance_error_comparison.png`` (the distance errors overlaid, log scale).
 
-``compare --sweep N [--seed S] [--model-error E] [--jobs J]`` runs the robustness sweep
-instead (:mod:`wmr_backstepping.tools.sweep`): N seeded runs per mode with drawn model
-errors and sensor noise, on ``paper_circle_realistic.yaml`` unless ``--params`` says
-otherwise; it writes ``sweep.md``, ``sweep.json`` and ``sweep.png`` (default folder
-``results/sweep``).
+``compare --sweep N [--seed S] [--model-error E] [--jobs J] [--simulator S]`` runs the
+robustness sweep instead (:mod:`wmr_backstepping.tools.sweep`): N seeded runs per mode with
+drawn model errors and sensor noise, on ``paper_circle_realistic.yaml`` unless ``--params``
+says otherwise, in the batch simulator (:mod:`wmr_backstepping.runtime.batch`) where it
+steps the scenario; it writes ``sweep.md``, ``sweep.json`` and ``sweep.png`` (default
+folder ``results/sweep``).
 """
 
 import argparse
@@ -148,7 +149,8 @@ def sweep_main(options: argparse.Namespace) -> int:
             model_error=(sweep.DEFAULT_MODEL_ERROR if options.model_error is None
                          else options.model_error),
             duration=options.duration,
-            jobs=sweep.default_jobs() if options.jobs is None else options.jobs)
+            jobs=sweep.default_jobs() if options.jobs is None else options.jobs,
+            simulator=options.simulator or 'auto')
     except (ConfigError, ValueError) as exc:
         print('compare: error: {}'.format(exc), file=sys.stderr)
         return 2
@@ -156,8 +158,12 @@ def sweep_main(options: argparse.Namespace) -> int:
     sweep.write_outputs(result, out)
     print(sweep.table(result))
     print(sweep.claim_text(result).replace('**', ''))
-    print('{} simulations in {:.1f} s on {} worker(s); wrote {}'.format(
-        result.runs * len(result.modes), result.elapsed, result.jobs, out))
+    if result.batch_refusal:
+        print('ran one draw at a time: {}'.format(result.batch_refusal))
+    count = result.runs * len(result.modes)
+    print('{} simulations in {:.1f} s ({:.1f} per second) on {} worker(s), {} simulator; '
+          'wrote {}'.format(count, result.elapsed, count / max(result.elapsed, 1e-9),
+                            result.jobs, result.simulator, out))
     claim = result.claim()
     return 0 if claim is not None and claim['holds'] else 1
 
@@ -187,12 +193,17 @@ def main(args: Optional[List[str]] = None) -> int:
                         '(default 0.2)')
     parser.add_argument('--jobs', type=int, metavar='J',
                         help='with --sweep: worker processes (default: the cores, at most 2)')
+    parser.add_argument('--simulator', choices=('auto', 'batch', 'scalar'),
+                        help='with --sweep: the batch simulator (numba: many draws at once), '
+                        'the scalar one (one draw per task), or auto: the batch where it can '
+                        '(default)')
     options = parser.parse_args(args)
     if options.sweep is not None:
         return sweep_main(options)
     extra = [flag for flag, value in (('--seed', options.seed),
                                       ('--model-error', options.model_error),
-                                      ('--jobs', options.jobs)) if value is not None]
+                                      ('--jobs', options.jobs),
+                                      ('--simulator', options.simulator)) if value is not None]
     if extra:
         parser.error('{} only apply with --sweep N'.format(', '.join(extra)))
     params = options.params or 'paper_circle.yaml'

@@ -3,7 +3,10 @@ Robustness sweep: ``compare --sweep N [--seed S] [--model-error E] [--jobs J]``.
 
 Runs a scenario N times per velocity-loop mode in the core's pure simulator (which runs a
 scenario file exactly as the graph does), each run with its own drawn model error and
-sensor noise:
+sensor noise. The batch simulator (:mod:`wmr_backstepping.runtime.batch`) steps up to
+:data:`BATCH_CHUNK` draws of a mode at once, each the scalar simulator's run to the bit;
+where it does not step the scenario (a load of the state, the physics engine) or numba is
+missing, the draws run one per task in the scalar simulator (``simulator``):
 
 - run ``i`` draws, from ``numpy.random.default_rng(seed + i)``, six factors
   ``1 + U(-e, e)`` (one per parameter, in the order th1..th6) and then the plant's noise
@@ -208,6 +211,9 @@ class SweepResult:
     :param outcomes: mode -> one outcome per run, in run order
     :param jobs: worker processes used
     :param elapsed: wall time of the simulations [s]
+    :param simulator: what ran the draws: ``batch`` or ``scalar``
+    :param batch_refusal: why the batch simulator did not (empty when it did, or was not
+        asked to)
     """
 
     params: str
@@ -221,6 +227,8 @@ class SweepResult:
     outcomes: Dict[str, List[RunOutcome]] = field(default_factory=dict)
     jobs: int = 1
     elapsed: float = 0.0
+    simulator: str = 'scalar'
+    batch_refusal: str = ''
 
     @property
     def modes(self) -> List[str]:
@@ -271,6 +279,7 @@ class SweepResult:
             'params': self.params, 'runs': self.runs, 'seed': self.seed,
             'model_error': self.model_error, 'duration': self.duration,
             'disturbance_onset': self.onset, 'jobs': self.jobs, 'elapsed_s': self.elapsed,
+            'simulator': self.simulator, 'batch_refusal': self.batch_refusal,
             'true_theta': list(self.true_theta), 'modes': self.modes,
             'draws': [asdict(draw) for draw in self.draws],
             'statistics': {mode: asdict(s) for mode, s in self.statistics().items()},
@@ -348,6 +357,127 @@ def _simulate_task(task: Tuple[Mapping[str, Any], Draw, str, Optional[float]]) -
     return simulate_run(*task)
 
 
+#: Draws a batch task takes at most, every mode (memory: about 0.7 MB a draw of 100 s at
+#: 200 Hz).
+BATCH_CHUNK = 100
+
+#: What runs the draws: the batch simulator, or the scalar simulator one draw at a time;
+#: ``auto`` takes the batch where it steps the scenario and numba is there.
+SIMULATORS = ('auto', 'batch', 'scalar')
+
+_BATCH_CACHE: Dict[str, Any] = {}
+
+
+def _batch_setup(document: Mapping[str, Any], mode: str, duration: Optional[float]):
+    """Return the scenario of a mode and its schedule, built once per worker."""
+    from wmr_backstepping.runtime.batch import Schedule
+    key = json.dumps([document, mode, duration], sort_keys=True, default=str)
+    if key not in _BATCH_CACHE:
+        scenario = load_scenario(document)
+        scenario.mode = mode
+        if duration is not None:
+            scenario.duration = duration
+        schedule_key = json.dumps([document, duration], sort_keys=True, default=str)
+        if schedule_key not in _BATCH_CACHE:
+            _BATCH_CACHE[schedule_key] = Schedule.of(scenario)
+        _BATCH_CACHE[key] = scenario, _BATCH_CACHE[schedule_key]
+    return _BATCH_CACHE[key]
+
+
+def simulate_batch_runs(document: Mapping[str, Any], draws: Sequence[Draw],
+                        modes: Sequence[str], duration: Optional[float]) -> List[RunOutcome]:
+    """
+    Run modes on several draws in the batch simulator; the outcomes ``simulate_run`` gives.
+
+    Each draw is checked as :func:`simulate_run` checks it (draw by draw, so that the
+    modes' checks of one model share its plant Jacobians); each mode's accepted draws are
+    then stepped together (:func:`~wmr_backstepping.runtime.batch.simulate_batch`). Top
+    level and with picklable arguments, so that spawned workers and a cluster's workers can
+    run it.
+
+    :param document: the parsed parameter file
+    :param draws: the runs' conditions
+    :param modes: controller modes
+    :param duration: override of the scenario length [s]
+    :returns: one outcome per mode and draw, mode by mode, each in the draws' order
+    """
+    from wmr_backstepping.runtime.batch import draw_noise, simulate_batch
+    setups = {mode: _batch_setup(document, mode, duration) for mode in modes}
+    outcomes: Dict[Tuple[str, int], RunOutcome] = {}
+    accepted: Dict[str, List[Draw]] = {mode: [] for mode in modes}
+    for draw in draws:
+        believed = DynamicParameters(*draw.believed)
+        for mode in modes:
+            scenario = setups[mode][0]
+            checked = replace(scenario, controller_robot=replace(scenario.controller_robot,
+                                                                 dynamics=believed))
+            try:
+                check_scenario(checked)
+            except ValueError as exc:
+                outcomes[mode, draw.run] = RunOutcome(
+                    draw.run, mode, REFUSED, math.inf, math.inf, math.inf, draw.believed,
+                    draw.plant_seed, str(exc))
+                continue
+            accepted[mode].append(draw)
+    scenario, schedule = setups[modes[0]]
+    noise = draw_noise(scenario, [draw.plant_seed for draw in draws], schedule)
+    row = {draw.run: i for i, draw in enumerate(draws)}
+    for mode in modes:
+        scenario, schedule = setups[mode]
+        if not accepted[mode]:
+            continue
+        result = simulate_batch(scenario, [draw.believed for draw in accepted[mode]],
+                                [draw.plant_seed for draw in accepted[mode]],
+                                schedule=schedule,
+                                noise=noise[[row[draw.run] for draw in accepted[mode]]])
+        onset = scenario.plant.disturbance.onset
+        for i, draw in enumerate(accepted[mode]):
+            outcomes[mode, draw.run] = _batch_outcome(result, i, draw, mode, onset)
+    return [outcomes[mode, draw.run] for mode in modes for draw in draws]
+
+
+def _batch_outcome(result, index: int, draw: Draw, mode: str, onset: float) -> RunOutcome:
+    """Return one draw's outcome from the batch's run, as simulate_run judges it."""
+    def failed(message: str) -> RunOutcome:
+        return RunOutcome(draw.run, mode, DIVERGED, math.inf, math.inf, math.inf,
+                          draw.believed, draw.plant_seed, message)
+
+    message = result.message(index)
+    if message:
+        return failed(message)
+    with np.errstate(all='ignore'):
+        error = result.distance_error(index)
+        if not np.all(np.isfinite(error)):
+            first = int(np.argmax(~np.isfinite(error)))
+            return failed('the distance error is not finite from t = {:.3f} s'.format(
+                float(result.times[first])))
+        metrics = run_summary(result.times, error, onset)
+    return RunOutcome(draw.run, mode, OK, float(metrics['rms_after']),
+                      float(metrics['max_after']), float(metrics['final_error']),
+                      draw.believed, draw.plant_seed)
+
+
+def _batch_task(task: Tuple[Mapping[str, Any], Sequence[Draw], Sequence[str],
+                            Optional[float]]) -> List[RunOutcome]:
+    return simulate_batch_runs(*task)
+
+
+def batch_refusal(scenario: Scenario) -> str:
+    """
+    Say why the batch simulator cannot run a scenario.
+
+    :param scenario: the experiment
+    :returns: the reason; empty when it can
+    """
+    from wmr_backstepping.runtime.batch import BatchUnsupported, require_numba, Schedule
+    try:
+        require_numba()
+        Schedule.check(scenario)
+    except BatchUnsupported as exc:
+        return str(exc)
+    return ''
+
+
 def default_jobs() -> int:
     """Return the default number of worker processes: the cores, at most 2."""
     return max(1, min(2, os.cpu_count() or 1))
@@ -355,7 +485,8 @@ def default_jobs() -> int:
 
 def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
               model_error: float = DEFAULT_MODEL_ERROR, modes: Sequence[str] = MODES,
-              duration: Optional[float] = None, jobs: int = 1) -> SweepResult:
+              duration: Optional[float] = None, jobs: int = 1,
+              simulator: str = 'auto') -> SweepResult:
     """
     Run the robustness sweep.
 
@@ -366,6 +497,9 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
     :param modes: controller modes to run
     :param duration: override of the scenario length [s]
     :param jobs: worker processes (spawned; 1 runs everything in this process)
+    :param simulator: one of :data:`SIMULATORS`: the batch simulator (chunks of
+        :data:`BATCH_CHUNK` draws of a mode per task), the scalar one (a task per draw and
+        mode), or the batch where it can
     :returns: the runs
     :raises ConfigError: a refused parameter file, a file without sensor noise, a run that
         ends before the disturbance, or bad sweep settings
@@ -382,6 +516,9 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
         raise ConfigError('jobs must be >= 1 (got {!r})'.format(jobs))
     if not modes:
         raise ConfigError('the sweep needs at least one mode')
+    if simulator not in SIMULATORS:
+        raise ConfigError('simulator must be one of {} (got {!r})'.format(
+            ', '.join(SIMULATORS), simulator))
     document = dict(params) if isinstance(params, Mapping) else read_parameter_file(params)
     name = '<document>' if isinstance(params, Mapping) else str(params)
     nominal = load_scenario(document)
@@ -405,21 +542,34 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
             check_scenario(nominal)
         except ValueError as exc:
             raise ValueError('nominal model refused: {}'.format(exc)) from None
+    refusal = batch_refusal(nominal) if simulator != 'scalar' else ''
+    if simulator == 'batch' and refusal:
+        raise ConfigError('{}: {}'.format(name, refusal))
+    ran = 'scalar' if simulator == 'scalar' or refusal else 'batch'
     draws = [draw_conditions(true_theta, seed, run, model_error) for run in range(runs)]
-    tasks = [(document, draw, mode, duration) for draw in draws for mode in modes]
+    if ran == 'batch':
+        size = max(1, min(BATCH_CHUNK, math.ceil(runs / jobs)))
+        function, tasks = _batch_task, [
+            (document, draws[first:first + size], tuple(modes), duration)
+            for first in range(0, runs, size)]
+    else:
+        function, tasks = _simulate_task, [(document, draw, mode, duration) for draw in draws
+                                           for mode in modes]
     start = time.perf_counter()
     if jobs == 1:
-        done = [_simulate_task(task) for task in tasks]
+        done = [function(task) for task in tasks]
     else:
         context = multiprocessing.get_context('spawn')
         with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-            done = list(pool.map(_simulate_task, tasks))
+            done = list(pool.map(function, tasks))
     elapsed = time.perf_counter() - start
     outcomes: Dict[str, List[RunOutcome]] = {mode: [] for mode in modes}
-    for outcome in done:
+    for outcome in (item for part in done for item in (part if ran == 'batch' else [part])):
         outcomes[outcome.mode].append(outcome)
+    for mode in modes:
+        outcomes[mode].sort(key=lambda outcome: outcome.run)
     return SweepResult(name, runs, seed, model_error, nominal.duration, onset, true_theta,
-                       draws, outcomes, jobs, elapsed)
+                       draws, outcomes, jobs, elapsed, ran, refusal)
 
 
 def table(result: SweepResult) -> str:
