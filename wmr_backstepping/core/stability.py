@@ -18,8 +18,8 @@ commands are the few more states a delay adds. Quantization and noise are not li
 dynamics and are left out.
 """
 
-from dataclasses import replace
 import collections
+from dataclasses import replace
 import math
 from typing import Iterable, List, Sequence, Tuple
 
