@@ -1,97 +1,146 @@
 """
-Benchmark: the robustness sweep's speed on one worker process against two.
+Benchmark: the robustness sweep in the scalar and the batch simulator, and its cost by draws.
 
-``python benchmarks/bench_sweep.py [--runs N] [--duration S] [--repeats R]`` runs the sweep
-(:func:`wmr_backstepping.tools.sweep.run_sweep`, every mode, this source tree) with
-``jobs=1`` and ``jobs=2`` alternately, R times each (which goes first alternates), on
-``config/paper_circle_realistic.yaml`` when it exists, else on ``config/paper_circle.yaml``
-with the realistic settings added (600-tick encoders, 10 ms command latency, velocity noise
-[0.005, 0.01], gains k1 [20, 10], k2 [10, 5], gamma [1, 1]). It prints the sweep runs per
-second (one run = every mode on one drawn model) and simulations per second for each,
-their ratio, and whether both gave the same numbers; with each measurement, its CPU time
-(this process and its workers) and the load average before it, since other work on the
-machine takes the second core. It measures; it asserts nothing.
+``python benchmarks/bench_sweep.py [--scalar-runs N] [--batch-runs M] [--growth 1 10 ...]
+[--duration S] [--jobs J]`` runs, in one go on ``config/paper_circle_realistic.yaml`` (this
+source tree, every mode, J workers):
+
+1. the sweep of N runs in the scalar simulator (a process task per draw and mode) and of M
+   runs in the batch simulator (tasks of up to 100 draws, every mode), side by side, and
+   prints each one's simulations per second, their ratio, and whether the runs they share
+   (the first N) gave the same outcomes;
+2. the memory a draw takes: the peak of Python's allocations (``tracemalloc``: numpy's
+   arrays are counted, numba's few per-call buffers are not) while one process runs 100
+   draws of every mode in the batch, per draw, beside one scalar simulation's;
+3. numba's compile time (once per process: each worker pays it);
+4. the batch sweep's wall time by number of draws (``--growth``, default 1 10 100 1000):
+   what a sweep of each size costs, the workers' start and compile included.
+
+With each measurement, the load average before it: other work on the machine takes the
+second core. It measures; it asserts nothing.
 """
 
 import argparse
 import os
 from pathlib import Path
-import statistics
 import sys
-from typing import Any, Dict, List
+import time
+import tracemalloc
+from typing import List, Optional
 
 #: The source tree measured.
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def scenario_document() -> Dict[str, Any]:
-    """Return the realistic scenario: the shipped file, or the paper's with its settings."""
-    import yaml
-
-    shipped = ROOT / 'config' / 'paper_circle_realistic.yaml'
-    if shipped.exists():
-        with open(shipped, encoding='utf-8') as stream:
-            return yaml.safe_load(stream)
-    with open(ROOT / 'config' / 'paper_circle.yaml', encoding='utf-8') as stream:
-        document = yaml.safe_load(stream)
-    document['/**/sim_plant']['ros__parameters'].update(
-        encoder_ticks=600, command_latency=0.01, velocity_noise=[0.005, 0.01])
-    document['/**/dynamic_controller']['ros__parameters'].update(
-        k1=[20.0, 10.0], k2=[10.0, 5.0], gamma=[1.0, 1.0])
-    return document
+def sweep_run(sweep, document, runs: int, jobs: int, duration: Optional[float],
+              simulator: str):
+    """Run one sweep; return (result, wall [s], load average before)."""
+    load = os.getloadavg()[0]
+    started = time.perf_counter()
+    result = sweep.run_sweep(document, runs=runs, seed=0, duration=duration, jobs=jobs,
+                             simulator=simulator)
+    return result, time.perf_counter() - started, load
 
 
-def main() -> None:
-    """Run the benchmark and print its table."""
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the benchmark and print its figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--runs', type=int, default=4, help='sweep runs per measurement')
-    parser.add_argument('--duration', type=float, default=100.0, help='run length [s]')
-    parser.add_argument('--repeats', type=int, default=1, help='measurements per job count')
-    options = parser.parse_args()
+    parser.add_argument('--scalar-runs', type=int, default=4, help='runs of the scalar sweep')
+    parser.add_argument('--batch-runs', type=int, default=200, help='runs of the batch sweep')
+    parser.add_argument('--growth', type=int, nargs='*', default=[1, 10, 100, 1000],
+                        help='draws of the batch sweeps timed by size')
+    parser.add_argument('--duration', type=float, help='override the run length [s]')
+    parser.add_argument('--jobs', type=int, default=2, help='worker processes')
+    options = parser.parse_args(argv)
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
+    from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+    from wmr_backstepping.core.dynamic import MODES
+    from wmr_backstepping.runtime.batch import require_numba
+    from wmr_backstepping.runtime.simulator import simulate
     from wmr_backstepping.tools import sweep
 
-    document = scenario_document()
-    source = ('config/paper_circle_realistic.yaml'
-              if (ROOT / 'config' / 'paper_circle_realistic.yaml').exists()
-              else 'config/paper_circle.yaml + realistic settings')
-    print('sweep of {} runs x 4 modes, {:g} s each, on {}'.format(
-        options.runs, options.duration, source))
-    elapsed: Dict[int, List[float]] = {1: [], 2: []}
-    numbers: Dict[int, Any] = {}
-    for repeat in range(options.repeats):
-        for jobs in ((1, 2) if repeat % 2 == 0 else (2, 1)):
-            load = os.getloadavg()[0]
-            before = os.times()
-            result = sweep.run_sweep(document, runs=options.runs, seed=0,
-                                     duration=options.duration, jobs=jobs)
-            after = os.times()
-            # This process and its reaped workers: what the sweep cost in CPU.
-            cpu = sum(getattr(after, name) - getattr(before, name) for name in
-                      ('user', 'system', 'children_user', 'children_system'))
-            elapsed[jobs].append(result.elapsed)
-            numbers[jobs] = {mode: [o.rms_after for o in runs]
-                             for mode, runs in result.outcomes.items()}
-            simulations = options.runs * len(result.outcomes)
-            print('  jobs {}: {:.1f} s wall, {:.1f} s CPU, {:.3f} runs/s, {:.3f} simulations/s '
-                  '(load average before: {:.2f})'.format(
-                      jobs, result.elapsed, cpu, options.runs / result.elapsed,
-                      simulations / result.elapsed, load))
-    simulations = 4 * options.runs
-    print()
-    print('| jobs | median wall [s] | runs/s | simulations/s |')
-    print('|---|---|---|---|')
+    require_numba()
+    document = read_parameter_file(ROOT / 'config' / 'paper_circle_realistic.yaml')
+    scenario = load_scenario(document)
+    length = options.duration or scenario.duration
+    print('config/paper_circle_realistic.yaml: {:g} s a run, {} modes, {} workers'.format(
+        length, len(MODES), options.jobs))
+
+    print('\n1. scalar against batch, side by side')
+    scalar, scalar_wall, scalar_load = sweep_run(sweep, document, options.scalar_runs,
+                                                 options.jobs, options.duration, 'scalar')
+    batched, batch_wall, batch_load = sweep_run(sweep, document, options.batch_runs,
+                                                options.jobs, options.duration, 'batch')
     rates = {}
-    for jobs, times in elapsed.items():
-        wall = statistics.median(times)
-        rates[jobs] = options.runs / wall
-        print('| {} | {:.1f} | {:.3f} | {:.3f} |'.format(
-            jobs, wall, rates[jobs], simulations / wall))
-    print()
-    print('jobs 2 / jobs 1 runs per second: {:.2f}x; same numbers: {}'.format(
-        rates[2] / rates[1], 'yes' if numbers[1] == numbers[2] else 'NO'))
+    for name, result, wall, load in (('scalar', scalar, scalar_wall, scalar_load),
+                                     ('batch', batched, batch_wall, batch_load)):
+        count = result.runs * len(result.modes)
+        rates[name] = count / wall
+        print('  {}: {} simulations in {:.1f} s, {:.2f} simulations/s (load average before: '
+              '{:.2f})'.format(name, count, wall, rates[name], load))
+    same = all(batched.outcomes[mode][:options.scalar_runs] == scalar.outcomes[mode]
+               for mode in scalar.outcomes)
+    print('  batch / scalar: {:.0f}x; the {} shared runs the same outcomes: {}'.format(
+        rates['batch'] / rates['scalar'], options.scalar_runs, 'yes' if same else 'NO'))
+
+    print('\n2. memory a draw takes (Python allocations, peak)')
+    true = scenario.plant.robot.dynamics.as_tuple()
+    draws = [sweep.draw_conditions(true, 0, run, sweep.DEFAULT_MODEL_ERROR)
+             for run in range(100)]
+    sweep.simulate_batch_runs(document, draws[:1], tuple(MODES), options.duration)  # compiled
+    tracemalloc.start()
+    sweep.simulate_batch_runs(document, draws, tuple(MODES), options.duration)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print('  batch: {:.2f} MB a draw (100 draws, every mode, one process)'.format(
+        peak / 100 / 1e6))
+    one = load_scenario(document)
+    if options.duration:
+        one.duration = options.duration
+    tracemalloc.start()
+    simulate(one)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print('  scalar: {:.2f} MB a simulation (one mode)'.format(peak / 1e6))
+
+    print('\n3. numba compile time, once per process')
+    print('  {}'.format(compile_time(sys.executable)))
+
+    print('\n4. the batch sweep by number of draws')
+    print('| draws | simulations | wall [s] | simulations/s | load average before |')
+    print('|---|---|---|---|---|')
+    for runs in options.growth:
+        result, wall, load = sweep_run(sweep, document, runs, options.jobs, options.duration,
+                                       'batch')
+        count = runs * len(result.modes)
+        print('| {} | {} | {:.1f} | {:.1f} | {:.2f} |'.format(
+            runs, count, wall, count / wall, load))
+    return 0
+
+
+def compile_time(python: str) -> str:
+    """Time the stepper's compilation in a fresh process; return the line to print."""
+    import subprocess
+    code = '\n'.join([
+        'import time',
+        'from wmr_backstepping.config.scenario import load_scenario',
+        'from wmr_backstepping.runtime import batch',
+        'scenario = load_scenario({!r})'.format(
+            str(ROOT / 'config' / 'paper_circle_realistic.yaml')),
+        'scenario.duration = 0.1',
+        'theta = [scenario.controller_robot.dynamics.as_tuple()]',
+        'times = []',
+        'for _ in range(2):',
+        '    started = time.perf_counter()',
+        '    batch.simulate_batch(scenario, theta, [0])',
+        '    times.append(time.perf_counter() - started)',
+        'print("{:.1f} s (the first call of a process {:.2f} s, the second {:.3f} s)".format('
+        'times[0] - times[1], *times))'])
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([python, '-c', code], capture_output=True, text=True, env=env,
+                          check=True).stdout.strip()
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
