@@ -25,6 +25,7 @@ EXECUTABLES = [
     ('bag_reindex', 'wmr_backstepping.tools.reindex:main'),
     ('excitation', 'wmr_backstepping.nodes.entry:excitation'),
     ('identify', 'wmr_backstepping.tools.identify:main'),
+    ('tune', 'wmr_backstepping.tools.tune:main'),
     ('web_planner', 'wmr_backstepping.nodes.entry:web_planner'),
     ('node_group', 'wmr_backstepping.nodes.entry:node_group'),
 ]
@@ -51,6 +52,8 @@ setup(
         'engine': ['mujoco'],
         # The batch simulator of sweeps and tuning (runtime/batch.py).
         'batch': ['numba'],
+        # Sweeps and tuning on a Dask cluster (--scheduler).
+        'distributed': ['dask[distributed]'],
     },
     zip_safe=True,
     maintainer='wmr_backstepping maintainers',

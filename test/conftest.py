@@ -55,7 +55,8 @@ TIERS = {
         'test_plant', 'test_runtime', 'test_trajectory', 'test_parameters', 'test_reindex',
         'test_watchdog', 'test_schedule', 'test_web_protocol', 'test_engine_plant',
         'test_engine_bringup',
-        'test_identification', 'test_realistic', 'test_sweep', 'test_batch', 'test_plan',
+        'test_identification', 'test_realistic', 'test_sweep', 'test_batch', 'test_tune',
+        'test_plan',
         'test_split',
         'test_clock', 'test_supervision'),
     # The package as delivered: ament_flake8 and ament_pep257 over the sources, package.xml

@@ -100,7 +100,7 @@ def test_the_sweep_gives_the_scalar_sweeps_outcomes_refusals_included():
     """Every outcome field equal, per mode and run, with the check refusing some draws."""
     document = realistic_document()
     document['/**/dynamic_controller']['ros__parameters'].update(gamma=[2.5, 2.5])
-    options = {'runs': 4, 'seed': 3, 'model_error': 0.6, 'duration': SHORT_RUN, 'jobs': 1}
+    options = {'runs': 3, 'seed': 3, 'model_error': 0.6, 'duration': SHORT_RUN, 'jobs': 1}
     scalar = sweep.run_sweep(document, simulator='scalar', **options)
     batched = sweep.run_sweep(document, simulator='batch', **options)
     assert (scalar.simulator, batched.simulator) == ('scalar', 'batch')

@@ -494,5 +494,6 @@ def _compiled():
     if not _COMPILED:
         for function in KERNELS:
             register_jitable(function)
-        _COMPILED.append(numba.njit(_run_draws))
+        # nogil: a Dask worker's threads step their draws side by side.
+        _COMPILED.append(numba.njit(nogil=True)(_run_draws))
     return _COMPILED[0]

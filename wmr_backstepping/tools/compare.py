@@ -9,12 +9,13 @@ about 40 s here, and the graph follows it to 1e-6 m once started (``test/test_no
 ``comparison.md`` (a table of the metrics per mode), ``comparison.json`` and
 ``distance_error_comparison.png`` (the distance errors overlaid, log scale).
 
-``compare --sweep N [--seed S] [--model-error E] [--jobs J] [--simulator S]`` runs the
-robustness sweep instead (:mod:`wmr_backstepping.tools.sweep`): N seeded runs per mode with
-drawn model errors and sensor noise, on ``paper_circle_realistic.yaml`` unless ``--params``
-says otherwise, in the batch simulator (:mod:`wmr_backstepping.runtime.batch`) where it
-steps the scenario; it writes ``sweep.md``, ``sweep.json`` and ``sweep.png`` (default
-folder ``results/sweep``).
+``compare --sweep N [--seed S] [--model-error E] [--jobs J | --scheduler ADDRESS]
+[--simulator S]`` runs the robustness sweep instead (:mod:`wmr_backstepping.tools.sweep`):
+N seeded runs per mode with drawn model errors and sensor noise, on
+``paper_circle_realistic.yaml`` unless ``--params`` says otherwise, in the batch simulator
+(:mod:`wmr_backstepping.runtime.batch`) where it steps the scenario, on J local processes
+or a Dask cluster; it writes ``sweep.md``, ``sweep.json`` and ``sweep.png`` (default folder
+``results/sweep``).
 """
 
 import argparse
@@ -150,7 +151,7 @@ def sweep_main(options: argparse.Namespace) -> int:
                          else options.model_error),
             duration=options.duration,
             jobs=sweep.default_jobs() if options.jobs is None else options.jobs,
-            simulator=options.simulator or 'auto')
+            simulator=options.simulator or 'auto', scheduler=options.scheduler)
     except (ConfigError, ValueError) as exc:
         print('compare: error: {}'.format(exc), file=sys.stderr)
         return 2
@@ -161,9 +162,9 @@ def sweep_main(options: argparse.Namespace) -> int:
     if result.batch_refusal:
         print('ran one draw at a time: {}'.format(result.batch_refusal))
     count = result.runs * len(result.modes)
-    print('{} simulations in {:.1f} s ({:.1f} per second) on {} worker(s), {} simulator; '
+    print('{} simulations in {:.1f} s ({:.1f} per second) on {}, {} simulator; '
           'wrote {}'.format(count, result.elapsed, count / max(result.elapsed, 1e-9),
-                            result.jobs, result.simulator, out))
+                            result.workers, result.simulator, out))
     claim = result.claim()
     return 0 if claim is not None and claim['holds'] else 1
 
@@ -197,13 +198,17 @@ def main(args: Optional[List[str]] = None) -> int:
                         help='with --sweep: the batch simulator (numba: many draws at once), '
                         'the scalar one (one draw per task), or auto: the batch where it can '
                         '(default)')
+    parser.add_argument('--scheduler', metavar='ADDRESS',
+                        help='with --sweep: run the draws on this Dask scheduler '
+                        '(tcp://host:8786)')
     options = parser.parse_args(args)
     if options.sweep is not None:
         return sweep_main(options)
     extra = [flag for flag, value in (('--seed', options.seed),
                                       ('--model-error', options.model_error),
                                       ('--jobs', options.jobs),
-                                      ('--simulator', options.simulator)) if value is not None]
+                                      ('--simulator', options.simulator),
+                                      ('--scheduler', options.scheduler)) if value is not None]
     if extra:
         parser.error('{} only apply with --sweep N'.format(', '.join(extra)))
     params = options.params or 'paper_circle.yaml'

@@ -32,6 +32,7 @@ end. The claim checked: the proposed controller's (``backstepping``) 90th percen
 below every baseline's median. Writes ``sweep.md``, ``sweep.json`` and ``sweep.png``.
 """
 
+import collections
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 import json
@@ -39,6 +40,7 @@ import math
 import multiprocessing
 import os
 from pathlib import Path
+import socket
 import textwrap
 import time
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -214,6 +216,7 @@ class SweepResult:
     :param simulator: what ran the draws: ``batch`` or ``scalar``
     :param batch_refusal: why the batch simulator did not (empty when it did, or was not
         asked to)
+    :param workers: where the tasks ran
     """
 
     params: str
@@ -229,6 +232,7 @@ class SweepResult:
     elapsed: float = 0.0
     simulator: str = 'scalar'
     batch_refusal: str = ''
+    workers: str = ''
 
     @property
     def modes(self) -> List[str]:
@@ -280,6 +284,7 @@ class SweepResult:
             'model_error': self.model_error, 'duration': self.duration,
             'disturbance_onset': self.onset, 'jobs': self.jobs, 'elapsed_s': self.elapsed,
             'simulator': self.simulator, 'batch_refusal': self.batch_refusal,
+            'workers': self.workers,
             'true_theta': list(self.true_theta), 'modes': self.modes,
             'draws': [asdict(draw) for draw in self.draws],
             'statistics': {mode: asdict(s) for mode, s in self.statistics().items()},
@@ -365,23 +370,55 @@ BATCH_CHUNK = 100
 #: ``auto`` takes the batch where it steps the scenario and numba is there.
 SIMULATORS = ('auto', 'batch', 'scalar')
 
-_BATCH_CACHE: Dict[str, Any] = {}
+#: The loop gains, by node: they change neither the plant nor the timing, so draws of
+#: several gain sets share one schedule.
+GAINS = {'dynamic_controller': ('k1', 'k2', 'gamma', 'k_id', 'gamma_id'),
+         'kinematic_controller': ('kx', 'ky', 'lx', 'ly')}
+
+#: Scenarios and schedules a worker keeps (a schedule of 100 s at 200 Hz: about 10 MB).
+_BATCH_CACHE_SIZE = 16
+_BATCH_CACHE: 'collections.OrderedDict[str, Any]' = collections.OrderedDict()
+
+
+def _without_gains(document: Mapping[str, Any]) -> Dict[str, Any]:
+    """Return a parameter document with the loop gains (:data:`GAINS`) left out."""
+    stripped = {}
+    for section, content in document.items():
+        names = next((names for node, names in GAINS.items()
+                      if str(section).endswith(node)), ())
+        parameters = dict((content or {}).get('ros__parameters') or {})
+        for name in names:
+            parameters.pop(name, None)
+        stripped[section] = dict(content or {}, ros__parameters=parameters)
+    return stripped
+
+
+def _cached(key: str, build):
+    """Return what ``build()`` gives, kept under ``key`` (least recently used dropped)."""
+    if key not in _BATCH_CACHE:
+        _BATCH_CACHE[key] = build()
+    _BATCH_CACHE.move_to_end(key)
+    while len(_BATCH_CACHE) > _BATCH_CACHE_SIZE:
+        _BATCH_CACHE.popitem(last=False)
+    return _BATCH_CACHE[key]
 
 
 def _batch_setup(document: Mapping[str, Any], mode: str, duration: Optional[float]):
     """Return the scenario of a mode and its schedule, built once per worker."""
     from wmr_backstepping.runtime.batch import Schedule
-    key = json.dumps([document, mode, duration], sort_keys=True, default=str)
-    if key not in _BATCH_CACHE:
+
+    def scenario_of() -> Scenario:
         scenario = load_scenario(document)
         scenario.mode = mode
         if duration is not None:
             scenario.duration = duration
-        schedule_key = json.dumps([document, duration], sort_keys=True, default=str)
-        if schedule_key not in _BATCH_CACHE:
-            _BATCH_CACHE[schedule_key] = Schedule.of(scenario)
-        _BATCH_CACHE[key] = scenario, _BATCH_CACHE[schedule_key]
-    return _BATCH_CACHE[key]
+        return scenario
+
+    scenario = _cached(json.dumps(['scenario', document, mode, duration], sort_keys=True,
+                                  default=str), scenario_of)
+    schedule = _cached(json.dumps(['schedule', _without_gains(document), duration],
+                                  sort_keys=True, default=str), lambda: Schedule.of(scenario))
+    return scenario, schedule
 
 
 def simulate_batch_runs(document: Mapping[str, Any], draws: Sequence[Draw],
@@ -483,10 +520,107 @@ def default_jobs() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
+#: The command that installs the distributed engine ``--scheduler`` needs.
+DISTRIBUTED_INSTALL = 'pip install "dask[distributed]"'
+
+
+def _reachable(address: str, timeout: float = 5.0) -> None:
+    """
+    Open and close a TCP connection to a scheduler's address (a refusal is at once).
+
+    :param address: ``tcp://host:port`` or ``host:port``
+    :param timeout: [s]
+    :raises OSError: nothing answers there
+    """
+    host, _, port = address.split('://')[-1].rpartition(':')
+    with socket.create_connection((host.strip('[]'), int(port)), timeout=timeout):
+        pass
+
+
+class Workers:
+    """
+    Where a sweep's tasks run: this process, local worker processes, or a Dask cluster.
+
+    Kept open across sweeps (tuning runs one per candidate), so that the workers start and
+    compile the batch simulator once. Dask distributed, not Ray: a pure-Python package
+    whose cluster is two commands on any machine with this package installed
+    (``dask scheduler``, ``dask worker ADDRESS``), and whose ``Client.map`` is the pool's
+    ``map``: the same picklable tasks, the results in the tasks' order.
+
+    :param jobs: local worker processes (spawned; 1 runs the tasks in this process); not
+        used with a scheduler
+    :param scheduler: a Dask scheduler's address (``tcp://host:8786``); None runs locally
+    :raises ConfigError: a scheduler given without Dask installed, or one that cannot be
+        reached
+    """
+
+    def __init__(self, jobs: int = 1, scheduler: Optional[str] = None) -> None:
+        if jobs < 1:
+            raise ConfigError('jobs must be >= 1 (got {!r})'.format(jobs))
+        self.jobs = jobs
+        self.scheduler = scheduler
+        self._pool: Optional[ProcessPoolExecutor] = None
+        self._client = None
+        if scheduler is not None:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise ConfigError('--scheduler needs Dask distributed: {}'.format(
+                    DISTRIBUTED_INSTALL)) from None
+            try:
+                _reachable(scheduler)
+                self._client = Client(scheduler, timeout=30, set_as_default=False)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError('cannot reach the Dask scheduler {}: {}'.format(
+                    scheduler, exc)) from None
+            self.jobs = max(1, sum(self._client.nthreads().values()))
+
+    def __enter__(self) -> 'Workers':
+        """Return the workers."""
+        return self
+
+    def __exit__(self, *_) -> None:
+        """Stop what was started."""
+        self.close()
+
+    def run(self, function, tasks: Sequence[Any]) -> List[Any]:
+        """
+        Run ``function`` on every task; return the results in the tasks' order.
+
+        :param function: a top-level function (picklable by reference)
+        :param tasks: its arguments, one each
+        :returns: its results
+        """
+        if self._client is not None:
+            return self._client.gather(self._client.map(function, list(tasks), pure=False))
+        if self.jobs == 1:
+            return [function(task) for task in tasks]
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.jobs,
+                                             mp_context=multiprocessing.get_context('spawn'))
+        return list(self._pool.map(function, tasks))
+
+    def describe(self) -> str:
+        """Say where the tasks run."""
+        if self._client is not None:
+            return 'Dask scheduler {} ({} worker threads)'.format(self.scheduler, self.jobs)
+        return '{} worker(s)'.format(self.jobs)
+
+    def close(self) -> None:
+        """Stop the local workers, or leave the cluster (which goes on running)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+
 def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
               model_error: float = DEFAULT_MODEL_ERROR, modes: Sequence[str] = MODES,
               duration: Optional[float] = None, jobs: int = 1,
-              simulator: str = 'auto') -> SweepResult:
+              simulator: str = 'auto', scheduler: Optional[str] = None,
+              workers: Optional[Workers] = None) -> SweepResult:
     """
     Run the robustness sweep.
 
@@ -500,6 +634,10 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
     :param simulator: one of :data:`SIMULATORS`: the batch simulator (chunks of
         :data:`BATCH_CHUNK` draws of a mode per task), the scalar one (a task per draw and
         mode), or the batch where it can
+    :param scheduler: a Dask scheduler's address: the tasks run on its cluster (``jobs`` is
+        then the cluster's worker threads)
+    :param workers: where to run the tasks, kept open by the caller (``jobs`` and
+        ``scheduler`` are then its)
     :returns: the runs
     :raises ConfigError: a refused parameter file, a file without sensor noise, a run that
         ends before the disturbance, or bad sweep settings
@@ -547,29 +685,31 @@ def run_sweep(params: Any = DEFAULT_PARAMS, runs: int = 20, seed: int = 0,
         raise ConfigError('{}: {}'.format(name, refusal))
     ran = 'scalar' if simulator == 'scalar' or refusal else 'batch'
     draws = [draw_conditions(true_theta, seed, run, model_error) for run in range(runs)]
-    if ran == 'batch':
-        size = max(1, min(BATCH_CHUNK, math.ceil(runs / jobs)))
-        function, tasks = _batch_task, [
-            (document, draws[first:first + size], tuple(modes), duration)
-            for first in range(0, runs, size)]
-    else:
-        function, tasks = _simulate_task, [(document, draw, mode, duration) for draw in draws
-                                           for mode in modes]
-    start = time.perf_counter()
-    if jobs == 1:
-        done = [function(task) for task in tasks]
-    else:
-        context = multiprocessing.get_context('spawn')
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-            done = list(pool.map(function, tasks))
-    elapsed = time.perf_counter() - start
+    own = workers is None
+    workers = Workers(jobs, scheduler) if own else workers
+    try:
+        if ran == 'batch':
+            size = max(1, min(BATCH_CHUNK, math.ceil(runs / workers.jobs)))
+            function, tasks = _batch_task, [
+                (document, draws[first:first + size], tuple(modes), duration)
+                for first in range(0, runs, size)]
+        else:
+            function, tasks = _simulate_task, [(document, draw, mode, duration)
+                                               for draw in draws for mode in modes]
+        start = time.perf_counter()
+        done = workers.run(function, tasks)
+        elapsed = time.perf_counter() - start
+        jobs, where = workers.jobs, workers.describe()
+    finally:
+        if own:
+            workers.close()
     outcomes: Dict[str, List[RunOutcome]] = {mode: [] for mode in modes}
     for outcome in (item for part in done for item in (part if ran == 'batch' else [part])):
         outcomes[outcome.mode].append(outcome)
     for mode in modes:
         outcomes[mode].sort(key=lambda outcome: outcome.run)
     return SweepResult(name, runs, seed, model_error, nominal.duration, onset, true_theta,
-                       draws, outcomes, jobs, elapsed, ran, refusal)
+                       draws, outcomes, jobs, elapsed, ran, refusal, where)
 
 
 def table(result: SweepResult) -> str:
