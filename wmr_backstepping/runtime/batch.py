@@ -11,8 +11,11 @@ disturbance), and :func:`simulate_batch` then steps every draw through them with
 arithmetic kernels (:mod:`wmr_backstepping.core.kernel`) compiled by numba: the plant's RK4
 and wheels, the encoders' quantization and odometry, the velocity noise drawn from each
 draw's generator as the plant draws it, the command latency, clamp and brake, the position
-law and every mode's velocity law. A draw's run equals ``simulate``'s of the same draw to the
-bit (tested on draws of every mode, noise on).
+law and every mode's velocity law. The loop that calls them (:func:`_run_draws`) is
+``simulate``'s loop written for the compiler: the order of the steps within an instant, the
+due commands taken at each substep, the brake, the encoders' first reading. The arithmetic
+in it is the kernels', so a draw's run equals ``simulate``'s of the same draw to the bit
+(tested on draws of every mode, noise on, which also holds the two loops together).
 
 What it does not take: a load that depends on the state (wind drag: each RK4 stage would
 call back into Python) and the physics engine's plant; :class:`BatchUnsupported` says so,
