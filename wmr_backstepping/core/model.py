@@ -383,13 +383,11 @@ def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: floa
                           robot.mass, robot.inertia, x0, y0, yaw0, u0, w0, command[0],
                           command[1], dt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     if not getattr(disturbance, 'depends_on_state', True):
-        at_start = time_only_state or RobotState(x0, y0, yaw0, u0, w0)
-        f1, t1 = disturbance(t, at_start)
-        f2, t2 = disturbance(t + half, at_start)
-        f4, t4 = disturbance(t + dt, at_start)
+        f1, t1, f2, t2, f3, t3, f4, t4 = stage_loads(
+            disturbance, t, dt, time_only_state or RobotState(x0, y0, yaw0, u0, w0))
         return rk4_loaded(p.theta1, p.theta2, p.theta3, p.theta4, p.theta5, p.theta6,
                           robot.mass, robot.inertia, x0, y0, yaw0, u0, w0, command[0],
-                          command[1], dt, f1, t1, f2, t2, f2, t2, f4, t4)
+                          command[1], dt, f1, t1, f2, t2, f3, t3, f4, t4)
     # A load of the state: each stage's load at that stage's state.
     input_u, input_w = command[0] / th[0], command[1] / th[1]
     slopes = []
@@ -403,6 +401,23 @@ def rk4_floats(robot: RobotParameters, state: State5, command: Vector2, dt: floa
         slopes.append(slope(*th, *body, stage[2], stage[3], stage[4], input_u, input_w,
                             force, torque))
     return rk4_combine(state, slopes[0], slopes[1], slopes[2], slopes[3], dt)
+
+
+def stage_loads(disturbance: DisturbanceFunction, t: float, dt: float,
+                state: RobotState) -> Tuple[float, ...]:
+    """
+    Return a load of time alone at RK4's four stages of a step: start, middle twice, end.
+
+    :param disturbance: the load (its ``depends_on_state`` false: ``state`` is ignored)
+    :param t: the step's start [s]
+    :param dt: the step [s]
+    :param state: what the load is given as the state
+    :returns: (f1, t1, f2, t2, f3, t3, f4, t4) [N, N m]
+    """
+    f1, t1 = disturbance(t, state)
+    f2, t2 = disturbance(t + 0.5 * dt, state)
+    f4, t4 = disturbance(t + dt, state)
+    return f1, t1, f2, t2, f2, t2, f4, t4
 
 
 @kernel

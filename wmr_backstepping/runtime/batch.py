@@ -34,11 +34,13 @@ from wmr_backstepping.core.dynamic import (
     VelocityController)
 from wmr_backstepping.core.kernel import KERNELS
 from wmr_backstepping.core.kinematic import position_law
-from wmr_backstepping.core.model import carried_yaw, DynamicParameters, point_ahead, rk4_loaded
+from wmr_backstepping.core.model import (
+    carried_yaw, DynamicParameters, point_ahead, rk4_loaded, stage_loads)
 from wmr_backstepping.core.odometry import arc_step, wheels_to_body
 from wmr_backstepping.messages.fields import stamp_seconds
 from wmr_backstepping.runtime.lockstep import crossed
-from wmr_backstepping.runtime.plant import CommandQueue, Plant, quantize, saturate, wheel_advance
+from wmr_backstepping.runtime.plant import (
+    CommandQueue, Plant, quantize, saturate, substep_starts, wheel_advance)
 from wmr_backstepping.runtime.reference import reference_points
 from wmr_backstepping.runtime.simulator import Scenario
 from wmr_backstepping.runtime.stages import PositionStage, VelocityStage
@@ -161,8 +163,7 @@ class Schedule:
         disturbance = config.disturbance
         period = scenario.control_period
         steps = int(round(scenario.duration / period))
-        plant = Plant(config)
-        count, h = plant.substeps(period)
+        count = len(substep_starts(0.0, period, config.integration_step)[0])
         step_ns = int(round(period * 1e9))
         plant_times = np.array([k * step_ns / 1e9 for k in range(steps + 1)])
         times = np.array([stamp_seconds(value) for value in plant_times])
@@ -185,6 +186,7 @@ class Schedule:
         transition = np.zeros((steps + 1, 4))
         substep_times = np.zeros((steps, count))
         loads = np.zeros((steps, count, 8))
+        substep = np.zeros(steps)
         due = np.zeros((steps, count), dtype=np.int64)
         queue = CommandQueue(config.command_latency)
         start = config.initial_state
@@ -217,18 +219,15 @@ class Schedule:
                 publish_reference(k + 1)
             t0 = float(plant_times[k])
             queue.push(t0, k)
-            for i in range(count):
-                ts = t0 + i * h
+            starts, h = substep_starts(t0, period, config.integration_step)
+            for i, ts in enumerate(starts):
                 substep_times[k, i] = ts
                 done += len(queue.due(ts))
                 due[k, i] = done
-                half = 0.5 * h
-                f1, t1 = disturbance(ts, start)
-                f2, t2 = disturbance(ts + half, start)
-                f4, t4 = disturbance(ts + h, start)
-                loads[k, i] = (f1, t1, f2, t2, f2, t2, f4, t4)
+                loads[k, i] = stage_loads(disturbance, ts, h, start)
+            substep[k] = h
         return cls(times, plant_times, desired, recorded, stopped, restart, sub_count, sub_dt,
-                   transition, substep_times, np.full(steps, h), loads, due)
+                   transition, substep_times, substep, loads, due)
 
 
 @dataclass

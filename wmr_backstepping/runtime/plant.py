@@ -84,6 +84,20 @@ def quantize(angle: float, counts_per_rad: float) -> float:
     return math.floor(angle * counts_per_rad) / counts_per_rad
 
 
+def substep_starts(t0: float, dt: float, integration_step: float) -> Tuple[List[float], float]:
+    """
+    Return how the plant divides a step: no substep longer than ``integration_step``.
+
+    :param t0: the step's start [s]
+    :param dt: the step [s]
+    :param integration_step: the longest substep [s]
+    :returns: (each substep's start [s], their length [s])
+    """
+    count = max(1, int(math.ceil(dt / integration_step - 1e-9)))
+    h = dt / count
+    return [t0 + i * h for i in range(count)], h
+
+
 class CommandQueue:
     """
     Commands in flight to the actuators: each is due ``latency`` after it is taken.
@@ -251,17 +265,15 @@ class Plant:
         :param dt: time step [s], > 0
         :raises PlantDiverged: the state is no longer finite (it stays the last finite one)
         """
-        substeps, h = self.substeps(dt)
+        starts, h = substep_starts(self.time, dt, self.config.integration_step)
         r = self.kinematics.wheel_radius
         half_track = 0.5 * self.kinematics.track
         robot, disturbance = self.config.robot, self.config.disturbance
-        t0 = self.time
         start = self.state  # also what a load of time alone is given: it ignores the state
         state = (start.x, start.y, start.yaw, start.u, start.w)
         left, right = self._wheels
         try:
-            for i in range(substeps):
-                t = t0 + i * h
+            for t in starts:
                 try:
                     after = rk4_floats(robot, state, self._acting(t), h, t, disturbance,
                                        start)
@@ -280,16 +292,6 @@ class Plant:
             self.state = RobotState(*state)
             self._wheels = [left, right]
         self._time_ns += int(round(dt * 1e9))
-
-    def substeps(self, dt: float) -> Tuple[int, float]:
-        """
-        Return how :meth:`advance` divides a step: no substep longer than ``integration_step``.
-
-        :param dt: the step [s]
-        :returns: (number of substeps, their length [s])
-        """
-        count = max(1, int(math.ceil(dt / self.config.integration_step - 1e-9)))
-        return count, dt / count
 
     def measure(self) -> Measurement:
         """

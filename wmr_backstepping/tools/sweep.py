@@ -329,33 +329,68 @@ def simulate_run(document: Mapping[str, Any], draw: Draw, mode: str,
     :returns: the outcome
     """
     scenario = sweep_scenario(document, draw, mode, duration)
-    believed = scenario.controller_robot
-
-    def failed(status: str, message: str) -> RunOutcome:
-        return RunOutcome(draw.run, mode, status, math.inf, math.inf, math.inf,
-                          believed.dynamics.as_tuple(), scenario.plant.seed, message)
-
-    try:
-        # The check simulate() makes (believed model, the scenario's gains, period, latency
-        # and measurement path), made here so that a refusal is told apart from a divergence.
-        check_scenario(scenario)
-    except ValueError as exc:
-        return failed(REFUSED, str(exc))
+    refusal = check_refusal(scenario)
+    if refusal:
+        return failed_outcome(draw, mode, REFUSED, refusal)
     with np.errstate(all='ignore'):
         try:
             result = simulate(scenario, check_stability=False)
         except (ArithmeticError, ValueError) as exc:  # PlantDiverged, math domain errors
             kind = 'PlantDiverged' if isinstance(exc, PlantDiverged) else type(exc).__name__
-            return failed(DIVERGED, '{}: {}'.format(kind, exc))
-        error = result.distance_error
+            return failed_outcome(draw, mode, DIVERGED, '{}: {}'.format(kind, exc))
+    return judged_outcome(draw, mode, result['t'], result.distance_error,
+                          result.disturbance_onset)
+
+
+def check_refusal(scenario: Scenario) -> str:
+    """
+    Make the check ``simulate`` makes, so that a refusal is told apart from a divergence.
+
+    :param scenario: the run (its believed model, gains, period, latency, measurement path)
+    :returns: the check's refusal; empty when it accepts
+    """
+    try:
+        check_scenario(scenario)
+    except ValueError as exc:
+        return str(exc)
+    return ''
+
+
+def failed_outcome(draw: Draw, mode: str, status: str, message: str) -> RunOutcome:
+    """
+    Return the outcome of a run that was refused or diverged.
+
+    :param draw: the run's conditions
+    :param mode: controller mode
+    :param status: :data:`REFUSED` or :data:`DIVERGED`
+    :param message: why
+    :returns: the outcome, its errors infinite
+    """
+    return RunOutcome(draw.run, mode, status, math.inf, math.inf, math.inf, draw.believed,
+                      draw.plant_seed, message)
+
+
+def judged_outcome(draw: Draw, mode: str, t: np.ndarray, error: np.ndarray,
+                   onset: float) -> RunOutcome:
+    """
+    Judge a run that reached its end: diverged where its error is not finite, else its metrics.
+
+    :param draw: the run's conditions
+    :param mode: controller mode
+    :param t: its instants [s]
+    :param error: its distance error at each [m]
+    :param onset: the disturbance's onset [s]
+    :returns: the outcome
+    """
+    with np.errstate(all='ignore'):
         if not np.all(np.isfinite(error)):
             first = int(np.argmax(~np.isfinite(error)))
-            return failed(DIVERGED, 'the distance error is not finite from t = {:.3f} s'
-                          .format(float(result['t'][first])))
-        metrics = run_summary(result['t'], error, result.disturbance_onset)
+            return failed_outcome(draw, mode, DIVERGED, 'the distance error is not finite '
+                                  'from t = {:.3f} s'.format(float(t[first])))
+        metrics = run_summary(t, error, onset)
     return RunOutcome(draw.run, mode, OK, float(metrics['rms_after']),
                       float(metrics['max_after']), float(metrics['final_error']),
-                      believed.dynamics.as_tuple(), scenario.plant.seed)
+                      draw.believed, draw.plant_seed)
 
 
 def _simulate_task(task: Tuple[Mapping[str, Any], Draw, str, Optional[float]]) -> RunOutcome:
@@ -446,16 +481,12 @@ def simulate_batch_runs(document: Mapping[str, Any], draws: Sequence[Draw],
         believed = DynamicParameters(*draw.believed)
         for mode in modes:
             scenario = setups[mode][0]
-            checked = replace(scenario, controller_robot=replace(scenario.controller_robot,
-                                                                 dynamics=believed))
-            try:
-                check_scenario(checked)
-            except ValueError as exc:
-                outcomes[mode, draw.run] = RunOutcome(
-                    draw.run, mode, REFUSED, math.inf, math.inf, math.inf, draw.believed,
-                    draw.plant_seed, str(exc))
-                continue
-            accepted[mode].append(draw)
+            refusal = check_refusal(replace(scenario, controller_robot=replace(
+                scenario.controller_robot, dynamics=believed)))
+            if refusal:
+                outcomes[mode, draw.run] = failed_outcome(draw, mode, REFUSED, refusal)
+            else:
+                accepted[mode].append(draw)
     scenario, schedule = setups[modes[0]]
     noise = draw_noise(scenario, [draw.plant_seed for draw in draws], schedule)
     row = {draw.run: i for i, draw in enumerate(draws)}
@@ -469,29 +500,11 @@ def simulate_batch_runs(document: Mapping[str, Any], draws: Sequence[Draw],
                                 noise=noise[[row[draw.run] for draw in accepted[mode]]])
         onset = scenario.plant.disturbance.onset
         for i, draw in enumerate(accepted[mode]):
-            outcomes[mode, draw.run] = _batch_outcome(result, i, draw, mode, onset)
+            message = result.message(i)
+            outcomes[mode, draw.run] = failed_outcome(draw, mode, DIVERGED, message) \
+                if message else judged_outcome(draw, mode, result.times,
+                                               result.distance_error(i), onset)
     return [outcomes[mode, draw.run] for mode in modes for draw in draws]
-
-
-def _batch_outcome(result, index: int, draw: Draw, mode: str, onset: float) -> RunOutcome:
-    """Return one draw's outcome from the batch's run, as simulate_run judges it."""
-    def failed(message: str) -> RunOutcome:
-        return RunOutcome(draw.run, mode, DIVERGED, math.inf, math.inf, math.inf,
-                          draw.believed, draw.plant_seed, message)
-
-    message = result.message(index)
-    if message:
-        return failed(message)
-    with np.errstate(all='ignore'):
-        error = result.distance_error(index)
-        if not np.all(np.isfinite(error)):
-            first = int(np.argmax(~np.isfinite(error)))
-            return failed('the distance error is not finite from t = {:.3f} s'.format(
-                float(result.times[first])))
-        metrics = run_summary(result.times, error, onset)
-    return RunOutcome(draw.run, mode, OK, float(metrics['rms_after']),
-                      float(metrics['max_after']), float(metrics['final_error']),
-                      draw.believed, draw.plant_seed)
 
 
 def _batch_task(task: Tuple[Mapping[str, Any], Sequence[Draw], Sequence[str],
