@@ -226,7 +226,7 @@ def node_parameters(document: Mapping[str, Any], node_name: str,
     for key, section in document.items():
         if not section_matches(str(key), '/' + node_name):
             continue
-        if not wildcards and str(key).rstrip('/').rsplit('/', 1)[-1] != node_name:
+        if not wildcards and not names_node(str(key), node_name):
             continue
         if not isinstance(section, Mapping) or 'ros__parameters' not in section:
             raise ConfigError('section {!r} has no ros__parameters'.format(key))
@@ -328,6 +328,19 @@ def overrides_document(overrides: Mapping[str, Mapping[str, Any]]) -> Dict[str, 
     :param overrides: node -> parameter -> value, each under the node's name
     """
     return {node: {'ros__parameters': dict(values)} for node, values in overrides.items()}
+
+
+def names_node(key: str, node_name: str) -> bool:
+    """
+    Tell whether a section is a root node's own (``/**/name``, ``/name``, ``name``).
+
+    :param key: the section key
+    :param node_name: node name, without namespace
+    :returns: True when the section configures ``/node_name`` and names it (no wildcard
+        for every node, no other namespace)
+    """
+    return section_matches(key, '/' + node_name) and \
+        key.rstrip('/').rsplit('/', 1)[-1] == node_name
 
 
 def section_matches(key: str, fully_qualified_name: str) -> bool:

@@ -49,7 +49,7 @@ import numpy as np
 
 from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figure
 from wmr_backstepping.analysis.report import format_value, json_ready
-from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.parameters import ConfigError, names_node
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.core.dynamic import MODE_NAMES, MODES
 from wmr_backstepping.core.metrics import run_summary
@@ -420,7 +420,7 @@ def _without_gains(document: Mapping[str, Any]) -> Dict[str, Any]:
     stripped = {}
     for section, content in document.items():
         names = next((names for node, names in GAINS.items()
-                      if str(section).endswith(node)), ())
+                      if names_node(str(section), node)), ())
         parameters = dict((content or {}).get('ros__parameters') or {})
         for name in names:
             parameters.pop(name, None)

@@ -40,7 +40,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 import numpy as np
 
-from wmr_backstepping.config.parameters import ConfigError
+from wmr_backstepping.config.parameters import ConfigError, names_node
 from wmr_backstepping.config.resources import find_config
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
 from wmr_backstepping.tools import sweep
@@ -169,10 +169,10 @@ def with_gains(document: Mapping[str, Any],
 
 
 def _section(document: Mapping[str, Any], node: str) -> str:
-    """Return the key of a node's section (``/**/node``), added when missing."""
-    for section in document:
-        if str(section).rstrip('/').split('/')[-1] == node:
-            return section
+    """Return the key of a node's last section (it overrides the others), added when none."""
+    own = [section for section in document if names_node(str(section), node)]
+    if own:
+        return own[-1]
     key = '/**/{}'.format(node)
     document[key] = {'ros__parameters': {}}
     return key
@@ -216,17 +216,16 @@ def write_tuned(source_text: str, gains: Mapping[Tuple[str, str], Sequence[float
 
 
 def _node_lines(lines: Sequence[str], node: str) -> Tuple[Optional[int], int]:
-    """Return the line range of a node's section (None when it has none)."""
-    start = None
+    """Return the line range of a node's last section (None when it has none)."""
+    start, end = None, len(lines)
     for i, line in enumerate(lines):
         if not line or line[0] in ' #':
             continue
-        key = line.split(':')[0].strip().strip('\'"')
-        if start is not None:
-            return start, i
-        if key.rstrip('/').split('/')[-1] == node:
-            start = i + 1
-    return start, len(lines)
+        if start is not None and end == len(lines):
+            end = i
+        if names_node(line.split(':')[0].strip().strip('\'"'), node):
+            start, end = i + 1, len(lines)
+    return start, end
 
 
 def tune(params: Any, draws: int = 100, budget: int = 40, seed: int = 0,
