@@ -5,6 +5,7 @@ import random
 import pytest
 
 from wmr_backstepping.config import scenario
+from wmr_backstepping.core.cache import RecentCache
 from wmr_backstepping.core.dynamic import DynamicGains, make_controller
 from wmr_backstepping.core.kinematic import KinematicGains
 from wmr_backstepping.core.model import preset, RobotParameters, RobotState
@@ -274,3 +275,22 @@ def test_velocity_stage_integrates_a_late_instant_in_steps_no_longer_than_the_pe
     assert len(late) == 100 and not any(answer.stopped for answer in late)
     assert late[-1].command == pytest.approx(regular[-1].command, rel=1e-9)
     assert peak(late) <= peak(regular) + 1e-9
+
+
+def test_the_cache_drops_the_least_recently_used_and_builds_once():
+    cache = RecentCache(2)
+    built = []
+
+    def build(value):
+        return lambda: built.append(value) or value
+
+    assert cache.get('a', build(1)) == 1 and cache.get('a', build(9)) == 1
+    cache.put('b', 2)
+    assert cache.get('a') == 1  # a use: b is now the least recent
+    cache.put('c', 3)
+    assert 'b' not in cache and 'a' in cache and 'c' in cache and len(cache) == 2
+    assert built == [1]
+    with pytest.raises(KeyError):
+        cache.get('b')
+    with pytest.raises(ValueError, match='at least 1'):
+        RecentCache(0)

@@ -18,13 +18,13 @@ commands are the few more states a delay adds. Quantization and noise are not li
 dynamics and are left out.
 """
 
-import collections
 from dataclasses import replace
 import math
 from typing import Iterable, List, Sequence, Tuple
 
 import numpy as np
 
+from wmr_backstepping.core.cache import RecentCache
 from wmr_backstepping.core.dynamic import DynamicGains, make_controller
 from wmr_backstepping.core.model import DynamicParameters, phi
 
@@ -135,8 +135,7 @@ def _jacobian(function, x0: np.ndarray) -> np.ndarray:
 
 #: Plant Jacobians kept (each 4 x 6): the checks of one model's modes and the gain searches
 #: of the advice share them.
-_PLANT_CACHE_SIZE = 1024
-_PLANT_CACHE: 'collections.OrderedDict[tuple, np.ndarray]' = collections.OrderedDict()
+_PLANT_CACHE = RecentCache(1024)
 
 
 def _plant_jacobians(dynamics: DynamicParameters, period: float,
@@ -172,14 +171,8 @@ def _plant_jacobians(dynamics: DynamicParameters, period: float,
             block = values[13 * j:13 * (j + 1)]
             result = ((block[1:7] - block[7:13]) / (2.0 * steps[:, None])).T
             result.flags.writeable = False
-            _PLANT_CACHE[key] = result
-    found = []
-    for key in keys:
-        _PLANT_CACHE.move_to_end(key)
-        found.append(_PLANT_CACHE[key])
-    while len(_PLANT_CACHE) > _PLANT_CACHE_SIZE:
-        _PLANT_CACHE.popitem(last=False)
-    return found
+            _PLANT_CACHE.put(key, result)
+    return [_PLANT_CACHE.get(key) for key in keys]
 
 
 def loop_matrix(mode: str, dynamics: DynamicParameters, gains: DynamicGains, period: float,

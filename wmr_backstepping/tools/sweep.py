@@ -32,7 +32,6 @@ end. The claim checked: the proposed controller's (``backstepping``) 90th percen
 below every baseline's median. Writes ``sweep.md``, ``sweep.json`` and ``sweep.png``.
 """
 
-import collections
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 import json
@@ -51,6 +50,7 @@ from wmr_backstepping.analysis.figures import ERROR_FLOOR, new_figure, save_figu
 from wmr_backstepping.analysis.report import format_value, json_ready
 from wmr_backstepping.config.parameters import ConfigError, names_node
 from wmr_backstepping.config.scenario import load_scenario, read_parameter_file
+from wmr_backstepping.core.cache import RecentCache
 from wmr_backstepping.core.dynamic import MODE_NAMES, MODES
 from wmr_backstepping.core.metrics import run_summary
 from wmr_backstepping.core.model import DynamicParameters
@@ -411,8 +411,7 @@ GAINS = {'dynamic_controller': ('k1', 'k2', 'gamma', 'k_id', 'gamma_id'),
          'kinematic_controller': ('kx', 'ky', 'lx', 'ly')}
 
 #: Scenarios and schedules a worker keeps (a schedule of 100 s at 200 Hz: about 10 MB).
-_BATCH_CACHE_SIZE = 16
-_BATCH_CACHE: 'collections.OrderedDict[str, Any]' = collections.OrderedDict()
+_BATCH_CACHE = RecentCache(16)
 
 
 def _without_gains(document: Mapping[str, Any]) -> Dict[str, Any]:
@@ -428,16 +427,6 @@ def _without_gains(document: Mapping[str, Any]) -> Dict[str, Any]:
     return stripped
 
 
-def _cached(key: str, build):
-    """Return what ``build()`` gives, kept under ``key`` (least recently used dropped)."""
-    if key not in _BATCH_CACHE:
-        _BATCH_CACHE[key] = build()
-    _BATCH_CACHE.move_to_end(key)
-    while len(_BATCH_CACHE) > _BATCH_CACHE_SIZE:
-        _BATCH_CACHE.popitem(last=False)
-    return _BATCH_CACHE[key]
-
-
 def _batch_setup(document: Mapping[str, Any], mode: str, duration: Optional[float]):
     """Return the scenario of a mode and its schedule, built once per worker."""
     from wmr_backstepping.runtime.batch import Schedule
@@ -449,10 +438,11 @@ def _batch_setup(document: Mapping[str, Any], mode: str, duration: Optional[floa
             scenario.duration = duration
         return scenario
 
-    scenario = _cached(json.dumps(['scenario', document, mode, duration], sort_keys=True,
-                                  default=str), scenario_of)
-    schedule = _cached(json.dumps(['schedule', _without_gains(document), duration],
-                                  sort_keys=True, default=str), lambda: Schedule.of(scenario))
+    scenario = _BATCH_CACHE.get(json.dumps(['scenario', document, mode, duration],
+                                           sort_keys=True, default=str), scenario_of)
+    schedule = _BATCH_CACHE.get(json.dumps(['schedule', _without_gains(document), duration],
+                                           sort_keys=True, default=str),
+                                lambda: Schedule.of(scenario))
     return scenario, schedule
 
 
