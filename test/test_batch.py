@@ -17,7 +17,6 @@ from wmr_backstepping.config.parameters import ConfigError
 from wmr_backstepping.config.scenario import load_scenario
 from wmr_backstepping.core.disturbance import WindDrag
 from wmr_backstepping.core.dynamic import MODES
-from wmr_backstepping.core.model import DynamicParameters
 from wmr_backstepping.runtime import batch
 from wmr_backstepping.runtime.plant import PlantDiverged
 from wmr_backstepping.runtime.simulator import simulate
@@ -43,10 +42,7 @@ def drawn(scenario, seed: int, runs: int, model_error: float = 0.2):
 
 def scalar_run(scenario, draw):
     """Run one draw in the scalar simulator, unchecked (as the batch is)."""
-    return simulate(replace(scenario, plant=replace(scenario.plant, seed=draw.plant_seed),
-                            controller_robot=replace(scenario.controller_robot,
-                                                     dynamics=DynamicParameters(*draw.believed))),
-                    check_stability=False)
+    return simulate(sweep.with_draw(scenario, draw), check_stability=False)
 
 
 @pytest.fixture(scope='module')

@@ -305,14 +305,38 @@ def sweep_scenario(document: Mapping[str, Any], draw: Draw, mode: str,
     :param duration: override of the scenario length [s]
     :returns: the scenario
     """
+    return with_draw(mode_scenario(document, mode, duration), draw)
+
+
+def mode_scenario(document: Mapping[str, Any], mode: str,
+                  duration: Optional[float]) -> Scenario:
+    """
+    Build the file's scenario for one mode.
+
+    :param document: the parsed parameter file
+    :param mode: controller mode
+    :param duration: override of the scenario length [s]
+    :returns: the scenario
+    """
     scenario = load_scenario(document)
     scenario.mode = mode
     if duration is not None:
         scenario.duration = duration
-    scenario.plant = replace(scenario.plant, seed=draw.plant_seed)
-    scenario.controller_robot = replace(
-        scenario.controller_robot, dynamics=DynamicParameters(*draw.believed))
     return scenario
+
+
+def with_draw(scenario: Scenario, draw: Draw) -> Scenario:
+    """
+    Return a scenario with a run's drawn belief and noise seed.
+
+    :param scenario: the file's scenario of a mode
+    :param draw: the run's conditions
+    :returns: a copy: the controller believes ``draw.believed``, the plant's noise seed is
+        ``draw.plant_seed``
+    """
+    return replace(scenario, plant=replace(scenario.plant, seed=draw.plant_seed),
+                   controller_robot=replace(scenario.controller_robot,
+                                            dynamics=DynamicParameters(*draw.believed)))
 
 
 def simulate_run(document: Mapping[str, Any], draw: Draw, mode: str,
@@ -431,15 +455,9 @@ def _batch_setup(document: Mapping[str, Any], mode: str, duration: Optional[floa
     """Return the scenario of a mode and its schedule, built once per worker."""
     from wmr_backstepping.runtime.batch import Schedule
 
-    def scenario_of() -> Scenario:
-        scenario = load_scenario(document)
-        scenario.mode = mode
-        if duration is not None:
-            scenario.duration = duration
-        return scenario
-
     scenario = _BATCH_CACHE.get(json.dumps(['scenario', document, mode, duration],
-                                           sort_keys=True, default=str), scenario_of)
+                                           sort_keys=True, default=str),
+                                lambda: mode_scenario(document, mode, duration))
     schedule = _BATCH_CACHE.get(json.dumps(['schedule', _without_gains(document), duration],
                                            sort_keys=True, default=str),
                                 lambda: Schedule.of(scenario))
@@ -468,11 +486,8 @@ def simulate_batch_runs(document: Mapping[str, Any], draws: Sequence[Draw],
     outcomes: Dict[Tuple[str, int], RunOutcome] = {}
     accepted: Dict[str, List[Draw]] = {mode: [] for mode in modes}
     for draw in draws:
-        believed = DynamicParameters(*draw.believed)
         for mode in modes:
-            scenario = setups[mode][0]
-            refusal = check_refusal(replace(scenario, controller_robot=replace(
-                scenario.controller_robot, dynamics=believed)))
+            refusal = check_refusal(with_draw(setups[mode][0], draw))
             if refusal:
                 outcomes[mode, draw.run] = failed_outcome(draw, mode, REFUSED, refusal)
             else:
