@@ -121,7 +121,13 @@ class CommandFilter:
         """Whether the filter holds a state."""
         return self._state is not None
 
-    def _transition(self, dt: float) -> Tuple[float, float, float, float]:
+    def transition(self, dt: float) -> Tuple[float, float, float, float]:
+        """
+        Return the transition matrix of one sample, row by row (kept for the last ``dt``).
+
+        :param dt: sample period [s]
+        :returns: (f11, f12, f21, f22)
+        """
         if dt != self._dt:
             wn = self.frequency
             decay = math.exp(-wn * dt)
@@ -140,7 +146,7 @@ class CommandFilter:
         """
         if self._state is None:
             self._state = [command[0], 0.0, command[1], 0.0]
-        f11, f12, f21, f22 = self._transition(dt)
+        f11, f12, f21, f22 = self.transition(dt)
         s = self._state
         s[0], s[1], u, u_dot, u_ddot = filter_step(f11, f12, f21, f22, self.frequency, s[0],
                                                    s[1], command[0])

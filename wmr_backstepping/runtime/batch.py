@@ -212,7 +212,7 @@ class Schedule:
             restart[k] = law.restarted
             sub_count[k] = len(law.steps)
             sub_dt[k] = law.steps[0]
-            transition[k] = law.filter._transition(sub_dt[k])
+            transition[k] = law.filter.transition(sub_dt[k])
             if k == steps:
                 break
             if crossed(k + 1, period, scenario.clock_period):

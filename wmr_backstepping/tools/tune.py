@@ -106,10 +106,6 @@ class Tuning:
             values.setdefault((node, name), []).append(rounded(math.exp(value)))
         return values
 
-    def document_of(self, gains: Mapping[Tuple[str, str], List[float]]) -> Dict[str, Any]:
-        """Return the parameter document with the gains set."""
-        return with_gains(self.document, gains)
-
     def __call__(self, x: np.ndarray) -> float:
         """Return the p90 [m] of the point's gains (inf when the check refuses them)."""
         gains = self.gains(x)
@@ -120,9 +116,9 @@ class Tuning:
             raise BudgetSpent()
         self.evaluations += 1
         try:
-            result = sweep.run_sweep(self.document_of(gains), runs=self.draws, seed=self.seed,
-                                     model_error=self.model_error, modes=(sweep.PROPOSED,),
-                                     workers=self.workers)
+            result = sweep.run_sweep(with_gains(self.document, gains), runs=self.draws,
+                                     seed=self.seed, model_error=self.model_error,
+                                     modes=(sweep.PROPOSED,), workers=self.workers)
             p90 = result.statistics()[sweep.PROPOSED].p90
         except ValueError:  # the nominal model's check refuses the gains: no candidate
             self.refused += 1
@@ -291,9 +287,9 @@ def tune(params: Any, draws: int = 100, budget: int = 40, seed: int = 0,
             pass
         _, best = objective.best
         best = best if best is not None else initial
-        tuned = objective.document_of(best)
+        tuned = with_gains(document, best)
         modes = sweep.MODES
-        before = sweep.run_sweep(objective.document_of(initial), runs=draws, seed=seed,
+        before = sweep.run_sweep(with_gains(document, initial), runs=draws, seed=seed,
                                  model_error=model_error, modes=modes, workers=workers)
         after = sweep.run_sweep(tuned, runs=draws, seed=seed, model_error=model_error,
                                 modes=modes, workers=workers)
